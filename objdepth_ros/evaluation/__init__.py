@@ -1,0 +1,1 @@
+"""Depth, odometry and 3D detection metrics to the published protocols."""

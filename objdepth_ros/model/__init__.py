@@ -1,0 +1,1 @@
+"""DepthNet, PoseNet, ObjectNet and their checkpoints."""

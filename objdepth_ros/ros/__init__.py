@@ -1,0 +1,1 @@
+"""rclpy node, bag player and recorder, live message builders. The only layer that imports rclpy."""

@@ -1,0 +1,1 @@
+"""The per-frame perception pipeline shared by the node and offline inference; the online adapter."""

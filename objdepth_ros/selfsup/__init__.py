@@ -1,0 +1,1 @@
+"""Object-aware view synthesis, photometric losses, cuboid association, static test and scale loss."""
