@@ -38,3 +38,15 @@ def test_object_pose_is_a_proper_rotation_about_y_at_the_geometric_centre():
     np.testing.assert_allclose(R @ [1, 0, 0], [np.cos(0.7), 0, -np.sin(0.7)], atol=1e-12)
     np.testing.assert_allclose(box.location, [1.0, 2.25, 20.0])
     np.testing.assert_allclose(box.alpha, 0.7 - np.arctan2(1.0, 20.0))
+
+
+def test_scale_intrinsics_numpy_and_torch_agree():
+    import torch
+
+    from objdepth_ros.geometry.camera import scale_intrinsics
+
+    K = np.array([[721.5, 0, 609.6], [0, 721.5, 172.9], [0, 0, 1.0]])
+    expected = np.array([[721.5 * 0.5, 0, 609.6 * 0.5], [0, 721.5 * 0.25, 172.9 * 0.25], [0, 0, 1.0]])
+    np.testing.assert_allclose(scale_intrinsics(K, 0.5, 0.25), expected)
+    Kt = torch.tensor(K, dtype=torch.float32).expand(2, 3, 3)
+    np.testing.assert_allclose(scale_intrinsics(Kt, 0.5, 0.25)[1].numpy(), expected, rtol=1e-6)
