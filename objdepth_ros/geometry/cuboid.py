@@ -90,3 +90,54 @@ def kitti_label_from_pose(L: Array, size: Array) -> tuple[Array, Array]:
     """KITTI (location (..., 3), rotation_y (...)) of an object pose L and its size (l, h, w)."""
     center, ry = pose_center_rotation_y(L)
     return kitti_location_from_center(center, size), ry
+
+
+# Corner signs in the object frame, in units of half the size (l/2, h/2, w/2). KITTI devkit order:
+# 0-3 the bottom face (y = +h/2, y points down), 4-7 the top face (y = -h/2) above 0-3 in the same order;
+# around each face the (x, z) signs are (+, +), (+, -), (-, -), (-, +); +x is the object's front (length l).
+BOX_CORNER_SIGNS = np.array(
+    [[1, 1, 1], [1, 1, -1], [-1, 1, -1], [-1, 1, 1], [1, -1, 1], [1, -1, -1], [-1, -1, -1], [-1, -1, 1]],
+    dtype=np.float64,
+)
+
+# The 12 edges of a box as corner-index pairs: bottom ring, top ring, then the four verticals.
+BOX_EDGES = np.array(
+    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]],
+    dtype=np.int64,
+)
+
+
+def box_corners(center: Array, size: Array, rotation_y_: Array | float) -> Array:
+    """Camera-frame corners (..., 8, 3) of boxes with geometric centres (..., 3), sizes (l, h, w) (..., 3), ry (...).
+
+    Corner order is `BOX_CORNER_SIGNS` (KITTI devkit order). Differentiable for torch inputs.
+    """
+    is_torch = any(isinstance(a, torch.Tensor) for a in (center, size, rotation_y_))
+    if is_torch:
+        ref = next(a for a in (center, size, rotation_y_) if isinstance(a, torch.Tensor))
+        center, size, rotation_y_ = (torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+                                     for a in (center, size, rotation_y_))
+        signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=ref.dtype, device=ref.device)
+    else:
+        center, size, rotation_y_ = (np.asarray(a, dtype=np.float64) for a in (center, size, rotation_y_))
+        signs = BOX_CORNER_SIGNS
+    if center.shape[-1] != 3 or size.shape[-1] != 3:
+        raise ValueError(f"center and size must have shape (..., 3), got {tuple(center.shape)}, {tuple(size.shape)}")
+    local = signs * (size[..., None, :] / 2)  # (..., 8, 3)
+    R = rotation_y(rotation_y_)
+    return local @ R.swapaxes(-1, -2) + center[..., None, :]
+
+
+def project_points(points: Array, K: Array) -> Array:
+    """Pixel coordinates (..., N, 2) of camera-frame points (..., N, 3) under intrinsics K (..., 3, 3).
+
+    No clipping: points with z <= 0 (behind the camera) give meaningless pixels; check `points[..., 2]`.
+    """
+    if isinstance(points, torch.Tensor):
+        K = torch.as_tensor(K, dtype=points.dtype, device=points.device)
+    else:
+        points, K = np.asarray(points, dtype=np.float64), np.asarray(K, dtype=np.float64)
+    if points.shape[-1] != 3 or tuple(K.shape[-2:]) != (3, 3):
+        raise ValueError(f"points must be (..., N, 3) and K (..., 3, 3), got {tuple(points.shape)}, {tuple(K.shape)}")
+    cam = points @ K.swapaxes(-1, -2)
+    return cam[..., :2] / cam[..., 2:3]
