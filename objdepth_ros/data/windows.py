@@ -1,0 +1,537 @@
+"""Training windows (t-1, t, t+1) from bags: resizing, static-camera skipping, augmentation, frame cache.
+
+A bag is decoded once into a `FrameStore` (arrays at the network input size, in memory or memory-mapped
+from a `.npy` cache folder), so an epoch never re-decodes PNGs. `WindowDataset` serves windows with
+intrinsics, instance masks, ground-truth boxes and depth, augmented as in the paper (Sec. IV-A):
+
+- horizontal flip (p 0.5) of every frame of a window, with intrinsics, instance masks, depth and boxes
+  mirrored to match (see `flip_intrinsics`, `flip_box`, `mirror_pose` for the conventions);
+- colour jitter (brightness, contrast, saturation +-0.2, hue +-0.1; Monodepth2 applies it with p 0.5),
+  the same parameters for all frames of a window. Networks see `color_aug`, losses use `color`.
+- ObjectNet never sees a flipped image: `object_net_inputs` un-flips `color_aug` and gives the unflipped
+  intrinsics; its detections are mirrored with `mirror_pose` / `flip_boxes2d` to match the flipped view.
+
+Augmentation is deterministic: item `v` draws from `numpy.random.default_rng([seed, v])`, and the sampler
+encodes the epoch in `v` (`v = epoch * len(windows) + window`), so results do not depend on workers,
+ranks or resumption.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+from tqdm import tqdm
+
+from ..geometry.camera import scale_intrinsics
+from .frame import Frame, ObjectBox
+
+CACHE_VERSION = 1
+GREY = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R 601 luma, as torchvision's grayscale
+
+
+@dataclass
+class WindowConfig:
+    """Which windows a bag yields and at what size (config key `data`)."""
+
+    size: tuple[int, int] = (640, 192)  # network input (width, height)
+    frame_step: int = 1  # window = (t - step, t, t + step)
+    min_translation: float = 0.05  # m; with GT odometry: both neighbours at least this far from frame t
+    min_image_change: float = 0.01  # without odometry: mean |grey difference| in [0, 1] to both neighbours
+    max_gap: float = 1.5  # no window spans a stamp gap above this many median frame intervals
+    classes: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")  # GT class names -> index; others -1
+    cache_dir: str | None = None  # None: decoded frames in memory; else a .npy cache folder (memory-mapped)
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> WindowConfig:
+        d = dict(d or {})
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            known = sorted(cls.__dataclass_fields__)
+            raise ValueError(f"unknown data config key(s) {sorted(unknown)}; known: {known}")
+        if "size" in d:
+            d["size"] = tuple(int(v) for v in d["size"])
+        if "classes" in d:
+            d["classes"] = tuple(d["classes"])
+        return cls(**d)
+
+
+@dataclass
+class AugmentConfig:
+    """Paper Sec. IV-A augmentation (config key `augment`); `enabled: false` for validation."""
+
+    enabled: bool = True
+    flip_p: float = 0.5
+    color_p: float = 0.5
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue: float = 0.1  # fraction of the hue circle
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> AugmentConfig:
+        d = dict(d or {})
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            known = sorted(cls.__dataclass_fields__)
+            raise ValueError(f"unknown augment config key(s) {sorted(unknown)}; known: {known}")
+        return cls(**d)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Flip conventions. Pixel index i has its centre at coordinate i (the convention of K in OpenCV and ROS), so
+# mirroring maps u -> W - 1 - u. A point (X, Y, Z) seen in the mirrored image is (-X, Y, Z), hence
+# fx (-X)/Z + cx' = W - 1 - (fx X/Z + cx) gives cx' = W - 1 - cx.
+# ----------------------------------------------------------------------------------------------------------
+
+
+def wrap_angle(a: np.ndarray | torch.Tensor | float):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def flip_intrinsics(K: np.ndarray | torch.Tensor, width: int):
+    """Intrinsics of the horizontally mirrored image: cx -> W - 1 - cx (pixel centres at integers)."""
+    K2 = K.clone() if isinstance(K, torch.Tensor) else np.array(K, dtype=np.float64)
+    K2[..., 0, 2] = (width - 1) - K[..., 0, 2]
+    return K2
+
+
+def flip_boxes2d(box2d: np.ndarray | torch.Tensor, width: int):
+    """(left, top, right, bottom) boxes (..., 4) of the mirrored image: left' = W-1-right, right' = W-1-left."""
+    if isinstance(box2d, torch.Tensor):
+        return torch.stack([(width - 1) - box2d[..., 2], box2d[..., 1], (width - 1) - box2d[..., 0], box2d[..., 3]], -1)
+    b = np.asarray(box2d, dtype=np.float64)
+    return np.stack([(width - 1) - b[..., 2], b[..., 1], (width - 1) - b[..., 0], b[..., 3]], -1)
+
+
+def mirror_pose(L: np.ndarray | torch.Tensor):
+    """Object pose (..., 4, 4) in the mirrored camera: M L N with M = diag(-1,1,1,1), N = diag(1,1,-1,1).
+
+    For L = [R_y(ry) | c] this is [R_y(pi - ry) | (-cx, cy, cz)]: heading mirrored, same box (a cuboid is
+    symmetric under N). Because N is the same for every frame, pose changes mirror exactly:
+    mirror(L_s) mirror(L_t)^-1 = M L_s L_t^-1 M, which is what warping the mirrored images needs.
+    Differentiable on tensors (used on ObjectNet detections).
+    """
+    if isinstance(L, torch.Tensor):
+        m = torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=L.dtype, device=L.device)
+        n = torch.tensor([1.0, 1.0, -1.0, 1.0], dtype=L.dtype, device=L.device)
+    else:
+        L = np.asarray(L, dtype=np.float64)
+        m, n = np.array([-1.0, 1.0, 1.0, 1.0]), np.array([1.0, 1.0, -1.0, 1.0])
+    return m[:, None] * L * n[None, :]
+
+
+def flip_box(box: ObjectBox, width: int) -> ObjectBox:
+    """ObjectBox in the mirrored image: x -> -x, rotation_y -> pi - rotation_y (wrapped), 2D box mirrored."""
+    center = np.array(box.center, dtype=np.float64) * [-1.0, 1.0, 1.0]
+    return replace(
+        box,
+        center=center,
+        rotation_y=float(wrap_angle(np.pi - box.rotation_y)),
+        box2d=flip_boxes2d(box.box2d, width),
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Colour jitter (torchvision's definitions, applied in the fixed order brightness, contrast, saturation, hue).
+# ----------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class JitterParams:
+    """Factors drawn once per window: brightness/contrast/saturation multipliers, hue shift (turns)."""
+
+    brightness: float = 1.0
+    contrast: float = 1.0
+    saturation: float = 1.0
+    hue: float = 0.0
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, cfg: AugmentConfig) -> JitterParams:
+        u = rng.uniform(-1.0, 1.0, size=4)
+        return cls(1 + cfg.brightness * u[0], 1 + cfg.contrast * u[1], 1 + cfg.saturation * u[2], cfg.hue * u[3])
+
+
+def color_jitter(image: np.ndarray, p: JitterParams) -> np.ndarray:
+    """Jitter an (H, W, 3) float32 RGB image in [0, 1]; each step clips to [0, 1] like torchvision."""
+    img = np.clip(image * p.brightness, 0.0, 1.0)
+    mean = float((img @ GREY).mean())
+    img = np.clip(p.contrast * img + (1 - p.contrast) * mean, 0.0, 1.0)
+    grey = (img @ GREY)[..., None]
+    img = np.clip(p.saturation * img + (1 - p.saturation) * grey, 0.0, 1.0).astype(np.float32)
+    if p.hue != 0.0:
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)  # float32: H in degrees [0, 360)
+        hsv[..., 0] = (hsv[..., 0] + 360.0 * p.hue) % 360.0
+        img = np.clip(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), 0.0, 1.0)
+    return img.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Decoded-frame store (one per bag).
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _resize(a: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray:
+    if (a.shape[1], a.shape[0]) == tuple(size):
+        return a
+    interp = cv2.INTER_AREA if a.shape[1] > size[0] else cv2.INTER_LINEAR
+    if nearest:
+        interp = cv2.INTER_NEAREST
+    return cv2.resize(a, size, interpolation=interp)
+
+
+def _scale_box(box: ObjectBox, sx: float, sy: float) -> ObjectBox:
+    return replace(box, box2d=np.asarray(box.box2d, dtype=np.float64) * [sx, sy, sx, sy])
+
+
+@dataclass
+class FrameStore:
+    """One bag's frames at the network size: arrays indexed by frame, plus per-frame object lists."""
+
+    images: np.ndarray  # (N, H, W, 3) uint8 RGB
+    K: np.ndarray  # (N, 3, 3) float64, scaled to the network size
+    stamps: np.ndarray  # (N,) int64 ns
+    instances: np.ndarray | None  # (N, H, W) uint16 track ids
+    depth: np.ndarray | None  # (N, H, W) float32 metres, NaN unknown
+    poses: np.ndarray | None  # (N, 4, 4) T_odom_camera
+    objects: list[list[ObjectBox]] | None  # 2D boxes scaled to the network size
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    @classmethod
+    def from_frames(cls, frames: Iterable[Frame], size: tuple[int, int], source: str = "") -> FrameStore:
+        """Decode and resize every frame once (fields a frame lacks stay None for the whole store)."""
+        W, H = size
+        images, Ks, stamps, inst, depth, poses, objects = [], [], [], [], [], [], []
+        for f in tqdm(frames, desc=f"decoding {Path(source).name or 'frames'}", unit="frame", leave=False):
+            w0, h0 = f.size
+            sx, sy = W / w0, H / h0
+            images.append(_resize(np.ascontiguousarray(f.image), size, nearest=False))
+            Ks.append(scale_intrinsics(f.K, sx, sy))
+            stamps.append(int(f.stamp_ns))
+            inst.append(None if f.instances is None else _resize(f.instances, size, nearest=True))
+            depth.append(None if f.depth is None else _resize(f.depth.astype(np.float32), size, nearest=True))
+            poses.append(f.T_odom_camera)
+            objects.append(None if f.objects is None else [_scale_box(b, sx, sy) for b in f.objects])
+        if not images:
+            raise ValueError(f"{source or 'frame source'} holds no frames; a training window needs at least 3")
+
+        def stack_or_none(xs: list, dtype) -> np.ndarray | None:
+            return None if any(x is None for x in xs) else np.stack(xs).astype(dtype, copy=False)
+
+        return cls(
+            images=np.stack(images),
+            K=np.stack(Ks).astype(np.float64),
+            stamps=np.asarray(stamps, dtype=np.int64),
+            instances=stack_or_none(inst, np.uint16),
+            depth=stack_or_none(depth, np.float32),
+            poses=stack_or_none(poses, np.float64),
+            objects=None if any(o is None for o in objects) else objects,
+            source=source,
+        )
+
+    # -- .npy cache folder ------------------------------------------------------------------------------
+
+    _ARRAYS = ("images", "K", "stamps", "instances", "depth", "poses")
+
+    def save(self, folder: Path) -> None:
+        """Write the store to `folder` atomically (built in a temp folder, then renamed)."""
+        folder = Path(folder)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".tmp", dir=folder.parent))
+        try:
+            for name in self._ARRAYS:
+                a = getattr(self, name)
+                if a is not None:
+                    np.save(tmp / f"{name}.npy", a)
+            with open(tmp / "objects.pkl", "wb") as fh:
+                pickle.dump({"objects": self.objects, "source": self.source}, fh)
+            try:
+                os.replace(tmp, folder)
+            except OSError:  # another process filled the cache first: keep theirs
+                shutil.rmtree(tmp, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    @classmethod
+    def load(cls, folder: Path) -> FrameStore:
+        """Open a cache folder; the big arrays are memory-mapped, so the OS page cache bounds memory."""
+        folder = Path(folder)
+        arrays = {}
+        for name in cls._ARRAYS:
+            p = folder / f"{name}.npy"
+            arrays[name] = np.load(p, mmap_mode="r") if p.exists() else None
+        with open(folder / "objects.pkl", "rb") as fh:
+            meta = pickle.load(fh)
+        return cls(objects=meta["objects"], source=meta["source"], **arrays)
+
+
+def _bag_fingerprint(path: Path) -> list:
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    rows = []
+    for p in files:
+        st = p.stat()
+        rows.append([str(p.relative_to(path)) if path.is_dir() else p.name, st.st_size, st.st_mtime_ns])
+    return rows
+
+
+def load_bag_store(path: str | Path, size: tuple[int, int], cache_dir: str | Path | None = None) -> FrameStore:
+    """Decode a bag into a FrameStore, reusing `cache_dir/<key>` when the bag and size are unchanged."""
+    from .bag import read_frames
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"training bag {path} does not exist; give a rosbag2 folder or .mcap file")
+    if cache_dir is None:
+        return FrameStore.from_frames(read_frames(path), size, str(path))
+    key_src = json.dumps([CACHE_VERSION, str(path.resolve()), list(size), _bag_fingerprint(path)])
+    key = f"{path.name}-{size[0]}x{size[1]}-{hashlib.sha1(key_src.encode()).hexdigest()[:12]}"
+    folder = Path(cache_dir) / key
+    if not (folder / "objects.pkl").exists():
+        FrameStore.from_frames(read_frames(path), size, str(path)).save(folder)
+    return FrameStore.load(folder)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Windows.
+# ----------------------------------------------------------------------------------------------------------
+
+
+def _translation(Ta: np.ndarray, Tb: np.ndarray) -> float:
+    return float(np.linalg.norm((np.linalg.inv(Ta) @ Tb)[:3, 3]))
+
+
+def _grey_change(a: np.ndarray, b: np.ndarray) -> float:
+    ga = (a.astype(np.float32) / 255.0) @ GREY
+    gb = (b.astype(np.float32) / 255.0) @ GREY
+    return float(np.abs(ga - gb).mean())
+
+
+def select_windows(store: FrameStore, cfg: WindowConfig) -> tuple[np.ndarray, dict]:
+    """Centre indices t of valid windows, and counts of why others were skipped.
+
+    A window is skipped when it spans a stamp gap (dropped frames, bag joins) or when the camera stands
+    still: with GT odometry, when either neighbour is closer than `min_translation` metres; without it,
+    when the mean absolute grey-level change to either neighbour is below `min_image_change`.
+    """
+    n, s = len(store), cfg.frame_step
+    skipped = {"gap": 0, "static": 0}
+    if n < 2 * s + 1:
+        return np.zeros(0, dtype=np.int64), skipped
+    dt = np.diff(store.stamps)
+    if np.any(dt <= 0):
+        i = int(np.argmax(dt <= 0))
+        raise ValueError(
+            f"{store.source or 'frames'}: stamps do not increase at frame {i + 1}; the frames must be in time order"
+        )
+    limit = cfg.max_gap * float(np.median(dt)) * s
+    keep = []
+    for t in range(s, n - s):
+        if store.stamps[t] - store.stamps[t - s] > limit or store.stamps[t + s] - store.stamps[t] > limit:
+            skipped["gap"] += 1
+            continue
+        if store.poses is not None:
+            moved = min(_translation(store.poses[t], store.poses[t + d]) for d in (-s, s)) >= cfg.min_translation
+        else:
+            moved = min(_grey_change(store.images[t], store.images[t + d]) for d in (-s, s)) >= cfg.min_image_change
+        if not moved:
+            skipped["static"] += 1
+            continue
+        keep.append(t)
+    return np.asarray(keep, dtype=np.int64), skipped
+
+
+@dataclass
+class WindowDataset(Dataset):
+    """Windows of one or more frame stores; item `v` is window `v % len(self)` with augmentation seed v."""
+
+    stores: list[FrameStore]
+    config: WindowConfig = field(default_factory=WindowConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.index: list[tuple[int, int]] = []  # (store, centre frame)
+        self.skipped = {"gap": 0, "static": 0}
+        for si, store in enumerate(self.stores):
+            centres, skipped = select_windows(store, self.config)
+            self.index.extend((si, int(t)) for t in centres)
+            for k, v in skipped.items():
+                self.skipped[k] += v
+        if not self.index:
+            srcs = ", ".join(s.source or "?" for s in self.stores)
+            raise ValueError(
+                f"no training windows in {srcs}: every window was skipped ({self.skipped}); "
+                "check that the camera moves (data.min_translation / data.min_image_change) and the bags hold 3+ frames"
+            )
+
+    @classmethod
+    def from_bags(
+        cls, bags: Sequence[str | Path], config: WindowConfig, augment: AugmentConfig | None = None, seed: int = 0
+    ) -> WindowDataset:
+        stores = [load_bag_store(b, config.size, config.cache_dir) for b in bags]
+        return cls(stores, config, augment or AugmentConfig(), seed)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    @property
+    def has_objects(self) -> bool:
+        return all(s.objects is not None and s.instances is not None for s in self.stores)
+
+    @property
+    def has_depth(self) -> bool:
+        return all(s.depth is not None for s in self.stores)
+
+    def __getitem__(self, v: int) -> dict:
+        si, t = self.index[int(v) % len(self.index)]
+        store, s = self.stores[si], self.config.frame_step
+        ids = (t - s, t, t + s)
+        rng = np.random.default_rng([self.seed, int(v)])
+        aug = self.augment
+        flip = bool(aug.enabled and rng.random() < aug.flip_p)
+        jitter = JitterParams.sample(rng, aug) if aug.enabled and rng.random() < aug.color_p else None
+
+        color = np.stack([store.images[i] for i in ids]).astype(np.float32) / 255.0  # (3, H, W, 3)
+        color_aug = np.stack([color_jitter(c, jitter) for c in color]) if jitter is not None else color
+        W = color.shape[2]
+        K = np.array(store.K[t], dtype=np.float64)
+        item = {
+            "index": int(v),
+            "stamp_ns": int(store.stamps[t]),
+            "flipped": flip,
+            "K_unflipped": torch.from_numpy(K.astype(np.float32)),
+        }
+        if flip:
+            color, color_aug, K = color[:, :, ::-1], color_aug[:, :, ::-1], flip_intrinsics(K, W)
+        item["color"] = torch.from_numpy(np.ascontiguousarray(color.transpose(0, 3, 1, 2)))
+        item["color_aug"] = torch.from_numpy(np.ascontiguousarray(color_aug.transpose(0, 3, 1, 2)))
+        item["K"] = torch.from_numpy(K.astype(np.float32))
+        if store.instances is not None:
+            inst = np.stack([store.instances[i] for i in ids]).astype(np.int64)
+            item["instances"] = torch.from_numpy(np.ascontiguousarray(inst[:, :, ::-1] if flip else inst))
+        if store.depth is not None:
+            d = np.array(store.depth[t], dtype=np.float32)
+            item["depth"] = torch.from_numpy(np.ascontiguousarray(d[:, ::-1] if flip else d))
+        if store.poses is not None:
+            # GT relative camera motion T_t->s for s = t-1, t+1 (mirrored with the image: M T M).
+            Ts = [np.linalg.inv(store.poses[i]) @ store.poses[t] for i in (ids[0], ids[2])]
+            M = np.diag([-1.0, 1.0, 1.0, 1.0])
+            item["T_gt"] = torch.from_numpy(np.stack([M @ T @ M if flip else T for T in Ts]).astype(np.float32))
+        if store.objects is not None:
+            frames = [store.objects[i] for i in ids]
+            item["boxes"] = [[flip_box(b, W) if flip else b for b in boxes] for boxes in frames]
+        return item
+
+
+def boxes_to_tensors(boxes: list[list[list[ObjectBox]]], classes: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Pad per-window, per-frame box lists (B, 3, n) into tensors (B, 3, M, ...) with a `valid` mask."""
+    B, F = len(boxes), len(boxes[0])
+    M = max(1, max(len(fr) for win in boxes for fr in win))
+    out = {
+        "center": torch.zeros(B, F, M, 3),
+        "size": torch.zeros(B, F, M, 3),
+        "rotation_y": torch.zeros(B, F, M),
+        "box2d": torch.zeros(B, F, M, 4),
+        "track_id": torch.full((B, F, M), -1, dtype=torch.int64),
+        "class_index": torch.full((B, F, M), -1, dtype=torch.int64),
+        "moving": torch.zeros(B, F, M, dtype=torch.bool),
+        "valid": torch.zeros(B, F, M, dtype=torch.bool),
+    }
+    names = {c: i for i, c in enumerate(classes)}
+    for b, win in enumerate(boxes):
+        for f, fr in enumerate(win):
+            for m, box in enumerate(fr):
+                out["center"][b, f, m] = torch.as_tensor(np.asarray(box.center, dtype=np.float32))
+                out["size"][b, f, m] = torch.as_tensor(np.asarray(box.size, dtype=np.float32))
+                out["rotation_y"][b, f, m] = float(box.rotation_y)
+                out["box2d"][b, f, m] = torch.as_tensor(np.asarray(box.box2d, dtype=np.float32))
+                out["track_id"][b, f, m] = int(box.track_id)
+                out["class_index"][b, f, m] = names.get(box.class_name, -1)
+                out["moving"][b, f, m] = bool(box.moving)
+                out["valid"][b, f, m] = True
+    return out
+
+
+def collate_windows(items: list[dict]) -> dict:
+    """Stack window items into a batch; box lists are kept as lists (`boxes`) for per-frame use."""
+    batch: dict = {}
+    for key in items[0]:
+        vals = [it[key] for it in items]
+        if isinstance(vals[0], torch.Tensor):
+            batch[key] = torch.stack(vals)
+        elif key == "boxes":
+            batch[key] = vals
+        else:
+            batch[key] = torch.as_tensor(vals)
+    return batch
+
+
+def object_net_inputs(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """ObjectNet's view of a batch: `color_aug` un-flipped (B, 3, 3, H, W) and the unflipped K (B, 3, 3)."""
+    images = batch["color_aug"]
+    flipped = batch["flipped"].view(-1, 1, 1, 1, 1)
+    return torch.where(flipped, images.flip(-1), images), batch["K_unflipped"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Step-indexed sampling (shared by single-process and DDP training, exact on resume).
+# ----------------------------------------------------------------------------------------------------------
+
+
+class StepSampler(Sampler[list[int]]):
+    """Batches of virtual indices for `steps` optimisation steps starting at `start_step`.
+
+    Epoch e is `default_rng([seed, e]).permutation(n)`, cut into `steps_per_epoch = n // global_batch`
+    global batches (the remainder is dropped); rank r of `world` takes its contiguous `global_batch/world`
+    slice. The batch of step k depends only on (seed, k), so resuming at step k and running on any number
+    of ranks with the same global batch see the same windows.
+    """
+
+    def __init__(self, n: int, global_batch: int, steps: int, seed: int = 0, start_step: int = 0,
+                 rank: int = 0, world: int = 1) -> None:
+        if global_batch % world:
+            raise ValueError(
+                f"global batch {global_batch} is not divisible by the {world} processes; change train.batch_size"
+            )
+        if n < global_batch:
+            raise ValueError(
+                f"only {n} training windows for a batch of {global_batch}; add data or lower train.batch_size"
+            )
+        self.n, self.global_batch, self.steps, self.seed = n, global_batch, steps, seed
+        self.start_step, self.rank, self.world = start_step, rank, world
+        self.steps_per_epoch = n // global_batch
+
+    def __len__(self) -> int:
+        return max(0, self.steps - self.start_step)
+
+    def batch_for_step(self, step: int) -> list[int]:
+        epoch, k = divmod(step, self.steps_per_epoch)
+        perm = np.random.default_rng([self.seed, epoch]).permutation(self.n)
+        g = perm[k * self.global_batch : (k + 1) * self.global_batch]
+        local = self.global_batch // self.world
+        return [int(epoch * self.n + i) for i in g[self.rank * local : (self.rank + 1) * local]]
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for step in range(self.start_step, self.steps):
+            yield self.batch_for_step(step)
+
+
+def describe(config: WindowConfig, augment: AugmentConfig) -> dict:
+    """Plain dict of the data settings (written into the run folder's config)."""
+    return {"data": asdict(config), "augment": asdict(augment)}
