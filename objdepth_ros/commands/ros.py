@@ -1,0 +1,126 @@
+"""`objdepth play` and `objdepth record`: bags to live topics and back.
+
+rclpy is imported only when one of these runs, so the rest of `objdepth` works without the ROS wheels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "play",
+        help="publish a bag's messages live with the recorded timing",
+        description="Publish a rosbag2/MCAP bag's messages on live ROS 2 topics as recorded CDR bytes, paced by "
+        "the recorded log times. Topics whose types have no Python message package (vision_msgs, tf2_msgs) "
+        "are skipped and listed. ROS_DOMAIN_ID selects the domain.",
+    )
+    p.add_argument("bag", type=Path, help="rosbag2 folder or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, help="speed factor (2 = twice as fast); default 1")
+    p.add_argument("--loop", action="store_true", help="start again at the end until Ctrl-C")
+    p.add_argument("--clock", action="store_true", help="publish the bag time on /clock (for use_sim_time)")
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics (default: all playable)")
+    p.add_argument(
+        "--wait-subscribers", type=float, default=10.0, metavar="S",
+        help="wait up to S seconds for subscribers before the first message (0: start at once); default 10",
+    )
+    p.add_argument(
+        "--wait-for", nargs="+", metavar="TOPIC",
+        help="topics that must all have a subscriber before starting (default: any played topic)",
+    )
+    p.add_argument("--qos-depth", type=int, default=10, help="publisher queue depth (reliable); default 10")
+    p.set_defaults(func=_play)
+
+    r = subparsers.add_parser(
+        "record",
+        help="record live topics into a rosbag2 MCAP bag",
+        description="Subscribe to live topics (raw) and write them into an MCAP bag with embedded message "
+        "definitions. OUT ending in .mcap gives a bare MCAP file, otherwise a rosbag2 folder. The bag is "
+        "finalised on Ctrl-C, SIGTERM or the end of --duration, and only then appears under OUT.",
+    )
+    r.add_argument("out", type=Path, help="output bag: a folder name or NAME.mcap (must not exist)")
+    r.add_argument("--topics", nargs="+", metavar="TOPIC", help="topics to record (default: all but /rosout)")
+    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    r.set_defaults(func=_record)
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _play(args: argparse.Namespace) -> int:
+    from ..ros.player import BagPlayer
+    from ..ros.session import RosSession
+
+    if not args.bag.exists():
+        print(f"objdepth play: bag {args.bag} does not exist (give a rosbag2 folder or a .mcap file)", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    with RosSession(threads=1) as ros:
+        node = ros.node("objdepth_player")
+        try:
+            player = BagPlayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock,
+                               qos_depth=args.qos_depth)
+        except (ValueError, OSError) as exc:
+            print(f"objdepth play: {exc}", file=sys.stderr)
+            return 2
+        try:
+            for topic, msgtype in sorted(player.skipped.items()):
+                print(f"objdepth play: skipping {topic} ({msgtype}): no Python message package for it "
+                      "(no pip wheel exists); it cannot be published live", file=sys.stderr)
+            if not player.topics:
+                print("objdepth play: nothing to play", file=sys.stderr)
+                return 1
+            print(f"objdepth play: {player.message_count} messages on {len(player.topics)} topics "
+                  f"at rate {args.rate:g}", file=sys.stderr)
+            if args.wait_subscribers > 0 and not player.wait_for_subscribers(args.wait_subscribers, args.wait_for):
+                print(f"objdepth play: no subscriber after {args.wait_subscribers:g} s, playing anyway",
+                      file=sys.stderr)
+            stats = player.play(loop=args.loop)
+        except KeyboardInterrupt:
+            print("objdepth play: interrupted", file=sys.stderr)
+            return 0
+        except ValueError as exc:
+            print(f"objdepth play: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            player.close()
+    total = sum(stats.published.values())
+    print(f"objdepth play: published {total} messages, {stats.loops} pass(es), "
+          f"worst lag {stats.max_lag_s * 1e3:.1f} ms", file=sys.stderr)
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from ..ros.recorder import BagRecorder
+    from ..ros.session import RosSession
+
+    if args.duration is not None and args.duration <= 0:
+        print(f"objdepth record: --duration must be positive seconds, got {args.duration}", file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    with RosSession(threads=1) as ros:
+        node = ros.node("objdepth_recorder")
+        try:
+            recorder = BagRecorder(node, args.out, args.topics)
+        except (FileExistsError, FileNotFoundError) as exc:
+            print(f"objdepth record: {exc}", file=sys.stderr)
+            return 2
+        print(f"objdepth record: recording {' '.join(args.topics) if args.topics else 'all topics'} "
+              f"to {args.out} (Ctrl-C to stop)", file=sys.stderr)
+        end = time.monotonic() + args.duration if args.duration else float("inf")
+        try:
+            while time.monotonic() < end:
+                time.sleep(min(0.1, max(0.0, end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            recorder.close()
+    counts = ", ".join(f"{t}: {n}" for t, n in sorted(recorder.counts.items())) or "no messages"
+    print(f"objdepth record: wrote {args.out} ({counts})", file=sys.stderr)
+    return 0
