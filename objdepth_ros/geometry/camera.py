@@ -98,11 +98,13 @@ def pixels_to_grid(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return grid.reshape(B, 2, height, width).permute(0, 2, 3, 1)
 
 
-def in_view(uv: torch.Tensor, z: torch.Tensor, height: int, width: int, eps: float = 1e-7) -> torch.Tensor:
-    """Mask (B, 1, N): in front of the camera and inside the centres of the border pixels, where bilinear
-    sampling reads real pixels only ([0, W-1] x [0, H-1])."""
+def in_view(
+    uv: torch.Tensor, z: torch.Tensor, height: int, width: int, eps: float = 1e-7, tol: float = 1e-3
+) -> torch.Tensor:
+    """Mask (B, 1, N): in front of the camera (z > eps) and inside the centres of the border pixels, where
+    bilinear sampling reads real pixels only ([0, W-1] x [0, H-1], widened by `tol` pixels for rounding)."""
     u, v = uv[:, 0:1], uv[:, 1:2]
-    return (z > eps) & (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+    return (z > eps) & (u >= -tol) & (u <= width - 1 + tol) & (v >= -tol) & (v <= height - 1 + tol)
 
 
 def sample(image: torch.Tensor, uv: torch.Tensor, padding_mode: str = "border") -> torch.Tensor:
