@@ -1,0 +1,145 @@
+"""The bag schema (DESIGN.md section 4) as data: which topics a bag holds, their types and encodings.
+
+Ground-truth topics (what `Frame` carries; synthetic drives and converted KITTI):
+
+    /camera/image_raw             sensor_msgs/msg/Image rgb8|bgr8  (or /camera/image_raw/compressed, png|jpeg)
+    /camera/camera_info           sensor_msgs/msg/CameraInfo, same stamp; k and p of the rectified image
+    /camera/instances             sensor_msgs/msg/Image mono16, track id per pixel, 0 = background
+    /gt/depth                     sensor_msgs/msg/Image 32FC1 metres, NaN unknown
+    /gt/objects                   vision_msgs/msg/Detection3DArray (encoding below)
+    /gt/odom                      nav_msgs/msg/Odometry, T_odom_camera
+
+Prediction topics (what `Prediction` carries; `objdepth infer` and node recordings):
+
+    /objdepth/depth               sensor_msgs/msg/Image 32FC1 metres at the network resolution
+    /objdepth/depth/camera_info   sensor_msgs/msg/CameraInfo scaled to the depth resolution
+    /objdepth/depth/colormap      sensor_msgs/msg/Image rgb8 (optional)
+    /objdepth/objects             vision_msgs/msg/Detection3DArray
+    /objdepth/objects/markers     visualization_msgs/msg/MarkerArray (optional, for RViz/Foxglove)
+    /objdepth/odom                nav_msgs/msg/Odometry
+    /tf                           tf2_msgs/msg/TFMessage odom -> camera (so viewers can place everything)
+
+Headers: every message of one frame has the same stamp, and every message about the camera image has the
+camera's frame_id. Odometry and /tf are the exception REP 105 requires: header.frame_id is the fixed
+frame `odom` (pose expressed there), child_frame_id the camera frame.
+
+Detection3D encoding (one per object, all in the camera optical frame):
+
+    id                                   str(track_id)
+    results[0].hypothesis.class_id       KITTI class name (Car, Van, Truck, Pedestrian, Cyclist, ...)
+    results[0].hypothesis.score          score (1 for ground truth)
+    bbox.center                          pose of the box's geometric centre; orientation = quaternion of
+                                         R_y(rotation_y) = (0, sin(ry/2), 0, cos(ry/2))
+    bbox.size                            (l, h, w) along the object's x, y, z
+    results[0].pose.pose                 the same pose as bbox.center
+    results[0].pose.covariance[0..3]     2D box left, top, right, bottom (pixels)
+    results[0].pose.covariance[4]        truncation (0..1)
+    results[0].pose.covariance[5]        occlusion level (KITTI 0..3)
+    results[0].pose.covariance[6]        moving flag: 1 moving, 0 static, -1 unknown
+    results[0].pose.covariance[7..35]    0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .frame import ObjectBox
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+DETECTION3D_ARRAY = "vision_msgs/msg/Detection3DArray"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
+
+ODOM_FRAME = "odom"
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One topic of the schema. `part` names the Frame/Prediction field it fills."""
+
+    topic: str
+    msgtype: str
+    part: str
+    required: bool
+    encodings: tuple[str, ...] = ()  # allowed Image encodings / CompressedImage formats; () = any
+    description: str = ""
+
+
+GT_TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec("/camera/image_raw", IMAGE, "image", True, ("rgb8", "bgr8"), "rectified colour image"),
+    TopicSpec("/camera/image_raw/compressed", COMPRESSED_IMAGE, "image", True, ("png", "jpeg"),
+              "rectified colour image, compressed (instead of /camera/image_raw)"),
+    TopicSpec("/camera/camera_info", CAMERA_INFO, "camera_info", True, (), "k, p of the rectified image"),
+    TopicSpec("/camera/instances", IMAGE, "instances", False, ("mono16",), "track id per pixel, 0 background"),
+    TopicSpec("/gt/depth", IMAGE, "depth", False, ("32FC1",), "metric z depth, NaN unknown"),
+    TopicSpec("/gt/objects", DETECTION3D_ARRAY, "objects", False, (), "3D boxes, camera frame"),
+    TopicSpec("/gt/odom", ODOMETRY, "odom", False, (), "T_odom_camera"),
+)
+
+PREDICTION_TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec("/objdepth/depth", IMAGE, "depth", True, ("32FC1",), "predicted metric depth"),
+    TopicSpec("/objdepth/depth/camera_info", CAMERA_INFO, "camera_info", True, (), "K at the depth resolution"),
+    TopicSpec("/objdepth/depth/colormap", IMAGE, "colormap", False, ("rgb8",), "colourised depth"),
+    TopicSpec("/objdepth/objects", DETECTION3D_ARRAY, "objects", False, (), "detected 3D boxes"),
+    TopicSpec("/objdepth/objects/markers", MARKER_ARRAY, "markers", False, (), "cuboid markers"),
+    TopicSpec("/objdepth/odom", ODOMETRY, "odom", False, (), "scale-corrected ego-motion"),
+    TopicSpec("/tf", TF_MESSAGE, "tf", False, (), "odom -> camera"),
+)
+
+TOPICS_BY_NAME: dict[str, TopicSpec] = {spec.topic: spec for spec in GT_TOPICS + PREDICTION_TOPICS}
+
+
+def gt_topic(part: str, compressed: bool = False) -> TopicSpec:
+    """The ground-truth TopicSpec that fills `part` ('image' has a raw and a compressed variant)."""
+    for spec in GT_TOPICS:
+        if spec.part == part and (part != "image" or (spec.msgtype == COMPRESSED_IMAGE) == compressed):
+            return spec
+    raise KeyError(f"no ground-truth topic for {part!r}; parts: {sorted({s.part for s in GT_TOPICS})}")
+
+
+def prediction_topic(part: str) -> TopicSpec:
+    """The prediction TopicSpec that fills `part`."""
+    for spec in PREDICTION_TOPICS:
+        if spec.part == part:
+            return spec
+    raise KeyError(f"no prediction topic for {part!r}; parts: {[s.part for s in PREDICTION_TOPICS]}")
+
+
+# Detection3D KITTI extras inside results[0].pose.covariance (see the module docstring).
+COV_BOX2D = slice(0, 4)
+COV_TRUNCATION = 4
+COV_OCCLUSION = 5
+COV_MOVING = 6
+
+
+def encode_object_extras(obj: ObjectBox) -> np.ndarray:
+    """The 36 covariance doubles that carry an object's 2D box, truncation, occlusion and moving flag."""
+    box2d = np.asarray(obj.box2d, dtype=np.float64).reshape(-1)
+    if box2d.size != 4:
+        raise ValueError(f"ObjectBox.box2d of track {obj.track_id} must be (left, top, right, bottom), got {box2d}")
+    cov = np.zeros(36)
+    cov[COV_BOX2D] = box2d
+    cov[COV_TRUNCATION] = float(obj.truncation)
+    cov[COV_OCCLUSION] = float(obj.occlusion)
+    cov[COV_MOVING] = -1.0 if obj.moving is None else float(bool(obj.moving))
+    return cov
+
+
+def decode_object_extras(covariance) -> dict:
+    """Inverse of `encode_object_extras`: box2d, truncation, occlusion, moving (True/False/None)."""
+    cov = np.asarray(covariance, dtype=np.float64).reshape(-1)
+    if cov.size != 36:
+        raise ValueError(f"ObjectHypothesisWithPose.pose.covariance must have 36 values, got {cov.size}")
+    flag = cov[COV_MOVING]
+    return {
+        "box2d": cov[COV_BOX2D].copy(),
+        "truncation": float(cov[COV_TRUNCATION]),
+        "occlusion": int(round(cov[COV_OCCLUSION])),
+        "moving": None if flag < -0.5 else bool(flag > 0.5),
+    }
