@@ -1,0 +1,146 @@
+"""Object motion, the static-object test and the scale loss (paper Eq. 1 and Sec. III-D).
+
+Object motion (Eq. 1, L_t = T_t->s^-1 L_s V):  V = L_s^-1 T_t->s L_t.
+V maps an object point's coordinates to the coordinates, in the object's frame at the source time, of
+where that point is at the target time: the object's own motion from s to t expressed in its source
+frame. V = I for a static object (then L_s L_t^-1 = T_t->s), whatever the camera does.
+
+Static test: an object is static when the camera motion explains its pixels about as well as its own pose
+change does: e_cam <= ratio * e_obj + margin, with e_cam / e_obj the mean photometric error of the
+object's target pixels warped with T_t->s / with L_s L_t^-1. The test is deliberately one-sided: a
+parked car whose detected pose change is noisy (e_obj > e_cam) is still static; only an object whose
+pixels the camera motion cannot explain (e_cam clearly above e_obj) moves. Defaults `ratio` 1.25 and
+`margin` 0.01 (pe units, see `losses.photometric_error`); objects with fewer than `min_pixels` valid
+pixels are left undecided (not static).
+
+Scale loss: |tran(T_t->s) - mean over static i of tran(L_s^i L_t^i^-1)|_1 (sum over x, y, z), averaged
+over the (sample, source) pairs that have a static object, times beta = 0.05; exactly 0 without one.
+The object translations are detached by default, so the metric scale flows from the detector into the
+camera motion and never the other way round.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..geometry.se3 import invert_transform, rotation_angle
+from .losses import photometric_error
+from .warp import relative_object_transforms, synthesize_view
+
+SCALE_LOSS_WEIGHT = 0.05  # beta (paper Sec. III-D)
+
+
+def object_motion(T: torch.Tensor, L_s: torch.Tensor, L_t: torch.Tensor) -> torch.Tensor:
+    """V = L_s^-1 T_t->s L_t (..., 4, 4) (Eq. 1); broadcasts, e.g. T (B, 1, 4, 4) with L (B, N, 4, 4)."""
+    return invert_transform(L_s) @ T @ L_t
+
+
+def motion_magnitude(V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Translation (m) and rotation angle (rad) of object motions V (..., 4, 4), for labelling movers."""
+    return torch.linalg.vector_norm(V[..., :3, 3], dim=-1), rotation_angle(V[..., :3, :3])
+
+
+@dataclass
+class StaticTestConfig:
+    """Thresholds of the static test: static iff e_cam <= ratio * e_obj + margin (see the module docstring)."""
+
+    ratio: float = 1.25
+    margin: float = 0.01
+    min_pixels: int = 20
+    ssim_weight: float = 0.85
+
+
+@dataclass
+class StaticTestResult:
+    static: torch.Tensor  # (B, N) bool
+    error_camera: torch.Tensor  # (B, N) mean pe of the object's pixels warped with T_t->s
+    error_object: torch.Tensor  # (B, N) mean pe warped with L_s L_t^-1
+    pixels: torch.Tensor  # (B, N) number of pixels both errors were averaged over
+
+
+def object_errors(
+    target: torch.Tensor,
+    source: torch.Tensor,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    T: torch.Tensor,
+    L_t: torch.Tensor,
+    L_s: torch.Tensor,
+    object_valid: torch.Tensor,
+    slot_map: torch.Tensor,
+    ssim_weight: float = 0.85,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mean photometric error of each object's target pixels under the camera and under the object warp.
+
+    Shapes as `warp.synthesize_view` (one source): target, source (B, 3, H, W), depth (B, 1, H, W),
+    K (B, 3, 3), T (B, 4, 4), L_t, L_s (B, N, 4, 4), object_valid (B, N), slot_map (B, H, W).
+    Returns (e_cam, e_obj, pixels), each (B, N); pixels counts where both warps land in the image.
+    """
+    B, N = L_t.shape[:2]
+    cam = synthesize_view(source, depth, K, T)
+    obj = synthesize_view(source, depth, K, T, L_t, L_s, object_valid, slot_map)
+    pe_cam = photometric_error(cam.image, target, ssim_weight).reshape(B, -1)
+    pe_obj = photometric_error(obj.image, target, ssim_weight).reshape(B, -1)
+    both = (cam.valid & obj.valid).reshape(B, -1).to(pe_cam.dtype)
+    index = slot_map.reshape(B, -1).long()
+
+    def per_slot(values: torch.Tensor) -> torch.Tensor:
+        return values.new_zeros(B, N + 1).scatter_add(1, index, values)[:, 1:]
+
+    pixels = per_slot(both)
+    denom = pixels.clamp(min=1)
+    pixels = pixels * object_valid.to(pixels.dtype)
+    return per_slot(pe_cam * both) / denom, per_slot(pe_obj * both) / denom, pixels
+
+
+def static_test(
+    target: torch.Tensor,
+    source: torch.Tensor,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    T: torch.Tensor,
+    L_t: torch.Tensor,
+    L_s: torch.Tensor,
+    object_valid: torch.Tensor,
+    slot_map: torch.Tensor,
+    config: StaticTestConfig | None = None,
+) -> StaticTestResult:
+    """Label each associated object static or not (paper Sec. III-D); arguments as `object_errors`."""
+    cfg = config or StaticTestConfig()
+    with torch.no_grad():
+        e_cam, e_obj, pixels = object_errors(
+            target, source, depth, K, T, L_t, L_s, object_valid, slot_map, cfg.ssim_weight
+        )
+    static = object_valid.bool() & (pixels >= cfg.min_pixels) & (e_cam <= cfg.ratio * e_obj + cfg.margin)
+    return StaticTestResult(static=static, error_camera=e_cam, error_object=e_obj, pixels=pixels)
+
+
+def scale_loss(
+    T: torch.Tensor,
+    L_t: torch.Tensor,
+    L_s: torch.Tensor,
+    static: torch.Tensor,
+    weight: float = SCALE_LOSS_WEIGHT,
+    detach_objects: bool = True,
+) -> torch.Tensor:
+    """beta * |tran(T_t->s) - mean_i tran(L_s^i L_t^i^-1)|_1 over static objects (scalar; 0 without any).
+
+    T (..., 4, 4), L_t and L_s (..., N, 4, 4), static (..., N) bool, with the same leading dimensions,
+    e.g. (B, S) for S sources (L_t then expanded over S).
+    """
+    if static.shape != L_s.shape[:-2] or L_t.shape != L_s.shape or T.shape[:-2] != L_s.shape[:-3]:
+        raise ValueError(
+            f"scale_loss needs T (..., 4, 4), L_t = L_s (..., N, 4, 4) and static (..., N); got T {tuple(T.shape)},"
+            f" L_t {tuple(L_t.shape)}, L_s {tuple(L_s.shape)}, static {tuple(static.shape)}"
+        )
+    t_obj = relative_object_transforms(L_t, L_s)[..., :3, 3]
+    if detach_objects:
+        t_obj = t_obj.detach()
+    w = static.to(t_obj.dtype)
+    count = w.sum(-1)
+    mean_obj = (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
+    err = (T[..., :3, 3] - mean_obj).abs().sum(-1)
+    has = (count > 0).to(err.dtype)
+    return weight * (err * has).sum() / has.sum().clamp(min=1)

@@ -1,0 +1,88 @@
+"""Object motion V (Eq. 1), the scale loss, and the static test on an exact integer-shift scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from objdepth_ros.geometry.cuboid import object_pose
+from objdepth_ros.geometry.se3 import make_transform, transform_from_parameters
+from objdepth_ros.selfsup.motion import SCALE_LOSS_WEIGHT, motion_magnitude, object_motion, scale_loss, static_test
+
+DT = torch.float64
+
+
+def _poses(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    T = transform_from_parameters(0.1 * torch.randn(2, 3, generator=g, dtype=DT), torch.randn(2, 3, generator=g,
+                                                                                               dtype=DT))
+    L_t = object_pose(torch.randn(2, 3, 3, generator=g, dtype=DT) * 5, torch.randn(2, 3, generator=g, dtype=DT))
+    return g, T, L_t
+
+
+def test_object_motion_identity_for_static_and_recovers_motion():
+    g, T, L_t = _poses()
+    L_s = T[:, None] @ L_t  # static: the object stays where it is in the world
+    V = object_motion(T[:, None], L_s, L_t)
+    np.testing.assert_allclose(V.numpy(), np.broadcast_to(np.eye(4), V.shape), atol=1e-12)
+    V0 = transform_from_parameters(torch.tensor([0.0, 0.2, 0.0], dtype=DT), torch.tensor([1.5, 0.0, 0.0], dtype=DT))
+    L_s = T[:, None] @ L_t @ torch.linalg.inv(V0)  # from Eq. 1: L_t = T^-1 L_s V
+    np.testing.assert_allclose(object_motion(T[:, None], L_s, L_t).numpy(), np.broadcast_to(V0, (2, 3, 4, 4)),
+                               atol=1e-12)
+    trans, angle = motion_magnitude(object_motion(T[:, None], L_s, L_t))
+    np.testing.assert_allclose(trans.numpy(), 1.5, atol=1e-12)
+    np.testing.assert_allclose(angle.numpy(), 0.2, atol=1e-12)
+
+
+def test_scale_loss_zero_for_true_poses_and_linear_in_translation_scale():
+    g, T, L_t = _poses(1)
+    L_s = T[:, None] @ L_t
+    static = torch.tensor([[True, True, False], [False, True, False]])
+    L_s_moving = L_s.clone()
+    L_s_moving[:, 2, :3, 3] += 3.0  # a moving object: it must not count
+    assert scale_loss(T, L_t, L_s_moving, static).item() == pytest.approx(0.0, abs=1e-12)
+    for k in (0.5, 2.0):
+        Tk = T.clone()
+        Tk[:, :3, 3] *= k
+        expected = SCALE_LOSS_WEIGHT * (abs(k - 1) * T[:, :3, 3].abs().sum(-1)).mean()
+        assert scale_loss(Tk, L_t, L_s_moving, static).item() == pytest.approx(expected.item(), rel=1e-10)
+
+
+def test_scale_loss_without_static_objects_is_exactly_zero_with_zero_gradient():
+    g, T, L_t = _poses(2)
+    T = T.clone().requires_grad_()
+    L_t = L_t.clone().requires_grad_()
+    loss = scale_loss(T, L_t, L_t + 1, torch.zeros(2, 3, dtype=torch.bool), detach_objects=False)
+    assert loss.item() == 0.0
+    loss.backward()
+    assert torch.isfinite(T.grad).all() and T.grad.abs().sum() == 0 and torch.isfinite(L_t.grad).all()
+    with pytest.raises(ValueError, match="scale_loss needs"):
+        scale_loss(T, L_t, L_t, torch.zeros(2, 2, dtype=torch.bool))
+
+
+def _translation(x: float) -> torch.Tensor:
+    return make_transform(torch.eye(3, dtype=DT), torch.tensor([x, 0.0, 0.0], dtype=DT))
+
+
+def test_static_test_on_exact_shift_scene():
+    """Camera 1 m right over a 10 m plane (1 px); object 1 parked, object 2 drove 1 m more (2 px in total)."""
+    H, W = 12, 40
+    torch.manual_seed(0)
+    world = torch.rand(1, 3, H, W + 4, dtype=DT)  # the texture the source camera sees
+    source = world[..., :W]
+    target = world[..., 1 : W + 1].clone()  # background and parked car: I_t(u) = I_s(u + 1)
+    target[..., 4:12, 21:31] = world[..., 4:12, 23:33]  # the moving car: I_t(u) = I_s(u + 2)
+    depth = torch.full((1, 1, H, W), 10.0, dtype=DT)
+    K = torch.tensor([[[10.0, 0, W / 2], [0, 10.0, H / 2], [0, 0, 1]]], dtype=DT)
+    T = _translation(1.0)[None]
+    L_t = object_pose(torch.tensor([[[-1.0, 0, 10], [1.0, 0, 10]]], dtype=DT), torch.zeros(1, 2, dtype=DT))
+    L_s = torch.stack([T[0] @ L_t[0, 0], _translation(2.0) @ L_t[0, 1]])[None]
+    slot = torch.zeros(1, H, W, dtype=torch.long)
+    slot[0, 4:12, 5:15] = 1
+    slot[0, 4:12, 21:31] = 2
+    res = static_test(target, source, depth, K, T, L_t, L_s, torch.ones(1, 2, dtype=torch.bool), slot)
+    assert res.static.tolist() == [[True, False]]
+    assert res.error_camera[0, 0].item() == pytest.approx(res.error_object[0, 0].item(), abs=1e-12)
+    assert res.error_object[0, 1] < 1e-12 and res.error_camera[0, 1] > 0.3  # exact texture: 0 vs ~0.46
+    assert res.pixels[0].tolist() == [80, 80]
