@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import CameraInfo, Image
 
-from objdepth_ros.ros.player import BagPlayer, load_message_class
+from objdepth_ros.ros.player import BagPlayer
 from objdepth_ros.ros.session import RosSession
 
 DOMAIN = os.getpid() % 200 + 20
@@ -71,8 +71,13 @@ def ros():
         yield session
 
 
+# Best effort like the node's subscriptions, but deep enough that a loaded machine does not overwrite history.
+BEST_EFFORT = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
 class Collector:
-    def __init__(self, node, topic, cls, qos=qos_profile_sensor_data):
+    def __init__(self, node, topic, cls, qos=RELIABLE):
         self.cls, self.got, self.arrival = cls, [], []
         self.lock = threading.Lock()
         node.create_subscription(cls, topic, self._cb, qos, raw=True)
@@ -93,18 +98,11 @@ def _ns(msg) -> int:
     return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
-def test_load_message_class_finds_wheels_and_reports_missing_packages():
-    assert load_message_class("sensor_msgs/msg/Image") is Image
-    assert load_message_class("tf2_msgs/msg/TFMessage") is None
-    assert load_message_class("vision_msgs/msg/Detection3DArray") is None
-    assert load_message_class("not a type") is None
-
-
 def test_player_delivers_every_message_in_order_with_recorded_stamps_and_timing(ros, bag):
     path, stamps = bag
     sub = ros.node("listener")
-    images = Collector(sub, "/camera/image_raw", Image)  # best-effort subscriber, like the node
-    infos = Collector(sub, "/camera/camera_info", CameraInfo)
+    images = Collector(sub, "/camera/image_raw", Image, BEST_EFFORT)  # matches the reliable player
+    infos = Collector(sub, "/camera/camera_info", CameraInfo, BEST_EFFORT)
     player = BagPlayer(ros.node("player"), path, rate=1.0)
     assert player.skipped == {"/tf": "tf2_msgs/msg/TFMessage"}
     assert player.topics == ["/camera/camera_info", "/camera/image_raw"]

@@ -8,31 +8,21 @@ Topics whose types have no Python message package (vision_msgs, tf2_msgs: no pip
 
 from __future__ import annotations
 
-import importlib
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability
 from rosbags.rosbag2 import Reader
 
+from .factory import can_publish_live, message_class
+
 CLOCK_PERIOD_S = 0.025  # /clock ticks at 40 Hz while waiting between messages, like `ros2 bag play`
-
-
-def load_message_class(msgtype: str) -> type | None:
-    """The rclpy class for 'pkg/msg/Name', or None when its Python package is not installed."""
-    parts = msgtype.split("/")
-    if len(parts) != 3:
-        return None
-    pkg, sub, name = parts
-    try:
-        return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
-    except (ImportError, AttributeError):
-        return None
 
 
 @dataclass
@@ -85,10 +75,10 @@ class BagPlayer:
         self._connections = []
         self._publishers = {}
         for conn in wanted:
-            cls = load_message_class(conn.msgtype)
-            if cls is None:
+            if not can_publish_live(conn.msgtype):
                 self.skipped[conn.topic] = conn.msgtype
                 continue
+            cls = message_class(conn.msgtype)
             qos = QoSProfile(depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE)
             if _latched(conn):
                 qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
@@ -143,7 +133,16 @@ class BagPlayer:
             stats.loops += 1
             if not loop:
                 break
+        self.wait_for_acks()
         return stats
+
+    def wait_for_acks(self, timeout_s: float = 5.0) -> bool:
+        """Wait until reliable subscribers acknowledged everything published (so exiting loses nothing)."""
+        deadline = time.monotonic() + timeout_s
+        return all(
+            p.wait_for_all_acked(Duration(nanoseconds=int(max(0.0, deadline - time.monotonic()) * 1e9)))
+            for p in self._publishers.values()
+        )
 
     def _play_once(self, stop: threading.Event, stats: PlayStats) -> None:
         wall0 = bag0 = None

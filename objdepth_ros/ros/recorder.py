@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from ..data.typestore import get_typestore
-from .player import load_message_class
+from .factory import can_publish_live, message_class
 
 IGNORED_TOPICS = ("/rosout", "/parameter_events")
 
@@ -76,8 +76,7 @@ class BagRecorder:
             if self.topics is None and topic in IGNORED_TOPICS:
                 continue
             msgtype = types[0]
-            cls = load_message_class(msgtype)
-            if cls is None or msgtype not in self.store.fielddefs:
+            if not can_publish_live(msgtype) or msgtype not in self.store.fielddefs:
                 self.skipped[topic] = msgtype
                 self.node.get_logger().warning(
                     f"not recording {topic}: type {msgtype} has no Python message package or definition"
@@ -89,7 +88,7 @@ class BagRecorder:
             with self._lock:
                 self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self.store)
             self._subscriptions[topic] = self.node.create_subscription(
-                cls, topic, lambda raw, t=topic: self._on_message(t, raw), qos, raw=True
+                message_class(msgtype), topic, lambda raw, t=topic: self._on_message(t, raw), qos, raw=True
             )
 
     def _qos_for(self, topic: str) -> QoSProfile | None:
