@@ -71,6 +71,20 @@ def iou_2d(a: Array, b: Array) -> Array:
     return out
 
 
+def iou_2d_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU (P,) of aligned pairs a[i], b[i] of axis-aligned (left, top, right, bottom) boxes."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    _check(a, 4, "iou_2d_pairs a")
+    _check(b, 4, "iou_2d_pairs b")
+    iw = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = iw * ih
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+    out = np.zeros_like(inter)
+    np.divide(inter, union, out=out, where=inter > 0)
+    return out
+
+
 def bev_corners(boxes: np.ndarray) -> np.ndarray:
     """Corners (N, 4, 2) in the x-z plane of BEV boxes (N, 5) = (x, z, l, w, ry), devkit `toPolygon` order."""
     boxes = np.asarray(boxes, dtype=np.float64)
