@@ -22,6 +22,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.set_defaults(func=_info)
 
 
+def format_report(report) -> str:
+    """The `bag info` text of a `data.bag.BagReport`: summary lines, a topic table, the schema verdict."""
+    lines = [f"bag        {report.path}", f"duration   {report.duration_s:.2f} s",
+             f"frames     {report.frames}" + (f"   predictions {report.predictions}" if report.predictions else "")]
+    if report.resolution:
+        lines.append(f"resolution {report.resolution[0]} x {report.resolution[1]}")
+    if report.K is not None:
+        K = report.K
+        lines.append(f"intrinsics fx {K[0, 0]:.3f}  fy {K[1, 1]:.3f}  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f}")
+    if report.objects_per_frame:
+        lo, mean, hi = report.objects_per_frame
+        lines.append(f"objects    per frame min {lo}  mean {mean:.2f}  max {hi}")
+    width = max([len(t.topic) for t in report.topics] + [5])
+    type_width = max([len(t.msgtype) for t in report.topics] + [4])
+    lines += ["", f"{'topic':<{width}}  {'type':<{type_width}}  {'count':>6}  {'rate':>9}"]
+    for t in report.topics:
+        rate = f"{t.rate_hz:.2f} Hz" if t.rate_hz is not None else "-"
+        mark = "" if t.in_schema else "  (not in schema)"
+        lines.append(f"{t.topic:<{width}}  {t.msgtype:<{type_width}}  {t.count:>6}  {rate:>9}{mark}")
+    lines.append("")
+    if report.ok:
+        lines.append("schema     OK")
+    else:
+        total = len(report.violations) + report.more_violations
+        lines.append(f"schema     VIOLATED ({total} problem{'s' if total > 1 else ''})")
+        lines += [f"  - {v}" for v in report.violations]
+        if report.more_violations:
+            lines.append(f"  ... and {report.more_violations} more")
+    return "\n".join(lines)
+
+
 def _info(args: argparse.Namespace) -> int:
     from ..data.bag import inspect_bag
 
@@ -30,5 +61,5 @@ def _info(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         print(f"objdepth bag info: {err}", file=sys.stderr)
         return 1
-    print(report.format())
+    print(format_report(report))
     return 0 if report.ok else 1

@@ -22,7 +22,6 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from .convert import (
-    IMAGE_ENCODINGS,
     camera_info_to_K,
     compressed_to_array,
     image_to_array,
@@ -35,24 +34,19 @@ from .messages import MessageBuilder, RosbagsFactory
 from .schema import (
     COMPRESSED_IMAGE,
     GT_TOPICS,
-    IMAGE,
     ODOM_FRAME,
     PREDICTION_TOPICS,
+    BagSchemaError,
     TopicSpec,
+    check_frame_group,
     gt_topic,
+    message_headers,
+    message_problem,
     prediction_topic,
 )
 from .typestore import get_typestore
 
 PAIRING_WINDOW_NS = 1_000_000_000  # messages of one frame further apart than this in log time cannot pair
-
-
-class BagSchemaError(ValueError):
-    """A bag does not follow the schema; `topic` is the offending topic (None for the whole bag)."""
-
-    def __init__(self, message: str, topic: str | None = None):
-        super().__init__(f"{topic}: {message}" if topic else message)
-        self.topic = topic
 
 
 # ----------------------------------------------------------------------------------------------- writing
@@ -225,8 +219,8 @@ class _Bag:
 
     def __init__(self, path: str | os.PathLike):
         self.path = _bag_source(path)
-        self.reader = AnyReader([self.path], default_typestore=get_typestore())
         try:
+            self.reader = AnyReader([self.path], default_typestore=get_typestore())
             self.reader.open()
         except Exception as err:  # rosbags raises several error types for damaged files
             raise _corrupt(self.path, err) from err
@@ -274,27 +268,15 @@ def _select_topics(bag: _Bag, specs: Sequence[TopicSpec], required: Sequence[str
     return {spec.topic: spec for spec in chosen.values()}
 
 
-def _message_problem(spec: TopicSpec, msg: Any) -> str | None:
-    """What is wrong with one message of `spec` beyond its type, or None (cheap: no pixel decoding)."""
-    if spec.msgtype == IMAGE:
-        if spec.encodings and msg.encoding not in spec.encodings:
-            return f"encoding {msg.encoding!r}, the schema allows {', '.join(spec.encodings)}"
-        if msg.encoding not in IMAGE_ENCODINGS:
-            return f"encoding {msg.encoding!r} is not supported"
-        if len(msg.data) != int(msg.height) * int(msg.step):
-            return f"Image.data has {len(msg.data)} bytes, height * step = {int(msg.height) * int(msg.step)}"
-    if spec.msgtype == COMPRESSED_IMAGE and not any(f in str(msg.format).lower() for f in ("png", "jpeg", "jpg")):
-        return f"format {msg.format!r}, the schema allows png or jpeg"
-    return None
-
-
 def _frame_groups(messages: Iterator[tuple[str, int, Any]], chosen: dict[str, TopicSpec], anchors: tuple[str, str],
                   report: Callable[[BagSchemaError], None]) -> Iterator[tuple[int, dict[str, tuple[TopicSpec, Any]]]]:
     """Stream (stamp, {part: (spec, message)}) groups, one per header stamp, in log-time order.
 
-    A group is complete when every chosen topic has delivered; incomplete groups are released once the
-    log time has moved `PAIRING_WINDOW_NS` past them, so memory stays bounded. Both `anchors` (the image
-    and its CameraInfo) must be in every group: a lone one is reported with the stamps nearby.
+    A message that violates the schema is reported and kept as (spec, None), so its partners still pair
+    and consumers skip the group. A group is complete when every chosen topic has delivered; incomplete
+    groups are released once the log time has moved `PAIRING_WINDOW_NS` past them, so memory stays bounded.
+    Both `anchors` (the image and its CameraInfo) must be in every group: a lone one is reported with the
+    stamps nearby.
     """
     pending: dict[int, tuple[int, dict[str, tuple[TopicSpec, Any]]]] = {}
     parts = {spec.part for spec in chosen.values()}
@@ -313,16 +295,15 @@ def _frame_groups(messages: Iterator[tuple[str, int, Any]], chosen: dict[str, To
 
     for topic, log_ns, msg in messages:
         spec = chosen[topic]
-        headers = _headers(msg)
+        headers = message_headers(msg)
         stamp = stamp_to_ns(headers[0][0].stamp) if headers else log_ns
-        problem = _message_problem(spec, msg)
+        problem = message_problem(spec, msg)
         if problem:
             report(BagSchemaError(f"stamp {stamp} ns: {problem}", topic))
-            continue
-        first_ns, group = pending.setdefault(stamp, (log_ns, {}))
+        _, group = pending.setdefault(stamp, (log_ns, {}))
         if spec.part in group:
             report(BagSchemaError(f"two messages with header stamp {stamp} ns", topic))
-        group[spec.part] = (spec, msg)
+        group[spec.part] = (spec, None if problem else msg)
         for key in list(pending):
             first, g = pending[key]
             if len(g) == len(parts) or log_ns - first > PAIRING_WINDOW_NS:
@@ -331,33 +312,6 @@ def _frame_groups(messages: Iterator[tuple[str, int, Any]], chosen: dict[str, To
                 break
     for key in list(pending):
         yield release(key)
-
-
-def _headers(msg: Any) -> list[tuple[Any, str | None]]:
-    """(header, child_frame_id or None) of a message, of each marker / transform for the header-less arrays.
-
-    Odometry and transforms live in `odom`, so their camera frame is the child frame (REP 105).
-    """
-    if hasattr(msg, "markers"):
-        return [(m.header, None) for m in msg.markers]
-    if hasattr(msg, "transforms"):
-        return [(t.header, t.child_frame_id) for t in msg.transforms]
-    return [(msg.header, getattr(msg, "child_frame_id", None))]
-
-
-def _check_group(stamp: int, group: dict[str, tuple[TopicSpec, Any]], frame_id: str, size: tuple[int, int],
-                 report: Callable[[BagSchemaError], None]) -> None:
-    """Same frame_id on every message of the frame; camera_info/depth/instances at the image's size."""
-    for part, (spec, msg) in group.items():
-        for header, child in _headers(msg):
-            fid, name = (child, "child_frame_id") if child is not None else (header.frame_id, "header.frame_id")
-            if fid != frame_id:
-                report(BagSchemaError(f"stamp {stamp} ns: {name} {fid!r} differs from the image's {frame_id!r}",
-                                      spec.topic))
-                break
-        if part in ("camera_info", "depth", "instances") and (int(msg.width), int(msg.height)) != size:
-            report(BagSchemaError(f"stamp {stamp} ns: size {int(msg.width)}x{int(msg.height)} differs from the "
-                                  f"image's {size[0]}x{size[1]}", spec.topic))
 
 
 def _raise(err: BagSchemaError) -> None:
@@ -409,7 +363,7 @@ def read_frames(path: str | os.PathLike, *, require: Sequence[str] = ("image", "
             image_spec, image_msg = group["image"]
             image = _read_image(image_spec, stamp, image_msg)
             frame_id = str(image_msg.header.frame_id)
-            _check_group(stamp, group, frame_id, (image.shape[1], image.shape[0]), _raise)
+            check_frame_group(stamp, group, frame_id, (image.shape[1], image.shape[0]), _raise)
             yield Frame(
                 stamp_ns=stamp,
                 frame_id=frame_id,
@@ -434,7 +388,7 @@ def read_predictions(path: str | os.PathLike) -> Iterator[Prediction]:
             depth_spec, depth_msg = group["depth"]
             depth = _convert(depth_spec, stamp, image_to_array, depth_msg)
             frame_id = str(depth_msg.header.frame_id)
-            _check_group(stamp, group, frame_id, (depth.shape[1], depth.shape[0]), _raise)
+            check_frame_group(stamp, group, frame_id, (depth.shape[1], depth.shape[0]), _raise)
             yield Prediction(
                 stamp_ns=stamp,
                 frame_id=frame_id,
@@ -483,35 +437,37 @@ class BagReport:
     def ok(self) -> bool:
         return not self.violations
 
-    def format(self) -> str:
-        """A readable multi-line summary."""
-        lines = [f"bag        {self.path}", f"duration   {self.duration_s:.2f} s"]
-        lines.append(f"frames     {self.frames}" + (f"   predictions {self.predictions}" if self.predictions else ""))
-        if self.resolution:
-            lines.append(f"resolution {self.resolution[0]} x {self.resolution[1]}")
-        if self.K is not None:
-            K = self.K
-            lines.append(f"intrinsics fx {K[0, 0]:.3f}  fy {K[1, 1]:.3f}  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f}")
-        if self.objects_per_frame:
-            lo, mean, hi = self.objects_per_frame
-            lines.append(f"objects    per frame min {lo}  mean {mean:.2f}  max {hi}")
-        width = max([len(t.topic) for t in self.topics] + [5])
-        type_width = max([len(t.msgtype) for t in self.topics] + [4])
-        lines += ["", f"{'topic':<{width}}  {'type':<{type_width}}  {'count':>6}  {'rate':>9}"]
-        for t in self.topics:
-            rate = f"{t.rate_hz:.2f} Hz" if t.rate_hz is not None else "-"
-            mark = "" if t.in_schema else "  (not in schema)"
-            lines.append(f"{t.topic:<{width}}  {t.msgtype:<{type_width}}  {t.count:>6}  {rate:>9}{mark}")
-        lines.append("")
-        if self.ok:
-            lines.append("schema     OK")
-        else:
-            total = len(self.violations) + self.more_violations
-            lines.append(f"schema     VIOLATED ({total} problem{'s' if total > 1 else ''})")
-            lines += [f"  - {v}" for v in self.violations]
-            if self.more_violations:
-                lines.append(f"  ... and {self.more_violations} more")
-        return "\n".join(lines)
+
+def _scan(bag: _Bag, report: BagReport, specs: Sequence[TopicSpec], anchors: tuple[str, str],
+          violation: Callable[[BagSchemaError], None], stats: Callable[[str, int], None] | None) -> list[int]:
+    """Check every frame group of one schema (ground truth or predictions); returns objects per frame."""
+    chosen = _select_topics(bag, specs, anchors, violation)
+    object_counts: list[int] = []
+    for stamp, group in _frame_groups(bag.messages(list(chosen), stats), chosen, anchors, violation):
+        if not all(a in group for a in anchors) or any(m is None for _, m in group.values()):
+            continue  # already reported
+        spec, anchor = group[anchors[0]]
+        try:
+            size = (compressed_to_array(anchor).shape[1::-1] if spec.msgtype == COMPRESSED_IMAGE
+                    else (int(anchor.width), int(anchor.height)))
+            K = _decode(group, "camera_info", stamp, camera_info_to_K)
+            objects = _decode(group, "objects", stamp, objects_from_detection3d_array)
+        except BagSchemaError as err:
+            violation(err)
+            continue
+        except ValueError as err:
+            violation(BagSchemaError(f"stamp {stamp} ns: {err}", spec.topic))
+            continue
+        check_frame_group(stamp, group, str(anchor.header.frame_id), size, violation)
+        if anchors[0] == "depth":
+            report.predictions += 1
+            continue
+        report.frames += 1
+        if report.resolution is None:
+            report.resolution, report.K = size, K
+        if objects is not None:
+            object_counts.append(len(objects))
+    return object_counts
 
 
 def inspect_bag(path: str | os.PathLike) -> BagReport:
@@ -539,59 +495,16 @@ def inspect_bag(path: str | os.PathLike) -> BagReport:
         span = times.setdefault(topic, [log_ns, log_ns, 0])
         span[0], span[1], span[2] = min(span[0], log_ns), max(span[1], log_ns), span[2] + 1
 
+    has_pred = prediction_topic("depth").topic in bag.topics
+    has_gt = any(s.topic in bag.topics for s in GT_TOPICS if s.part == "image") or not has_pred
     try:
-        image_parts = {s.topic for s in GT_TOPICS if s.part == "image"}
-        check_gt = bool(image_parts & set(bag.topics)) or prediction_topic("depth").topic not in bag.topics
-        check_pred = prediction_topic("depth").topic in bag.topics
-        first_pass = True
-        object_counts: list[int] = []
-        for specs, anchors, kind in ((GT_TOPICS, ("image", "camera_info"), "gt"),
-                                     (PREDICTION_TOPICS, ("depth", "camera_info"), "pred")):
-            if not (check_gt if kind == "gt" else check_pred):
-                continue
-            chosen = _select_topics(bag, specs, anchors, violation)
-            messages = bag.messages(list(chosen), stats if first_pass else None)
-            first_pass = False
-            try:
-                for stamp, group in _frame_groups(messages, chosen, anchors, violation):
-                    if not all(a in group for a in anchors):
-                        continue
-                    spec, anchor = group[anchors[0]]
-                    if spec.msgtype == COMPRESSED_IMAGE:
-                        try:
-                            size = compressed_to_array(anchor).shape[1::-1]
-                        except ValueError as err:
-                            violation(BagSchemaError(f"stamp {stamp} ns: {err}", spec.topic))
-                            continue
-                    else:
-                        size = (int(anchor.width), int(anchor.height))
-                    _check_group(stamp, group, str(anchor.header.frame_id), size, violation)
-                    for part, fn in (("camera_info", camera_info_to_K), ("objects", objects_from_detection3d_array)):
-                        if part in group:
-                            try:
-                                fn(group[part][1])
-                            except ValueError as err:
-                                violation(BagSchemaError(f"stamp {stamp} ns: {err}", group[part][0].topic))
-                    if kind == "pred":
-                        report.predictions += 1
-                        continue
-                    report.frames += 1
-                    if report.resolution is None:
-                        report.resolution = size
-                        try:
-                            report.K = camera_info_to_K(group["camera_info"][1])
-                        except ValueError:
-                            report.K = None
-                    if "objects" in group:
-                        object_counts.append(len(group["objects"][1].detections))
-            except BagSchemaError as err:  # truncated or corrupt in the middle: report what was read
-                violation(err)
-        if first_pass:
-            for _ in bag.messages([], stats):
-                pass
-        if object_counts:
-            report.objects_per_frame = (min(object_counts), float(np.mean(object_counts)), max(object_counts))
-    except BagSchemaError as err:
+        if has_gt:
+            counts = _scan(bag, report, GT_TOPICS, ("image", "camera_info"), violation, stats)
+            if counts:
+                report.objects_per_frame = (min(counts), float(np.mean(counts)), max(counts))
+        if has_pred:
+            _scan(bag, report, PREDICTION_TOPICS, ("depth", "camera_info"), violation, None if has_gt else stats)
+    except BagSchemaError as err:  # truncated or corrupt part way: report what was read
         violation(err)
     finally:
         bag.close()

@@ -41,7 +41,9 @@ Detection3D encoding (one per object, all in the camera optical frame):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -143,3 +145,55 @@ def decode_object_extras(covariance) -> dict:
         "occlusion": int(round(cov[COV_OCCLUSION])),
         "moving": None if flag < -0.5 else bool(flag > 0.5),
     }
+
+
+# ---------------------------------------------------------------------------------------------- validation
+# Checks shared by the bag readers and `inspect_bag`; each problem goes to a `report` callback, which
+# raises (readers) or collects (inspection).
+
+
+class BagSchemaError(ValueError):
+    """A bag does not follow the schema; `topic` is the offending topic (None for the whole bag)."""
+
+    def __init__(self, message: str, topic: str | None = None):
+        super().__init__(f"{topic}: {message}" if topic else message)
+        self.topic = topic
+
+
+def message_problem(spec: TopicSpec, msg: Any) -> str | None:
+    """What is wrong with one message of `spec` beyond its type, or None (cheap: no pixel decoding)."""
+    if spec.msgtype == IMAGE:
+        if spec.encodings and msg.encoding not in spec.encodings:
+            return f"encoding {msg.encoding!r}, the schema allows {', '.join(spec.encodings)}"
+        if len(msg.data) != int(msg.height) * int(msg.step):
+            return f"Image.data has {len(msg.data)} bytes, height * step = {int(msg.height) * int(msg.step)}"
+    if spec.msgtype == COMPRESSED_IMAGE and not any(f in str(msg.format).lower() for f in ("png", "jpeg", "jpg")):
+        return f"format {msg.format!r}, the schema allows png or jpeg"
+    return None
+
+
+def message_headers(msg: Any) -> list[tuple[Any, str | None]]:
+    """(header, child_frame_id or None) of a message, of each marker / transform for the header-less arrays.
+
+    Odometry and transforms live in `odom`, so their camera frame is the child frame (REP 105).
+    """
+    if hasattr(msg, "markers"):
+        return [(m.header, None) for m in msg.markers]
+    if hasattr(msg, "transforms"):
+        return [(t.header, t.child_frame_id) for t in msg.transforms]
+    return [(msg.header, getattr(msg, "child_frame_id", None))]
+
+
+def check_frame_group(stamp: int, group: dict[str, tuple[TopicSpec, Any]], frame_id: str, size: tuple[int, int],
+                      report: Callable[[BagSchemaError], None]) -> None:
+    """Same frame_id on every message of the frame; camera_info/depth/instances at the image's size."""
+    for part, (spec, msg) in group.items():
+        for header, child in message_headers(msg):
+            fid, name = (child, "child_frame_id") if child is not None else (header.frame_id, "header.frame_id")
+            if fid != frame_id:
+                report(BagSchemaError(f"stamp {stamp} ns: {name} {fid!r} differs from the image's {frame_id!r}",
+                                      spec.topic))
+                break
+        if part in ("camera_info", "depth", "instances") and (int(msg.width), int(msg.height)) != size:
+            report(BagSchemaError(f"stamp {stamp} ns: size {int(msg.width)}x{int(msg.height)} differs from the "
+                                  f"image's {size[0]}x{size[1]}", spec.topic))
