@@ -4,12 +4,13 @@ The builders only know message type names and field names. A `MessageFactory` tu
 one ROS binding: `RosbagsFactory` makes rosbags dataclasses (every field is mandatory there, so it fills
 the ones a builder leaves out with their ROS defaults, and primitive arrays are NumPy arrays);
 `ClassLookupFactory` wraps a binding whose message constructors already default every field, such as
-rclpy (give it a `msgtype -> class` lookup; primitive arrays become bytes / lists). The difference between
+rclpy (give it a `msgtype -> class` lookup; primitive arrays become array.array / lists). The difference between
 the bindings stays in the factory, so bag files and live topics carry identical content.
 """
 
 from __future__ import annotations
 
+import array
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
@@ -80,7 +81,10 @@ class ClassLookupFactory:
         return self.lookup(msgtype)(**fields)
 
     def uint8_array(self, data: np.ndarray) -> Any:
-        return np.ascontiguousarray(data, dtype=np.uint8).tobytes()
+        # array.array, not bytes: rclpy's setters check a bytes value element by element (slow for images)
+        out = array.array("B")
+        out.frombytes(np.ascontiguousarray(data, dtype=np.uint8).tobytes())
+        return out
 
     def float64_array(self, values: np.ndarray) -> Any:
         return [float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1)]
