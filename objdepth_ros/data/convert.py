@@ -306,6 +306,16 @@ def y_rotation_quaternion(rotation_y: float) -> np.ndarray:
     return np.array([0.0, np.sin(half), 0.0, np.cos(half)])
 
 
+def rotation_y_of_quaternion(q: Any) -> float:
+    """The yaw about y, atan2(R[0, 2], R[0, 0]) of the rotation of a geometry_msgs/Quaternion (exact
+    inverse of `y_rotation_quaternion`; an all-zero quaternion counts as identity)."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    norm2 = x * x + y * y + z * z + w * w
+    if norm2 == 0.0:
+        return 0.0
+    return float(np.arctan2(2.0 * (x * z + y * w) / norm2, 1.0 - 2.0 * (y * y + z * z) / norm2))
+
+
 # -------------------------------------------------------------------------------------- detections
 
 
@@ -318,15 +328,14 @@ def object_from_detection3d(det: Any) -> ObjectBox:
     if len(det.results) == 0:
         raise ValueError(f"Detection3D {det.id}: results is empty; expected one hypothesis with the class name")
     result = det.results[0]
-    T = pose_to_matrix(det.bbox.center)
-    size = det.bbox.size
+    p, q, size = det.bbox.center.position, det.bbox.center.orientation, det.bbox.size
     extras = decode_object_extras(result.pose.covariance)
     return ObjectBox(
         class_name=str(result.hypothesis.class_id),
         track_id=track_id,
-        center=T[:3, 3].copy(),
+        center=np.array([p.x, p.y, p.z], dtype=np.float64),
         size=np.array([size.x, size.y, size.z], dtype=np.float64),
-        rotation_y=float(np.arctan2(T[0, 2], T[0, 0])),
+        rotation_y=rotation_y_of_quaternion(q),
         box2d=extras["box2d"],
         score=float(result.hypothesis.score),
         truncation=extras["truncation"],
