@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES: list[str] = [
     "bag",
     "ros",
+    "eval",
 ]
 
 
