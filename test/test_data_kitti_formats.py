@@ -10,6 +10,7 @@ import pytest
 
 from objdepth_ros.data import kitti
 from objdepth_ros.data.frame import ObjectBox
+from objdepth_ros.geometry.cuboid import box_corners, rotation_y
 
 # KITTI's axes: velodyne x forward / y left / z up; camera x right / y down / z forward.
 VELO_TO_CAM_AXES = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -215,11 +216,14 @@ def test_tracklet_xml_to_camera_boxes_with_the_lidar_to_camera_rotation(tmp_path
     T_cam_velo = np.eye(4)
     T_cam_velo[:3, :3] = VELO_TO_CAM_AXES
     # bottom centre (10, 2, -1.7) + h/2 up -> (10, 2, -0.95) in the velodyne frame -> camera (-2, 0.95, 10)
-    center, ry = kitti.tracklet_to_camera(car.poses[0], car.h, T_cam_velo)
+    center, ry, R = kitti.tracklet_to_camera(car.poses[0], car.h, T_cam_velo)
     np.testing.assert_allclose(center, [-2, 0.95, 10], atol=1e-12)
     assert math.isclose(ry, -0.3 - math.pi / 2, abs_tol=1e-12)  # ry = -rz - pi/2 for KITTI's axes
-    back = kitti.camera_to_tracklet(center, ry, car.h, T_cam_velo)
-    np.testing.assert_allclose(back, car.poses[0], atol=1e-12)
+    np.testing.assert_allclose(R, rotation_y(ry), atol=1e-12)  # level with the camera: a pure R_y
+    np.testing.assert_allclose(kitti.camera_to_tracklet(center, R, car.h, T_cam_velo), car.poses[0], atol=1e-12)
+    # the corners built in the velodyne frame are the camera-frame cuboid of (center, size, ry)
+    np.testing.assert_allclose(kitti.tracklet_corners(car.poses[0], np.array([4.0, 1.5, 1.6]), T_cam_velo),
+                               box_corners(center, np.array([4.0, 1.5, 1.6]), ry), atol=1e-12)
 
     # frame 2: rz = -pi/2 (heading to the velodyne's right = camera +x) gives ry = 0, an axis-aligned box:
     # x in [-4, 0], y in [0.2, 1.7], z in [9.2, 10.8]; K f=700, c=(300, 100), image 600x200
@@ -235,6 +239,13 @@ def test_tracklet_xml_to_camera_boxes_with_the_lidar_to_camera_rotation(tmp_path
     np.testing.assert_allclose(car2.truncation, 1 - 300 * (199 - top) / ((right - left) * (bottom - top)))
     # the pedestrian at frame 0 stands 5 m behind the lidar (camera z = -5): not in view, left out
     assert kitti.tracklet_boxes(tracklets, 0, T_cam_velo, K, (600, 200)) == []
+    # in front of the camera it is listed while its truncation state is unset (99), and left out when the
+    # tracklet marks the pose out of the image (2)
+    for truncation, listed in ((99, ["Pedestrian"]), (2, [])):
+        path.write_text(TRACKLETS.format(poses=poses, ped=pose_xml(8, 0, -1.7, 0.0, truncation=truncation)))
+        boxes = kitti.tracklet_boxes(kitti.read_tracklets(path), 0, T_cam_velo, K, (600, 200))
+        assert [b.class_name for b in boxes] == listed
+        assert all(b.track_id == 2 for b in boxes)
 
 
 def test_tracklet_direction_follows_a_tilted_calibration_exactly():
@@ -245,13 +256,41 @@ def test_tracklet_direction_follows_a_tilted_calibration_exactly():
     T_cam_velo[:3, :3] = R
     T_cam_velo[:3, 3] = [-4.069766e-03, -7.631618e-02, -2.717806e-01]
     for rz in np.linspace(-3.1, 3.1, 13):
-        center, ry = kitti.tracklet_to_camera(np.array([12.0, -3.0, -1.6, 0, 0, rz]), 1.5, T_cam_velo)
+        pose = np.array([12.0, -3.0, -1.6, 0, 0, rz])
+        center, ry, R_co = kitti.tracklet_to_camera(pose, 1.5, T_cam_velo)
         d = R @ [math.cos(rz), math.sin(rz), 0]
         heading = np.array([math.cos(ry), 0, -math.sin(ry)])
         np.testing.assert_allclose(heading, np.array([d[0], 0, d[2]]) / math.hypot(d[0], d[2]), atol=1e-12)
         assert abs(kitti.wrap_angle(ry - (-rz - math.pi / 2))) < 0.02  # close to the axis-permutation rule
-        np.testing.assert_allclose(kitti.camera_to_tracklet(center, ry, 1.5, T_cam_velo),
-                                   [12.0, -3.0, -1.6, 0, 0, rz], atol=1e-12)
+        np.testing.assert_allclose(kitti.camera_to_tracklet(center, R_co, 1.5, T_cam_velo), pose, atol=1e-12)
+    # a box tilted in the camera (as the synthetic world's pitching camera sees cars) survives the round trip
+    tilt = np.array([[1, 0, 0], [0, math.cos(0.01), -math.sin(0.01)], [0, math.sin(0.01), math.cos(0.01)]])
+    R_co = tilt @ rotation_y(0.4)
+    pose = kitti.camera_to_tracklet(np.array([1.0, 0.8, 15.0]), R_co, 1.5, T_cam_velo)
+    center, ry, R_back = kitti.tracklet_to_camera(pose, 1.5, T_cam_velo)
+    np.testing.assert_allclose(center, [1.0, 0.8, 15.0], atol=1e-9)
+    np.testing.assert_allclose(R_back, R_co, atol=1e-5)  # KITTI prints R with 7 digits: orthonormal to ~1e-6
+    assert abs(ry - math.atan2(-R_co[2, 0], R_co[0, 0])) < 1e-5
+
+
+def test_tracklet_speeds_label_parked_and_moving_objects():
+    tracklets = [kitti.Tracklet("Car", 1.5, 1.6, 4.0, 0, np.array([[10.0 - k, 3, -1.7, 0, 0, 0] for k in range(4)]),
+                                np.zeros((4, 9))),
+                 kitti.Tracklet("Car", 1.5, 1.6, 4.0, 1, np.array([[20.0, -3, -1.7, 0, 0, 0]] * 3), np.zeros((3, 9))),
+                 kitti.Tracklet("Car", 1.5, 1.6, 4.0, 2, np.array([[5.0, -3, -1.7, 0, 0, 0]]), np.zeros((1, 9)))]
+    # the lidar drives 1 m per 0.1 s along its x: the first car stands still in odom, the second keeps pace
+    T_odom_velo = np.tile(np.eye(4), (4, 1, 1))
+    T_odom_velo[:, 0, 3] = np.arange(4.0)
+    stamps = np.arange(4) * 100_000_000
+    speeds = kitti.tracklet_speeds(tracklets, T_odom_velo, stamps, window=1)
+    np.testing.assert_allclose(speeds[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(speeds[1], 10.0)
+    assert np.isnan(speeds[2]).all()
+    T_cam_velo = np.eye(4)
+    T_cam_velo[:3, :3] = VELO_TO_CAM_AXES
+    K = np.array([[700.0, 0, 300], [0, 700, 100], [0, 0, 1]])
+    boxes = kitti.tracklet_boxes(tracklets, 2, T_cam_velo, K, (600, 200), speeds)
+    assert [(b.track_id, b.moving) for b in boxes] == [(1, False), (2, True), (3, None)]
 
 
 def test_malformed_tracklets_name_the_problem(tmp_path):
@@ -304,7 +343,6 @@ def test_cuboid_image_box_clips_edges_at_the_near_plane():
     K = np.array([[100.0, 0, 50], [0, 100, 50], [0, 0, 1]])
     # a box from z = -1 to z = 3 straight ahead: the near-plane clip keeps its front part in view
     box = ObjectBox("Car", 1, np.array([0.0, 0, 1]), np.array([4.0, 1, 1.0]), -math.pi / 2, np.zeros(4))
-    from objdepth_ros.geometry.cuboid import box_corners
     corners = box_corners(box.center, box.size, box.rotation_y)
     assert corners[:, 2].min() < 0
     box2d, truncation = kitti.cuboid_image_box(corners, K, (100, 100))

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry.cuboid import BOX_EDGES, box_corners
+from ..geometry.cuboid import BOX_CORNER_SIGNS, BOX_EDGES
 from .frame import ObjectBox
 
 EARTH_RADIUS = 6378137.0  # metres; the value pykitti and the KITTI devkit use for the Mercator projection
@@ -38,7 +38,14 @@ TRACKLET_POSE_FIELDS = (
     "tx", "ty", "tz", "rx", "ry", "rz", "state", "occlusion", "occlusion_kf", "truncation", "amt_occlusion",
     "amt_occlusion_kf", "amt_border_l", "amt_border_r", "amt_border_kf",
 )
-NEAR_PLANE = 0.1  # metres: cuboid edges are clipped here before projection (points behind cannot be imaged)
+MOVING_SPEED = 1.0  # m/s: a tracked object faster than this in the odom frame is labelled moving
+MOTION_WINDOW = 5  # frames either side for the speed estimate
+TRUNCATION_OUT_OF_IMAGE, TRUNCATION_BEHIND_IMAGE = 2, 3  # tracklet truncation states (99 = unset)
+# Cuboid edges are clipped at this camera z before projection (points behind cannot be imaged); the synthetic
+# world's default camera near plane, so converted synthetic drives reproduce its 2D boxes and truncation.
+NEAR_PLANE = 0.05
+# KITTI object axes (x length, y down, z width) -> tracklet object axes (x length, y width to the left, z up)
+KITTI_TO_TRACKLET_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 class KittiFormatError(ValueError):
@@ -437,34 +444,60 @@ def read_tracklets(path: Path | str) -> list[Tracklet]:
     return tracklets
 
 
-def tracklet_to_camera(pose: np.ndarray, h: float, T_cam_velo: np.ndarray) -> tuple[np.ndarray, float]:
-    """Geometric centre (3,) and rotation_y of a tracklet pose (tx, ty, tz, rx, ry, rz) in a camera frame.
+def tracklet_rotation(pose: np.ndarray) -> np.ndarray:
+    """Object-to-velodyne rotation of a tracklet pose: Rz(rz) Ry(ry) Rx(rx) (KITTI's rx = ry = 0: Rz(rz))."""
+    return _rotation_rpy(float(pose[3]), float(pose[4]), float(pose[5]))
 
-    The centre is the box's middle (tz + h/2 in the velodyne frame) moved by T_cam_velo. rotation_y is the
-    camera-frame heading of the object's length axis (velodyne direction (cos rz, sin rz, 0)):
-    ry = atan2(-d_z, d_x) with d = R_cam_velo (cos rz, sin rz, 0). For KITTI's axes (velodyne x = camera z,
-    y = -x, z = -y) this is ry = -rz - pi/2; the real calibration adds its small yaw.
+
+def rotation_rpy_angles(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) with R = Rz(yaw) Ry(pitch) Rx(roll) (OXTS and tracklet convention)."""
+    pitch = -math.asin(max(-1.0, min(1.0, float(R[2, 0]))))
+    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+
+
+def tracklet_to_camera(pose: np.ndarray, h: float, T_cam_velo: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """Geometric centre (3,), rotation_y and object-to-camera rotation (3, 3) of a tracklet pose in a camera.
+
+    The centre is the box's middle (the bottom centre plus h/2 along the object's up axis) moved by
+    T_cam_velo. rotation_y is the camera-frame heading of the object's length axis d = R_cam_velo R (1, 0, 0):
+    ry = atan2(-d_z, d_x). For KITTI's axes (velodyne x = camera z, y = -x, z = -y) this is ry = -rz - pi/2;
+    a real calibration adds its small yaw. The rotation maps KITTI object axes (x length, y down, z width).
     """
-    tx, ty, tz, rz = pose[0], pose[1], pose[2], pose[5]
-    center = T_cam_velo[:3, :3] @ np.array([tx, ty, tz + h / 2.0]) + T_cam_velo[:3, 3]
-    d = T_cam_velo[:3, :3] @ np.array([math.cos(rz), math.sin(rz), 0.0])
-    return center, wrap_angle(math.atan2(-d[2], d[0]))
+    R_vo = tracklet_rotation(pose)
+    center = T_cam_velo[:3, :3] @ (pose[:3] + R_vo[:, 2] * (h / 2.0)) + T_cam_velo[:3, 3]
+    R_co = T_cam_velo[:3, :3] @ R_vo @ KITTI_TO_TRACKLET_AXES
+    return center, wrap_angle(math.atan2(-R_co[2, 0], R_co[0, 0])), R_co
 
 
-def camera_to_tracklet(center: np.ndarray, rotation_y: float, h: float, T_cam_velo: np.ndarray) -> np.ndarray:
-    """Exact inverse of `tracklet_to_camera`: the tracklet pose (tx, ty, tz, 0, 0, rz) of a camera-frame box."""
+def camera_to_tracklet(center: np.ndarray, R_camera_object: np.ndarray, h: float, T_cam_velo: np.ndarray
+                       ) -> np.ndarray:
+    """Inverse of `tracklet_to_camera`: tracklet pose (tx, ty, tz, rx, ry, rz) of a camera-frame box.
+
+    `R_camera_object` maps KITTI object axes to the camera (R_y(rotation_y) for a box level with the camera).
+    """
     T_velo_cam = np.linalg.inv(T_cam_velo)
+    R_vo = nearest_rigid(_rigid(T_velo_cam[:3, :3] @ R_camera_object @ KITTI_TO_TRACKLET_AXES.T))[:3, :3]
     c = T_velo_cam[:3, :3] @ np.asarray(center, dtype=np.float64) + T_velo_cam[:3, 3]
-    R = T_cam_velo[:3, :3]
-    s, co = math.sin(rotation_y), math.cos(rotation_y)
-    # rz solves d_x sin(ry) + d_z cos(ry) = 0 with d = R (cos rz, sin rz, 0), on the branch pointing along ry.
-    a = R[0, 0] * s + R[2, 0] * co
-    b = R[0, 1] * s + R[2, 1] * co
-    rz = math.atan2(-a, b)
-    d = R @ np.array([math.cos(rz), math.sin(rz), 0.0])
-    if d[0] * co - d[2] * s < 0:
-        rz += math.pi
-    return np.array([c[0], c[1], c[2] - h / 2.0, 0.0, 0.0, wrap_angle(rz)])
+    return np.array([*(c - R_vo[:, 2] * (h / 2.0)), *rotation_rpy_angles(R_vo)])
+
+
+def _rigid(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+def tracklet_corners(pose: np.ndarray, size: np.ndarray, T_cam_velo: np.ndarray) -> np.ndarray:
+    """Camera-frame corners (8, 3) of a tracklet box of size (l, h, w), in `BOX_CORNER_SIGNS` order.
+
+    Built in the velodyne frame (x +-l/2, y +-w/2, z 0..h about the bottom centre) and moved by T_cam_velo,
+    as the KITTI raw devkit projects tracklets, so the calibration's tilt is kept.
+    """
+    l, h, w = size
+    local = BOX_CORNER_SIGNS * (np.array([l, h, w]) / 2.0)  # KITTI object axes, centred
+    velo = (local + [0.0, -h / 2.0, 0.0]) @ KITTI_TO_TRACKLET_AXES.T  # bottom-centred tracklet axes
+    points = velo @ tracklet_rotation(pose).T + pose[:3]
+    return points @ T_cam_velo[:3, :3].T + T_cam_velo[:3, 3]
 
 
 def wrap_angle(a: float) -> float:
@@ -502,26 +535,59 @@ def cuboid_image_box(corners: np.ndarray, K: np.ndarray, size: tuple[int, int]) 
     return box, float(min(max(truncation, 0.0), 1.0))
 
 
+def tracklet_speeds(tracklets: list[Tracklet], T_odom_velo: np.ndarray, stamps_ns: np.ndarray,
+                    window: int = MOTION_WINDOW) -> list[np.ndarray]:
+    """Per tracklet, the speed (m/s) of each pose's box centre in the fixed `odom` frame; NaN for a single pose.
+
+    Central differences over +-`window` frames (clipped to the tracklet), which averages out the labelling
+    and OXTS noise of real drives. `T_odom_velo` (N, 4, 4) and `stamps_ns` (N,) are indexed by frame.
+    """
+    speeds = []
+    for tr in tracklets:
+        frames = np.arange(tr.first_frame, tr.first_frame + len(tr.poses))
+        if len(frames) and frames[-1] >= len(T_odom_velo):
+            raise ValueError(f"a {tr.object_type} tracklet reaches frame {frames[-1]}, the drive has "
+                             f"{len(T_odom_velo)} frames")
+        local = np.array([p[:3] + tracklet_rotation(p)[:, 2] * (tr.h / 2.0) for p in tr.poses]).reshape(-1, 3)
+        T = T_odom_velo[frames]
+        world = np.einsum("nij,nj->ni", T[:, :3, :3], local) + T[:, :3, 3]
+        out = np.full(len(frames), np.nan)
+        for k in range(len(frames)):
+            a, b = max(0, k - window), min(len(frames) - 1, k + window)
+            if b > a:
+                out[k] = np.linalg.norm(world[b] - world[a]) / ((stamps_ns[frames[b]] - stamps_ns[frames[a]]) * 1e-9)
+        speeds.append(out)
+    return speeds
+
+
 def tracklet_boxes(
-    tracklets: list[Tracklet], frame: int, T_cam_velo: np.ndarray, K: np.ndarray, size: tuple[int, int]
+    tracklets: list[Tracklet], frame: int, T_cam_velo: np.ndarray, K: np.ndarray, size: tuple[int, int],
+    speeds: list[np.ndarray] | None = None, moving_speed: float = MOVING_SPEED,
 ) -> list[ObjectBox]:
     """Boxes of all tracklets visible in `frame`, in the camera frame of (T_cam_velo, K), image size (W, H).
 
-    Track id = tracklet index + 1 (0 is the background of instance masks). Objects whose cuboid does not
-    reach the image are left out; truncation is measured from the projection, occlusion is the tracklet's.
+    Track id = tracklet index + 1 (0 is the background of instance masks). Left out: poses the tracklet
+    marks out of or behind the image (truncation state 2 or 3) and cuboids that do not reach the image.
+    The 2D box and truncation come from the projected cuboid (`cuboid_image_box`), occlusion is the
+    tracklet's; `moving` is speed > `moving_speed` when `speeds` (from `tracklet_speeds`) are given.
     """
     boxes = []
     for i, tr in enumerate(tracklets):
         if frame not in tr.frames:
             continue
         k = frame - tr.first_frame
-        center, ry = tracklet_to_camera(tr.poses[k], tr.h, T_cam_velo)
+        if int(tr.states[k, 3]) in (TRUNCATION_OUT_OF_IMAGE, TRUNCATION_BEHIND_IMAGE):
+            continue
         dims = np.array([tr.l, tr.h, tr.w])
-        projected = cuboid_image_box(box_corners(center, dims, ry), K, size)
+        projected = cuboid_image_box(tracklet_corners(tr.poses[k], dims, T_cam_velo), K, size)
         if projected is None:
             continue
+        center, ry, _ = tracklet_to_camera(tr.poses[k], tr.h, T_cam_velo)
         box2d, truncation = projected
-        boxes.append(ObjectBox(tr.object_type, i + 1, center, dims, ry, box2d, 1.0, truncation, tr.occlusion(k)))
+        speed = np.nan if speeds is None else speeds[i][k]
+        moving = None if np.isnan(speed) else bool(speed > moving_speed)
+        boxes.append(ObjectBox(tr.object_type, i + 1, center, dims, ry, box2d, 1.0, truncation, tr.occlusion(k),
+                               moving))
     return boxes
 
 
