@@ -13,6 +13,7 @@ import sys
 # Sub-command modules, in the order `objdepth --help` lists them.
 COMMAND_MODULES: list[str] = [
     "bag",
+    "kitti",
     "ros",
     "eval",
 ]
