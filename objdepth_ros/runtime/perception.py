@@ -1,0 +1,358 @@
+"""The per-frame perception pipeline shared by the ROS node and `objdepth infer`.
+
+One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
+
+1. the image is resized to the networks' input sizes (K rescaled with it);
+2. DepthNet gives metric depth for the frame, PoseNet the camera motion T_t->s from this frame (t) to the
+   previous one (s), ObjectNet the 3D cuboids;
+3. cuboids are associated with the previous frame's (paper score, `selfsup.association`) and keep their
+   track ids; each associated object's motion V = L_s^-1 T_t->s L_t (Eq. 1) gives its speed;
+4. scale correction: a static object's pose change L_s L_t^-1 equals the camera motion, so each associated
+   object implies a camera translation t_i. The scale s that makes most objects agree with the PoseNet
+   translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over those inliers
+   give this frame's scale; a filter in log space smooths it over time (a running mean over the first
+   frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. Objects whose
+   smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed` are moving;
+5. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame).
+
+Time going backwards (a bag loop, a restarted driver) resets the window, tracks and odometry; a gap longer
+than `max_gap_s` resets the window and tracks (the motion across it is unknown) but keeps the odometry.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from ..data.frame import ObjectBox, Prediction
+from ..geometry.camera import scale_intrinsics
+from ..geometry.se3 import matrix_to_axis_angle
+from ..model.checkpoint import load_checkpoint
+from ..model.networks import Models
+from ..model.precision import inference, prepare_input, prepare_module
+from ..selfsup.association import MIN_SCORE, associate
+from ..selfsup.motion import motion_magnitude, object_motion
+
+DEVICES = ("cpu", "cuda", "auto")
+
+
+@dataclass
+class PerceptionConfig:
+    """Runtime settings (node parameters `perception.*`); network settings come from the checkpoint."""
+
+    device: str = "cpu"  # cpu | cuda | auto (cuda when available)
+    precision: str | None = None  # fp32 | bf16; None = the checkpoint's
+    channels_last: bool | None = None  # None = the checkpoint's
+    objects: bool = True  # run ObjectNet (False: depth and ego-motion only)
+    score_threshold: float | None = None  # ObjectNet score threshold; None = the checkpoint's
+    window: int = 3  # frames kept (the newest two give the ego-motion; the adapter trains on the window)
+    max_gap_s: float = 1.0  # a longer gap between frames resets the window and tracks
+    min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
+    static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
+    scale_correction: bool = True  # correct PoseNet's translation scale from static objects
+    scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
+    max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
+    min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
+    speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
+
+    def validate(self) -> PerceptionConfig:
+        if self.device not in DEVICES:
+            raise ValueError(f"perception.device must be one of {DEVICES}, got {self.device!r}")
+        if self.precision not in (None, "fp32", "bf16"):
+            raise ValueError(f"perception.precision must be fp32 or bf16, got {self.precision!r}")
+        if self.window < 2:
+            raise ValueError(f"perception.window must be >= 2 frames, got {self.window}")
+        for name in ("scale_filter", "speed_filter"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"perception.{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.max_scale_step <= 1:
+            raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
+        for name in ("max_gap_s", "static_speed", "min_translation"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"perception.{name} must be positive, got {getattr(self, name)}")
+        return self
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> PerceptionConfig:
+        """From a mapping of the fields above; unknown keys are errors that list the known ones."""
+        data = dict(data or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown perception setting(s) {unknown}; known: {sorted(known)}")
+        return cls(**data).validate()
+
+
+@dataclass
+class WindowFrame:
+    """One frame of the sliding window, as the networks saw it."""
+
+    stamp_ns: int
+    image: torch.Tensor  # (1, 3, h, w) float [0, 1] at the depth/pose input size, on the device
+    K: np.ndarray  # (3, 3) intrinsics of `image`
+    objects: list[ObjectBox]
+    depth: np.ndarray  # (h, w) float32 metres
+
+
+@dataclass
+class PerceptionResult:
+    """Everything one frame produced: the Prediction plus what the node shows beside it."""
+
+    prediction: Prediction
+    speeds: dict[int, float] = field(default_factory=dict)  # track id -> smoothed speed, m/s
+    T_t_to_s: np.ndarray | None = None  # scale-corrected motion to the previous frame (None: first frame)
+    dt: float = 0.0  # seconds since the previous frame
+    scale: float = 1.0  # filtered scale correction applied to PoseNet's translation
+    reset: str | None = None  # why the window was reset before this frame, if it was
+    timings: dict[str, float] = field(default_factory=dict)  # stage -> milliseconds
+
+    @property
+    def twist(self) -> np.ndarray | None:
+        """(vx, vy, vz, wx, wy, wz) of the camera in its own frame, from the last motion (None: first frame)."""
+        if self.T_t_to_s is None or self.dt <= 0:
+            return None
+        return np.concatenate([self.T_t_to_s[:3, 3], np.asarray(matrix_to_axis_angle(self.T_t_to_s[:3, :3]))]) / self.dt
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("perception.device is 'cuda' but torch sees no CUDA device; use 'cpu' or 'auto'")
+    return torch.device(name)
+
+
+def image_to_tensor(image: np.ndarray, size: tuple[int, int], device: torch.device) -> torch.Tensor:
+    """(1, 3, h, w) float [0, 1] RGB tensor of `image` (H, W, 3) uint8 resized to `size` = (w, h)."""
+    if (image.shape[1], image.shape[0]) != tuple(size):
+        image = cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+    t = torch.from_numpy(np.ascontiguousarray(image)).to(device)
+    return t.permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+
+
+def check_input(image: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The image as (H, W, 3) uint8 and K as (3, 3) float64, or ValueError saying what is wrong."""
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image must be (H, W, 3) uint8 RGB, got shape {image.shape} dtype {image.dtype}")
+    if image.shape[0] < 8 or image.shape[1] < 8:
+        raise ValueError(f"image of {image.shape[1]}x{image.shape[0]} pixels is too small")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must be a finite 3x3 intrinsics matrix with fx, fy > 0, got {K.tolist()}")
+    return image, K
+
+
+class Perception:
+    """The pipeline (module docstring). Not thread-safe: one caller at a time (the node's worker)."""
+
+    def __init__(self, models: Models, config: PerceptionConfig | None = None) -> None:
+        self.config = (config or PerceptionConfig()).validate()
+        self.device = resolve_device(self.config.device)
+        mc = models.config
+        self.precision = self.config.precision or mc.precision
+        self.channels_last = mc.channels_last if self.config.channels_last is None else self.config.channels_last
+        self.input_size = tuple(mc.input_size)
+        self.objects_input_size = tuple(mc.objects_input_size)
+        if self.config.objects and not bool(models.objects.anchors.fitted):
+            raise ValueError(
+                "this checkpoint's ObjectNet has no fitted anchors (it was never trained on labels): "
+                "train ObjectNet first, or set perception.objects false to run depth and ego-motion only"
+            )
+        self.models = models.to(self.device).eval()
+        for net in (self.models.depth, self.models.pose, self.models.objects):
+            prepare_module(net, self.channels_last)
+        self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
+        self.counters = {"frames": 0, "resets_time": 0, "resets_gap": 0, "size_changes": 0, "scale_updates": 0}
+        self.scale = 1.0
+        self._next_track = 1
+        self._speeds: dict[int, float] = {}
+        self._T_odom = np.eye(4)
+        self._last_stamp: int | None = None
+        self._last_size: tuple[int, int] | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None) -> Perception:
+        config = (config or PerceptionConfig()).validate()
+        models, _ = load_checkpoint(path, device=resolve_device(config.device))
+        return cls(models, config)
+
+    # ------------------------------------------------------------------------------------------ state
+
+    def reset(self, odometry: bool = True) -> None:
+        """Forget the window and the tracks (and, with `odometry`, restart odometry at the identity)."""
+        self.window.clear()
+        self._speeds.clear()
+        if odometry:
+            self._T_odom = np.eye(4)
+
+    def load_weights(self, state: dict[str, dict[str, torch.Tensor]]) -> None:
+        """Swap in new network weights ({'depth': ..., 'pose': ..., 'objects': ...}) between two frames."""
+        for name, sd in state.items():
+            getattr(self.models, name).load_state_dict(sd)
+
+    # ---------------------------------------------------------------------------------------- networks
+
+    def _depth(self, x: torch.Tensor) -> np.ndarray:
+        with inference(self.precision, self.device):
+            depth = self.models.depth.depth(prepare_input(x, self.channels_last))
+        return depth[0, 0].float().cpu().numpy()
+
+    def _pose(self, previous: torch.Tensor, current: torch.Tensor) -> np.ndarray:
+        """T_t->s from the current (target) frame to the previous (source) frame."""
+        with inference(self.precision, self.device):
+            T = self.models.pose.target_to_source(
+                prepare_input(current, self.channels_last), prepare_input(previous, self.channels_last),
+                source_is_later=False,
+            )
+        return T[0].double().cpu().numpy()
+
+    def _objects(self, image: np.ndarray, K: np.ndarray) -> list[ObjectBox]:
+        """Cuboids in the camera frame; box2d in pixels of `image` (the camera image as received)."""
+        x = image_to_tensor(image, self.objects_input_size, self.device)
+        with inference(self.precision, self.device):
+            out = self.models.objects(prepare_input(x, self.channels_last))
+        size = (image.shape[1], image.shape[0])
+        return self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
+
+    # ------------------------------------------------------------------------------------------- frame
+
+    def process(self, stamp_ns: int, image: np.ndarray, K: np.ndarray, frame_id: str) -> PerceptionResult:
+        """Run the pipeline on one frame (RGB uint8 (H, W, 3), K of that image); see the module docstring."""
+        t0 = time.perf_counter()
+        image, K = check_input(image, K)
+        stamp_ns = int(stamp_ns)
+        reset = self._check_time(stamp_ns)
+        size = (image.shape[1], image.shape[0])
+        if self._last_size is not None and size != self._last_size:
+            self.counters["size_changes"] += 1
+        self._last_size = size
+        self.counters["frames"] += 1
+        timings: dict[str, float] = {}
+
+        def lap(name: str, start: float) -> float:
+            now = time.perf_counter()
+            timings[name] = (now - start) * 1e3
+            return now
+
+        x = image_to_tensor(image, self.input_size, self.device)
+        K_net = scale_intrinsics(K, self.input_size[0] / size[0], self.input_size[1] / size[1])
+        t = lap("prepare", t0)
+        depth = self._depth(x)
+        t = lap("depth", t)
+        previous = self.window[-1] if self.window else None
+        T_raw = self._pose(previous.image, x) if previous is not None else None
+        t = lap("pose", t)
+        objects = self._objects(image, K) if self.config.objects else []
+        t = lap("objects", t)
+
+        dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0
+        T = None
+        if previous is not None:
+            matches = associate(objects, previous.objects, self.config.min_association_score)
+            pairs = [(objects[i], previous.objects[j]) for i, j in enumerate(matches) if j >= 0]
+            T = self._correct_scale(T_raw, pairs, dt)
+            self._label_motion(T, pairs, dt)
+            self._T_odom = self._T_odom @ T
+        else:
+            matches = np.full(len(objects), -1)
+        for i, obj in enumerate(objects):
+            if matches[i] < 0:
+                obj.track_id = self._next_track
+                self._next_track += 1
+        live = {o.track_id for o in objects}
+        self._speeds = {k: v for k, v in self._speeds.items() if k in live}
+        lap("tracking", t)
+
+        self.window.append(WindowFrame(stamp_ns, x, K_net, objects, depth))
+        self._last_stamp = stamp_ns
+        prediction = Prediction(stamp_ns, str(frame_id), depth, K_net, objects, self._T_odom.copy())
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return PerceptionResult(prediction, dict(self._speeds), T, dt, self.scale, reset, timings)
+
+    def _check_time(self, stamp_ns: int) -> str | None:
+        if self._last_stamp is None:
+            return None
+        if stamp_ns <= self._last_stamp:
+            self.counters["resets_time"] += 1
+            self.reset(odometry=True)
+            return f"time went backwards ({(self._last_stamp - stamp_ns) / 1e9:.3f} s): window and odometry reset"
+        gap = (stamp_ns - self._last_stamp) / 1e9
+        if gap > self.config.max_gap_s:
+            self.counters["resets_gap"] += 1
+            self.reset(odometry=False)
+            return f"{gap:.3f} s since the previous frame (> max_gap_s {self.config.max_gap_s:g}): window reset"
+        return None
+
+    # ----------------------------------------------------------------------------------- scale, motion
+
+    def _correct_scale(self, T_raw: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> np.ndarray:
+        """PoseNet's motion with its translation scaled by the filtered scale (module docstring, step 4)."""
+        cfg = self.config
+        t_T = T_raw[:3, 3]
+        norm2 = float(t_T @ t_T)
+        if cfg.scale_correction and pairs and norm2 >= cfg.min_translation**2:
+            # camera translation implied by each object, if it were static: tran(L_s L_t^-1)
+            implied = np.stack([(s.pose() @ np.linalg.inv(t.pose()))[:3, 3] for t, s in pairs])
+            candidates = implied @ t_T / norm2
+            tol = cfg.static_speed * dt
+            lo, hi = self.scale / cfg.max_scale_step, self.scale * cfg.max_scale_step
+            best = None
+            for s in candidates:
+                if not lo <= s <= hi:
+                    continue
+                inliers = np.linalg.norm(implied - s * t_T, axis=1) <= tol
+                key = (int(inliers.sum()), -abs(math.log(s / self.scale)))
+                if best is None or key > best[0]:
+                    best = (key, inliers)
+            if best is not None:
+                inl = best[1]
+                s_frame = float(np.clip((implied[inl] @ t_T).mean() / norm2, lo, hi))
+                # running mean over the first updates, then an exponential filter
+                w = max(cfg.scale_filter, 1.0 / (self.counters["scale_updates"] + 1))
+                self.scale = float(math.exp((1 - w) * math.log(self.scale) + w * math.log(s_frame)))
+                self.counters["scale_updates"] += 1
+        T = T_raw.copy()
+        T[:3, 3] *= self.scale
+        return T
+
+    def _label_motion(self, T: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> None:
+        """Track ids from the previous frame; speed from V = L_s^-1 T_t->s L_t; moving above static_speed."""
+        if not pairs:
+            return
+        L_t = torch.from_numpy(np.stack([t.pose() for t, _ in pairs]))
+        L_s = torch.from_numpy(np.stack([s.pose() for _, s in pairs]))
+        V = object_motion(torch.from_numpy(T)[None], L_s, L_t)
+        displacement, _ = motion_magnitude(V)
+        w = self.config.speed_filter
+        for (target, source), d in zip(pairs, displacement.tolist()):
+            target.track_id = source.track_id
+            speed = d / dt if dt > 0 else 0.0
+            old = self._speeds.get(target.track_id)
+            self._speeds[target.track_id] = speed if old is None else (1 - w) * old + w * speed
+            target.moving = self._speeds[target.track_id] > self.config.static_speed
+
+
+def colorize_depth(depth: np.ndarray, max_depth: float = 80.0) -> np.ndarray:
+    """(h, w, 3) uint8 RGB rendering of metric depth: inverse depth on the magma colormap (near = warm).
+
+    NaN and non-positive depth render black.
+    """
+    depth = np.asarray(depth, dtype=np.float32)
+    valid = np.isfinite(depth) & (depth > 0)
+    inv = np.zeros_like(depth)
+    inv[valid] = 1.0 / np.maximum(depth[valid], 1e-3)
+    lo = 1.0 / max_depth
+    hi = float(np.percentile(inv[valid], 95)) if valid.any() else 1.0
+    scaled = np.clip((inv - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
+    rgb = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
+    rgb[~valid] = 0
+    return np.ascontiguousarray(rgb)

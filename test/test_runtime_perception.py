@@ -1,0 +1,165 @@
+"""runtime.Perception: tracking, motion labels, scale correction and odometry against synthetic ground truth.
+
+The pipeline logic is checked with oracle networks (exact depth, poses and boxes of a synthetic drive, with
+PoseNet's translation deliberately at half scale), so every expected value is exact. The real networks
+(lite config, random weights) are checked for shapes, units and the bad-input paths.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from objdepth_ros.data.synth import generate_drive
+from objdepth_ros.data.synth_config import config_from_dict
+from objdepth_ros.geometry.camera import scale_intrinsics
+from objdepth_ros.model.checkpoint import save_checkpoint
+from objdepth_ros.model.config import ModelConfig
+from objdepth_ros.model.networks import build_models
+from objdepth_ros.runtime.perception import Perception, PerceptionConfig, colorize_depth
+
+# the lite networks at a smaller input size still, so the suite stays fast on a shared 2-core machine
+LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+
+
+@pytest.fixture(scope="module")
+def drive():
+    cfg = config_from_dict({"frames": 16, "camera": {"width": 320, "height": 96}})
+    return list(generate_drive(cfg, 3))
+
+
+@pytest.fixture(scope="module")
+def models(drive):
+    torch.manual_seed(0)
+    m = build_models(LITE)
+    m.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    return m
+
+
+def visible(objects):
+    return [o for o in objects if 2.0 < o.center[2] < 60.0]
+
+
+class Oracle(Perception):
+    """Perception with the networks replaced by the drive's ground truth; PoseNet translation scaled."""
+
+    pose_scale = 0.5
+
+    def feed(self, frame):
+        self.prev, self.cur = getattr(self, "cur", None), frame
+        return self.process(frame.stamp_ns, frame.image, frame.K, frame.frame_id)
+
+    def _depth(self, x):
+        return cv2.resize(np.nan_to_num(self.cur.depth, nan=80.0), self.input_size, interpolation=cv2.INTER_NEAREST)
+
+    def _pose(self, previous, current):
+        T = np.linalg.inv(self.prev.T_odom_camera) @ self.cur.T_odom_camera
+        T[:3, 3] *= self.pose_scale
+        return T
+
+    def _objects(self, image, K):
+        return [dataclasses.replace(o, track_id=-1, moving=None) for o in visible(self.cur.objects)]
+
+
+def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(models, drive):
+    p = Oracle(models, PerceptionConfig())
+    assert sum(o.moving for o in visible(drive[0].objects)) >= 2  # the drive has moving and parked cars
+    assert sum(not o.moving for o in visible(drive[0].objects)) >= 2
+    track_map: dict[int, int] = {}
+    for k, frame in enumerate(drive):
+        r = p.feed(frame)
+        pred = r.prediction
+        assert pred.stamp_ns == frame.stamp_ns and pred.frame_id == frame.frame_id
+        T_gt = np.linalg.inv(drive[0].T_odom_camera) @ frame.T_odom_camera
+        if k == 0:
+            assert r.T_t_to_s is None and np.array_equal(pred.T_odom_camera, np.eye(4))
+            continue
+        # half-scale PoseNet translation corrected from the parked cars, from the first motion on
+        assert r.scale == pytest.approx(2.0, rel=0.01)
+        np.testing.assert_allclose(pred.T_odom_camera[:3, 3], T_gt[:3, 3], atol=0.02 * k)
+        gt = {o.track_id: o for o in visible(frame.objects)}
+        prev_ids = {o.track_id for o in visible(drive[k - 1].objects)}
+        for obj, truth in zip(pred.objects, visible(frame.objects)):
+            if truth.track_id in prev_ids:  # seen before: keeps its track, labelled as the truth says
+                assert track_map.setdefault(truth.track_id, obj.track_id) == obj.track_id
+                assert obj.moving == gt[truth.track_id].moving, (k, truth.track_id, r.speeds.get(obj.track_id))
+            else:
+                assert obj.moving is None and obj.track_id not in track_map.values()
+                track_map[truth.track_id] = obj.track_id
+    assert len(set(track_map.values())) == len(track_map)  # one predicted track per true track
+    np.testing.assert_allclose(r.twist[2], np.linalg.norm(r.T_t_to_s[:3, 3]) / 0.1, rtol=0.05)
+
+
+def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):
+    p = Oracle(models, PerceptionConfig(max_gap_s=0.5))
+    for frame in drive[:5]:
+        r = p.feed(frame)
+    far = r.prediction.T_odom_camera.copy()
+    assert far[2, 3] > 3.0
+    r = p.feed(drive[1])  # time goes backwards
+    assert "backwards" in r.reset and p.counters["resets_time"] == 1
+    assert np.array_equal(r.prediction.T_odom_camera, np.eye(4)) and r.T_t_to_s is None
+    assert all(o.moving is None for o in r.prediction.objects)
+    r = p.feed(drive[10])  # 0.9 s later: a gap
+    assert "max_gap_s" in r.reset and p.counters["resets_gap"] == 1
+    assert np.array_equal(r.prediction.T_odom_camera, np.eye(4)) and r.T_t_to_s is None
+    r = p.feed(drive[11])
+    assert r.reset is None and r.T_t_to_s is not None
+
+
+def test_real_networks_give_depth_in_range_at_the_network_size_with_scaled_K(models, drive, tmp_path):
+    ckpt = save_checkpoint(tmp_path / "lite.pt", models)
+    p = Perception.from_checkpoint(ckpt, PerceptionConfig(score_threshold=0.0))
+    frame = drive[0]
+    big = cv2.resize(frame.image, (640, 192))
+    K_big = frame.K.copy()
+    K_big[:2] *= 2
+    r = p.process(frame.stamp_ns, big, K_big, "cam")
+    depth = r.prediction.depth
+    assert depth.shape == (64, 160) and depth.dtype == np.float32
+    assert np.nanmin(depth) >= LITE.min_depth - 1e-4 and np.nanmax(depth) <= LITE.max_depth + 1e-3
+    K_net = scale_intrinsics(frame.K, 0.5, 64 / 96)  # K of the 160x64 network input
+    np.testing.assert_allclose(r.prediction.K, K_net, rtol=1e-12)
+    assert r.prediction.objects and all(o.track_id > 0 for o in r.prediction.objects)
+    assert all(o.box2d[2] <= 640 and o.box2d[3] <= 192 for o in r.prediction.objects)  # input image pixels
+    assert set(r.timings) == {"prepare", "depth", "pose", "objects", "tracking", "total"}
+    # a resolution change: the new intrinsics are rescaled, the pipeline keeps going
+    r = p.process(frame.stamp_ns + 100_000_000, frame.image, frame.K, "cam")
+    np.testing.assert_allclose(r.prediction.K, K_net, rtol=1e-12)
+    assert r.T_t_to_s is not None and p.counters["size_changes"] == 1
+
+
+def test_depth_and_pose_only_and_bf16_channels_last(models, drive):
+    cfg = PerceptionConfig(objects=False, precision="bf16", channels_last=True)
+    p = Perception(build_models(LITE), cfg)  # no fitted anchors needed without objects
+    for frame in drive[:2]:
+        r = p.process(frame.stamp_ns, frame.image, frame.K, frame.frame_id)
+    assert r.prediction.objects == [] and r.T_t_to_s.shape == (4, 4)
+    assert np.isfinite(r.prediction.depth).all()
+
+
+def test_bad_input_and_settings_are_rejected_clearly(models, drive):
+    with pytest.raises(ValueError, match="no fitted anchors"):
+        Perception(build_models(LITE), PerceptionConfig())
+    with pytest.raises(ValueError, match="unknown perception setting"):
+        PerceptionConfig.from_dict({"windw": 3})
+    with pytest.raises(ValueError, match="device"):
+        PerceptionConfig(device="tpu").validate()
+    p = Perception(models, PerceptionConfig(objects=False))
+    frame = drive[0]
+    with pytest.raises(ValueError, match="uint8 RGB"):
+        p.process(0, frame.image.astype(np.float32), frame.K, "cam")
+    with pytest.raises(ValueError, match="intrinsics"):
+        p.process(0, frame.image, np.zeros((3, 3)), "cam")
+
+
+def test_colorize_depth_is_warm_near_and_black_where_invalid():
+    depth = np.array([[1.0, 50.0], [np.nan, 0.0]], dtype=np.float32)
+    rgb = colorize_depth(depth)
+    assert rgb.shape == (2, 2, 3) and rgb.dtype == np.uint8
+    assert rgb[0, 0].astype(int).sum() > rgb[0, 1].astype(int).sum()  # near is bright/warm on magma
+    assert (rgb[1] == 0).all()
