@@ -1,0 +1,44 @@
+# Model configuration: the paper's architectures (objdepth_ros.model.config.ModelConfig defaults).
+# Every key is optional; a missing key takes the default shown here. See docs/models.md.
+
+input_size: [640, 192]      # (width, height) of DepthNet/PoseNet input; multiples of 32
+min_depth: 0.1              # metres: depth at disparity 1 (depth = 1 / (a * disp + b))
+max_depth: 80.0             # metres: depth at disparity 0
+precision: fp32             # inference arithmetic: fp32 | bf16 (autocast)
+channels_last: false        # channels-last (NHWC) memory format for the convolutions
+
+depth:                      # DepthNet (Monodepth2)
+  encoder: resnet18         # resnet18 | resnet34; loads torchvision ImageNet weights at width 1.0
+  width: 1.0                # encoder channel multiplier (1.0: 64-64-128-256-512)
+  decoder_channels: [16, 32, 64, 128, 256]   # decoder stages, full resolution first
+
+pose:                       # PoseNet (Monodepth2 separate ResNet on 2 stacked frames)
+  encoder: resnet18         # resnet18 | resnet34
+  width: 1.0                # encoder channel multiplier
+  decoder_channels: 256     # squeeze and 3x3 convolution channels
+  output_scale: 0.01        # the 6-vector (axis-angle, translation) is multiplied by this
+
+objects:                    # ObjectNet (M3D-RPN)
+  input_size: null          # (width, height) of its input, multiples of 32; null = input_size
+  growth_rate: 32           # DenseNet121
+  block_config: [6, 12, 24, 16]
+  num_init_features: 64
+  bn_size: 4
+  head_channels: 512        # RPN head 3x3 convolution channels (global and depth-aware branch)
+  bins: 32                  # row bands of the depth-aware branch, at most H / 16
+  classes: [Car, Pedestrian, Cyclist]   # foreground classes; labels of other classes are ignore regions
+  anchor_min_height: 0.0625 # smallest anchor height / input height (M3D-RPN: 32 px of 512)
+  anchor_max_height: 0.75   # largest anchor height / input height (384 px of 512)
+  anchor_count: 12          # anchor heights, geometric between min and max
+  anchor_ratios: [0.5, 1.0, 1.5]   # anchor width / height -> 36 anchors
+  prior_iou: 0.2            # a label joins its best anchor's 3D prior above this centred IoU
+  fg_iou: 0.5               # foreground at IoU >= fg_iou with a label, background below
+  best_iou: 0.35            # each label's best anchor is also foreground at IoU >= best_iou
+  box_samples: 0.2          # share of each image's anchors sampled for classification
+  fg_fraction: 0.2          # share of the samples (and loss weight) for foreground
+  weight_2d: 1.0            # weight of -log(IoU) on decoded 2D boxes
+  weight_3d: 1.0            # weight of smooth L1 on the standardised 3D targets
+  score_thresh: 0.75        # decoding: minimum score
+  nms_iou: 0.4              # decoding: 2D NMS IoU
+  max_dets: 40              # decoding: detections per image
+  pre_nms: 3000             # decoding: best anchors entering NMS

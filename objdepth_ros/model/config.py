@@ -1,0 +1,165 @@
+"""ModelConfig: the one place where every network hyper-parameter is defined, with its default and meaning.
+
+A YAML file (config/model_paper.yaml, config/model_lite.yaml) overrides any subset of the keys; unknown
+keys are errors, so a typo never silently falls back to a default. The defaults are the paper's
+architectures (ResNet18 DepthNet/PoseNet at 640x192, DenseNet121 M3D-RPN ObjectNet). The config is
+stored in every checkpoint, which is how a checkpoint rebuilds its networks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PRECISIONS = ("fp32", "bf16")
+ENCODERS = ("resnet18", "resnet34")
+
+
+@dataclass
+class DepthConfig:
+    """DepthNet (Monodepth2): ResNet encoder + 4-stage up-sampling decoder with skips, sigmoid disparity."""
+
+    encoder: str = "resnet18"  # resnet18 | resnet34
+    width: float = 1.0  # channel multiplier of the encoder (1.0 = torchvision, loads ImageNet weights)
+    decoder_channels: tuple[int, ...] = (16, 32, 64, 128, 256)  # decoder stages, full resolution first
+
+
+@dataclass
+class PoseConfig:
+    """PoseNet (Monodepth2 'separate_resnet'): ResNet on 2 stacked frames, 6-DoF output."""
+
+    encoder: str = "resnet18"  # resnet18 | resnet34
+    width: float = 1.0  # channel multiplier of the encoder
+    decoder_channels: int = 256  # channels of the squeeze and the two 3x3 convolutions
+    output_scale: float = 0.01  # the raw 6-vector is multiplied by this (small initial motions)
+
+
+@dataclass
+class ObjectsConfig:
+    """ObjectNet (M3D-RPN): DenseNet at stride 16, global + row-binned RPN head, 3D anchors."""
+
+    input_size: tuple[int, int] | None = None  # (width, height) of its input; None = the depth input_size
+    growth_rate: int = 32  # DenseNet growth rate (densenet121: 32)
+    block_config: tuple[int, ...] = (6, 12, 24, 16)  # layers per dense block (densenet121)
+    num_init_features: int = 64  # channels of the stem convolution
+    bn_size: int = 4  # bottleneck width factor of the dense layers
+    head_channels: int = 512  # channels of the RPN head's 3x3 convolution (both branches)
+    bins: int = 32  # row bands of the depth-aware branch (capped at the input feature height, H / 16)
+    classes: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")  # foreground classes; others are ignored
+    anchor_min_height: float = 0.0625  # smallest anchor height, as a fraction of the input height
+    anchor_max_height: float = 0.75  # largest anchor height, as a fraction of the input height
+    anchor_count: int = 12  # anchor heights, spaced geometrically between min and max
+    anchor_ratios: tuple[float, ...] = (0.5, 1.0, 1.5)  # anchor width / height
+    prior_iou: float = 0.2  # a label joins its best anchor's 3D prior pool above this (centred) IoU
+    fg_iou: float = 0.5  # anchors with IoU >= this to a label are foreground, below are background
+    best_iou: float = 0.35  # each label's best anchor is also foreground when its IoU >= this
+    box_samples: float = 0.2  # share of a picture's anchors drawn for the classification loss
+    fg_fraction: float = 0.2  # share of those samples (and of the loss weight) given to foreground
+    weight_2d: float = 1.0  # weight of the -log(IoU) 2D box loss
+    weight_3d: float = 1.0  # weight of the smooth-L1 loss on the standardised 3D targets
+    score_thresh: float = 0.75  # decode: keep detections scoring at least this
+    nms_iou: float = 0.4  # decode: 2D non-maximum suppression IoU
+    max_dets: int = 40  # decode: detections kept per image after NMS
+    pre_nms: int = 3000  # decode: best-scoring anchors considered by NMS
+
+
+@dataclass
+class ModelConfig:
+    """All three networks and how they run."""
+
+    input_size: tuple[int, int] = (640, 192)  # (width, height) of DepthNet/PoseNet input, multiples of 32
+    min_depth: float = 0.1  # metres: depth at disparity 1
+    max_depth: float = 80.0  # metres: depth at disparity 0
+    precision: str = "fp32"  # inference arithmetic: fp32 | bf16 (autocast)
+    channels_last: bool = False  # run convolutions in channels-last (NHWC) memory format
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    pose: PoseConfig = field(default_factory=PoseConfig)
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
+
+    @property
+    def objects_input_size(self) -> tuple[int, int]:
+        return tuple(self.objects.input_size or self.input_size)
+
+    def validate(self) -> ModelConfig:
+        """Raise ValueError naming the key and the allowed values when a setting cannot work."""
+        for name, (w, h) in (("input_size", self.input_size), ("objects.input_size", self.objects_input_size)):
+            if w <= 0 or h <= 0 or w % 32 or h % 32:
+                raise ValueError(f"{name} must be positive multiples of 32 (width, height), got {(w, h)}")
+        if not 0 < self.min_depth < self.max_depth:
+            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got '{self.precision}'")
+        for name, enc in (("depth.encoder", self.depth.encoder), ("pose.encoder", self.pose.encoder)):
+            if enc not in ENCODERS:
+                raise ValueError(f"{name} must be one of {ENCODERS}, got '{enc}'")
+        if len(self.depth.decoder_channels) != 5:
+            raise ValueError(f"depth.decoder_channels needs 5 entries, got {list(self.depth.decoder_channels)}")
+        o = self.objects
+        if not o.classes:
+            raise ValueError("objects.classes must name at least one class")
+        if o.anchor_count < 1 or not 0 < o.anchor_min_height <= o.anchor_max_height:
+            raise ValueError("need objects.anchor_count >= 1 and 0 < anchor_min_height <= anchor_max_height")
+        if not o.anchor_ratios or min(o.anchor_ratios) <= 0:
+            raise ValueError(f"objects.anchor_ratios must be positive, got {list(o.anchor_ratios)}")
+        if o.bins < 1:
+            raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of built-in types (lists, not tuples), for YAML and for checkpoints."""
+        return _plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> ModelConfig:
+        return _build(cls, data or {}, "").validate()
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> ModelConfig:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"model config {path} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ValueError(f"model config {path} is not valid YAML: {exc}") from exc
+        if data is not None and not isinstance(data, dict):
+            raise ValueError(f"model config {path} must be a mapping of keys, got {type(data).__name__}")
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"model config {path}: {exc}") from exc
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    """Instantiate dataclass `cls` from `data`, recursing into nested dataclasses; tuples from lists."""
+    if not isinstance(data, dict):
+        raise ValueError(f"'{prefix.rstrip('.')}' must be a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown key(s) {', '.join(prefix + k for k in unknown)}; known: {', '.join(fields)}")
+    kwargs = {}
+    defaults = cls()
+    for name, value in data.items():
+        default = getattr(defaults, name)
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = _build(type(default), value, f"{prefix}{name}.")
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        elif isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            kwargs[name] = float(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
