@@ -85,11 +85,11 @@ def bench_objects(frames: int) -> None:
     scenes = [synthetic_scene(rng) for _ in range(frames)]
     gt, dt = [s[0] for s in scenes], [s[1] for s in scenes]
     n_gt, n_dt = sum(map(len, gt)), sum(map(len, dt))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = evaluate_detection(gt, dt)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f"objects: {frames} frames, {n_gt} ground-truth boxes, {n_dt} detections: "
-          f"2D+BEV+3D x 3 classes x 3 difficulties (+AOS) in {elapsed:.2f} s")
+          f"2D+BEV+3D x 3 classes x 3 difficulties (+AOS) in {elapsed:.2f} s wall, {cpu:.2f} s CPU")
     for cls in ("Car", "Pedestrian", "Cyclist"):
         ap = {m: [round(result.ap(cls, m, d), 2) for d in ("easy", "moderate", "hard")] for m in ("bbox", "bev", "3d")}
         print(f"  {cls:<10} AP|R40 {ap}")
@@ -98,21 +98,21 @@ def bench_objects(frames: int) -> None:
 def bench_depth(frames: int) -> None:
     rng = np.random.default_rng(0)
     h, w = 192, 640
-    gt = rng.uniform(2, 79, (h, w)).astype(np.float32)
+    dense = np.broadcast_to(np.geomspace(79, 3, h)[:, None], (h, w)).astype(np.float32)  # far at the top
+    gt = dense * rng.uniform(0.97, 1.03, (h, w)).astype(np.float32)
     gt[rng.random((h, w)) > 0.3] = np.nan  # lidar-like sparsity
-    pred_full = (gt * rng.uniform(0.9, 1.1, (h, w))).astype(np.float32)
-    pred_full[np.isnan(pred_full)] = 20.0
+    pred_full = (dense * (1 + 0.1 * np.sin(np.arange(w) / 20.0))[None, :]).astype(np.float32)
     pred_half = pred_full[::2, ::2].copy()
     moving = np.zeros((h, w), dtype=bool)
     moving[:, : w // 2] = True
     for name, pred in (("same size", pred_full), ("half size, resized", pred_half)):
         ev = DepthEvaluator()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(frames):
             ev.add(pred, gt, moving, ~moving)
         out = ev.result()
-        elapsed = time.perf_counter() - t0
-        print(f"depth ({name}): {frames} frames at {w}x{h} in {elapsed:.2f} s "
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"depth ({name}): {frames} frames at {w}x{h} in {elapsed:.2f} s wall, {cpu:.2f} s CPU "
               f"({frames / elapsed:.0f} frames/s); abs_rel {out['unscaled']['abs_rel']:.4f}")
 
 
@@ -121,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--depth-frames", type=int, default=1000)
     parser.add_argument("--object-frames", type=int, default=3769)
     args = parser.parse_args(argv)
-    print(f"python {sys.version.split()[0]}, numpy {np.__version__}, {os.cpu_count()} CPUs visible")
+    print(f"python {sys.version.split()[0]}, numpy {np.__version__}, {os.cpu_count()} CPUs visible, "
+          f"load average {os.getloadavg()[0]:.1f}")
     bench_depth(args.depth_frames)
     bench_objects(args.object_frames)
     return 0

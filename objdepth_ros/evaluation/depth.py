@@ -87,20 +87,20 @@ def median_ratio(gt: np.ndarray, pred: np.ndarray) -> float:
     return float(np.median(gt) / np.median(pred))
 
 
-def _terms(gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
+def _terms(gt: np.ndarray, pred: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(7, N) per-pixel terms whose means are abs rel, sq rel, MSE, MSE of logs and the three deltas."""
+    out = np.empty((_N_TERMS, gt.size)) if out is None else out
     err = gt - pred
+    np.abs(err, out=out[0])
+    out[0] /= gt
+    np.square(err, out=out[2])
+    np.divide(out[2], gt, out=out[1])
+    np.subtract(np.log(gt), np.log(pred), out=out[3])
+    np.square(out[3], out=out[3])
     thresh = np.maximum(gt / pred, pred / gt)
-    return np.stack(
-        [
-            np.abs(err) / gt,
-            err**2 / gt,
-            err**2,
-            (np.log(gt) - np.log(pred)) ** 2,
-            thresh < 1.25,
-            thresh < 1.25**2,
-            thresh < 1.25**3,
-        ]
-    )
+    for k in range(3):
+        out[4 + k] = thresh < 1.25 ** (k + 1)
+    return out
 
 
 def _metrics_from_means(means: np.ndarray) -> np.ndarray:
@@ -215,7 +215,8 @@ class DepthEvaluator:
             raise ValueError(
                 "no pixel of this frame has valid ground truth and prediction inside the evaluation mask"
             )
-        g, p = gt[mask].astype(np.float64), pred[mask].astype(np.float64)
+        idx = np.flatnonzero(mask)  # integer indexing: several times faster than boolean masks here
+        g, p = gt.ravel()[idx].astype(np.float64), pred.ravel()[idx].astype(np.float64)
         ratio = median_ratio(g, p)
         self.ratios.append(ratio)
         # group label per pixel: motion class (0 moving, 1 static, 2 unknown) x distance bin (last = outside)
@@ -225,20 +226,23 @@ class DepthEvaluator:
         motion = np.full(g.shape, 2, dtype=np.int64)
         if moving is not None and static is not None:
             self.motion_known += 1
-            motion[static[mask]] = 1
-            motion[moving[mask]] = 0
+            motion[np.asarray(static).ravel()[idx]] = 1
+            motion[np.asarray(moving).ravel()[idx]] = 0
         labels = motion * (n_bins + 1) + bin_idx
         n_cells = 3 * (n_bins + 1)
         counts = np.bincount(labels, minlength=n_cells).reshape(3, n_bins + 1)
         group_counts = self._group(counts[..., None])[:, 0]
+        # terms of both scalings (unscaled, median-scaled) summed per cell in one bincount
+        terms = np.empty((2, _N_TERMS, g.size))
+        for s, scale in enumerate((1.0, ratio)):
+            _terms(g, np.clip(p * scale, self.min_depth, self.max_depth), terms[s])
+        slots = (np.arange(2 * _N_TERMS) * n_cells)[:, None] + labels[None, :]
+        sums = np.bincount(slots.ravel(), terms.ravel(), minlength=2 * _N_TERMS * n_cells)
+        sums = sums.reshape(2, _N_TERMS, 3, n_bins + 1).transpose(0, 2, 3, 1)  # (scaling, motion, bin, term)
         rows = []
-        for scale in (1.0, ratio):
-            q = np.clip(p * scale, self.min_depth, self.max_depth)
-            terms = _terms(g, q)
-            sums = np.stack([np.bincount(labels, t, minlength=n_cells) for t in terms], -1)
-            group_sums = self._group(sums.reshape(3, n_bins + 1, _N_TERMS))
+        for s in range(2):
             with np.errstate(invalid="ignore", divide="ignore"):
-                means = group_sums / group_counts[:, None]
+                means = self._group(sums[s]) / group_counts[:, None]
             rows.append(_metrics_from_means(np.where(group_counts[:, None] > 0, means, np.nan)))
         self._rows.append(np.stack(rows))
         self._pixels.append(group_counts)
