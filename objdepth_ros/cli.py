@@ -12,6 +12,7 @@ import sys
 
 # Sub-command modules, in the order `objdepth --help` lists them.
 COMMAND_MODULES: list[str] = [
+    "synth",
     "bag",
     "kitti",
     "ros",

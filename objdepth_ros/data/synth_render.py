@@ -1,0 +1,326 @@
+"""Ray casting and shading of the synthetic world (vectorised NumPy).
+
+Rays are parameterised as X = o + t d with d = R_W_cam K^-1 [u, v, 1], so the ray parameter t of a hit
+is its camera z: the depth image is t itself. The ground plane is tested for every ray; each box is
+tested only on the pixel rectangle its near-clipped projection covers, which keeps the work close to
+a few ray-box tests per pixel. Colours are functions of the surface point alone (world coordinates for
+the static world, object coordinates for cars) times a Lambertian shade of the face normal under a fixed
+sun: a surface point has the same colour in every frame (brightness constancy), no shadows, no noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .synth_config import SynthConfig
+from .synth_scene import BUILDING, CAR, POLE, SIDEWALK, Boxes, RoadCurve
+
+SKY, GROUND = -2, -1  # hit ids below 0; ids >= 0 index the boxes of the frame
+
+_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
+                   if np.sum(_SIGNS[i] != _SIGNS[j]) == 1])  # the 12 edges of a box
+
+
+def make_tiles(seed: int, size: int) -> np.ndarray:
+    """Two periodic multi-scale noise tiles in [0, 1]: 1/f spectrum, so every scale has detail.
+
+    Returned padded by one row and column copied from the opposite edge, (2, size + 1, size + 1), so that
+    a bilinear lookup needs no wrap for its second texel.
+    """
+    rng = np.random.default_rng([int(seed), 7919])
+    f = np.fft.fftfreq(size)
+    radius = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
+    radius[0, 0] = 1.0
+    amplitude = radius ** -0.75  # flatter than 1/f: texel-scale detail stays visible on near surfaces
+    amplitude[0, 0] = 0.0
+    amplitude[radius > 0.45] = 0.0  # no energy above ~Nyquist of the texel grid
+    tiles = []
+    for _ in range(2):
+        spectrum = np.fft.fft2(rng.standard_normal((size, size))) * amplitude
+        tile = np.real(np.fft.ifft2(spectrum))
+        tile = (tile - tile.mean()) / tile.std()
+        tiles.append(np.clip(0.5 + 0.2 * tile, 0.0, 1.0))
+    tiles = np.stack(tiles).astype(np.float32)
+    return np.concatenate([tiles, tiles[:, :1]], 1)[:, :, list(range(size)) + [0]]  # periodic padding
+
+
+def sample_tile(tile: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Bilinear, periodic lookup of a padded tile (n + 1, n + 1) at texel coordinates (a = column, b = row)."""
+    n = tile.shape[1] - 1
+    flat = tile.reshape(-1)
+    a0, b0 = np.floor(a), np.floor(b)
+    fa, fb = (a - a0).astype(np.float32), (b - b0).astype(np.float32)
+    i = (b0.astype(np.int64) & (n - 1)) * (n + 1) + (a0.astype(np.int64) & (n - 1))
+    top = flat[i] * (1 - fa) + flat[i + 1] * fa
+    i += n + 1
+    bottom = flat[i] * (1 - fa) + flat[i + 1] * fa
+    return top * (1 - fb) + bottom * fb
+
+
+def project_boxes(boxes: Boxes, T_cam_W: np.ndarray, K: np.ndarray, near: float) -> np.ndarray:
+    """Image extent (umin, umax, vmin, vmax) of each box's part in front of the near plane; NaN if none.
+
+    The projection of the near-clipped (convex) box is the hull of its projected corners in front of the
+    plane and of the points where its edges cross the plane.
+    """
+    n = len(boxes)
+    if n == 0:
+        return np.zeros((0, 4))
+    c, s = np.cos(boxes.yaw)[:, None], np.sin(boxes.yaw)[:, None]
+    loc = _SIGNS[None] * boxes.half[:, None, :]  # (n, 8, 3)
+    world = np.stack([c * loc[..., 0] + s * loc[..., 2], loc[..., 1], -s * loc[..., 0] + c * loc[..., 2]], -1)
+    world = world + boxes.centre[:, None, :]
+    cam = world @ T_cam_W[:3, :3].T + T_cam_W[:3, 3]
+    p, q = cam[:, _EDGES[:, 0]], cam[:, _EDGES[:, 1]]  # (n, 12, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = (near - p[..., 2]) / (q[..., 2] - p[..., 2])
+    crossing = (p[..., 2] > near) != (q[..., 2] > near)
+    cut = p + np.where(crossing, w, 0.0)[..., None] * (q - p)
+    cut[..., 2] = near
+    points = np.concatenate([cam, cut], axis=1)  # (n, 20, 3)
+    valid = np.concatenate([cam[..., 2] > near, crossing], axis=1)
+    z = np.where(valid, points[..., 2], 1.0)
+    u = K[0, 0] * points[..., 0] / z + K[0, 2]
+    v = K[1, 1] * points[..., 1] / z + K[1, 2]
+    inf = np.inf
+    out = np.stack([np.where(valid, u, inf).min(1), np.where(valid, u, -inf).max(1),
+                    np.where(valid, v, inf).min(1), np.where(valid, v, -inf).max(1)], 1)
+    out[~valid.any(1)] = np.nan
+    return out
+
+
+def grid_regions(extent: np.ndarray, width: int, height: int) -> list[tuple[int, tuple[slice, slice]]]:
+    """Per box with a non-empty extent: (box index, (rows, columns)) slices of the pixel centres inside it,
+    with 1 pixel of margin, for rays laid out as an (height, width) grid with centres at integers."""
+    regions = []
+    for i in np.nonzero(np.isfinite(extent).all(1))[0]:
+        u0, u1, v0, v1 = extent[i]
+        r0, r1 = int(np.clip(np.floor(v0) - 1, 0, height)), int(np.clip(np.ceil(v1) + 2, 0, height))
+        c0, c1 = int(np.clip(np.floor(u0) - 1, 0, width)), int(np.clip(np.ceil(u1) + 2, 0, width))
+        if r1 > r0 and c1 > c0:
+            regions.append((int(i), (slice(r0, r1), slice(c0, c1))))
+    return regions
+
+
+def point_regions(extent: np.ndarray, u: np.ndarray, v: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """Per box: (box index, indices of the flat rays at pixel positions (u, v) inside its extent + 1 px)."""
+    regions = []
+    for i in np.nonzero(np.isfinite(extent).all(1))[0]:
+        u0, u1, v0, v1 = extent[i]
+        idx = np.nonzero((u >= u0 - 1) & (u <= u1 + 1) & (v >= v0 - 1) & (v <= v1 + 1))[0]
+        if len(idx):
+            regions.append((int(i), idx))
+    return regions
+
+
+def cast(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], boxes: Boxes, regions: list,
+         near: float, far: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of every ray: ray parameter t (inf = none), hit id (SKY, GROUND or box index), and per box
+    the number of rays that hit it ignoring all other geometry (its unoccluded coverage).
+
+    `d` are the world ray directions as three arrays of one shape; each box is slab-tested only on the
+    rays of its region (`grid_regions` slices or `point_regions` index arrays).
+    """
+    dx, dy, dz = d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = -origin[1] / dy
+    hit_ground = (dy > 0) & (t_ground > near) & (t_ground < far)
+    t_best = np.where(hit_ground, t_ground, np.inf)
+    hit_id = np.where(hit_ground, GROUND, SKY).astype(np.int32)
+    coverage = np.zeros(len(boxes), dtype=np.int64)
+    rel = origin[None, :] - boxes.centre
+    cos, sin = np.cos(boxes.yaw), np.sin(boxes.yaw)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for i, region in regions:
+            bx, by, bz = dx[region], dy[region], dz[region]
+            c, s = cos[i], sin[i]
+            ox, oy, oz = c * rel[i, 0] - s * rel[i, 2], rel[i, 1], s * rel[i, 0] + c * rel[i, 2]
+            hx, hy, hz = boxes.half[i]
+            ix = 1.0 / (c * bx - s * bz)
+            iy = 1.0 / by
+            iz = 1.0 / (s * bx + c * bz)
+            ax, bx_ = (-hx - ox) * ix, (hx - ox) * ix
+            ay, by_ = (-hy - oy) * iy, (hy - oy) * iy
+            az, bz_ = (-hz - oz) * iz, (hz - oz) * iz
+            t_in = np.maximum(np.maximum(np.minimum(ax, bx_), np.minimum(ay, by_)), np.minimum(az, bz_))
+            t_out = np.minimum(np.minimum(np.maximum(ax, bx_), np.maximum(ay, by_)), np.maximum(az, bz_))
+            hit = (t_in <= t_out) & (t_in > near) & (t_in < far)
+            coverage[i] = np.count_nonzero(hit)
+            sub_t = t_best[region]
+            closer = hit & (t_in < sub_t)
+            if isinstance(region, np.ndarray):
+                target = region[closer]
+                t_best[target] = t_in[closer]
+                hit_id[target] = i
+            else:
+                sub_t[closer] = t_in[closer]
+                hit_id[region][closer] = i
+    return t_best, hit_id, coverage
+
+
+def _layers(tiles: np.ndarray, a: np.ndarray, b: np.ndarray, cfg: SynthConfig, fine_scale: float = 1.0) -> np.ndarray:
+    """Multi-scale luminance modulation (mean about 1) at surface coordinates (a, b) in metres.
+
+    `fine_scale` shrinks the fine layer's texels (cars are seen from closer than facades).
+    """
+    tx = cfg.textures
+    f = tx.fine_scale_m * fine_scale
+    fine = sample_tile(tiles[0], a / f, b / f)
+    coarse = sample_tile(tiles[1], a / tx.coarse_scale_m, b / tx.coarse_scale_m)
+    return (1 + tx.fine_contrast * 2 * (fine - 0.5)) * (1 + tx.coarse_contrast * 2 * (coarse - 0.5))
+
+
+def _frac(x: np.ndarray) -> np.ndarray:
+    return x - np.floor(x)
+
+
+def sky_colour(d: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+    """Sky colour from the world ray direction (N, 3) alone: a horizon-to-zenith gradient."""
+    elevation = np.clip(-d[:, 1] / np.linalg.norm(d, axis=1), 0.0, 1.0)
+    w = np.sqrt(elevation)[:, None]
+    lo, hi = np.array(cfg.lighting.sky_horizon_rgb), np.array(cfg.lighting.sky_zenith_rgb)
+    return ((1 - w) * lo + w * hi).astype(np.float32)
+
+
+def sun_direction(cfg: SynthConfig) -> np.ndarray:
+    """Unit vector towards the sun in W (y down, so the sun has y < 0)."""
+    az, el = np.deg2rad(cfg.lighting.sun_azimuth_deg), np.deg2rad(cfg.lighting.sun_elevation_deg)
+    return np.array([np.sin(az) * np.cos(el), -np.sin(el), np.cos(az) * np.cos(el)])
+
+
+def _ground_albedo(X: np.ndarray, road: RoadCurve, tiles: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+    """Asphalt with lane markings on the carriageway, earthy verge beyond the sidewalks."""
+    r = cfg.road
+    u = X[0] - road.x(X[2])
+    n = r.lanes_per_direction
+    half_road = n * r.lane_width_m + r.parking_width_m
+    on_road = np.abs(u) < half_road
+    lum = _layers(tiles, X[0], X[2], cfg)
+    verge_lum = _layers(tiles, X[0] * 0.6 + 311.0, X[2] * 0.6 + 97.0, cfg)
+    albedo = np.where(on_road[:, None], np.float32([0.33, 0.33, 0.34]) * lum[:, None],
+                      np.float32([0.36, 0.42, 0.22]) * verge_lum[:, None])
+    half_w = r.marking_width_m / 2
+    solid = np.abs(u) < half_w  # centre line
+    solid |= np.abs(np.abs(u) - n * r.lane_width_m) < half_w  # edge lines along the parking strips
+    dashed = np.zeros_like(solid)
+    for i in range(1, n):
+        dashed |= np.abs(np.abs(u) - i * r.lane_width_m) < half_w
+    dashed &= _frac(X[2] / (r.dash_length_m + r.dash_gap_m)) < r.dash_length_m / (r.dash_length_m + r.dash_gap_m)
+    paint = solid | dashed
+    albedo[paint] = np.float32([0.85, 0.85, 0.82]) * (0.85 + 0.15 * lum[paint, None])
+    return albedo
+
+
+def _sidewalk(X, axis, tint, tiles, cfg):
+    """Paving and kerb stones in world coordinates, so overlapping slabs give the same colour."""
+    top = axis == 1
+    height = -X[1]
+    lum = _layers(tiles, np.where(top, X[0], X[2]) + 53.0, np.where(top, X[2], height * 3) + 17.0, cfg)
+    grout = top & ((_frac(X[0] / 0.6) < 0.05) | (_frac(X[2] / 0.6) < 0.05))
+    factor = np.where(grout, 0.6, 1.0) * np.where(top, 1.0, 1.15)
+    return tint * (lum * factor.astype(np.float32))[:, None]
+
+
+def _building(X, local, axis, half, tint, param, tiles, cfg):
+    """Facades with a grid of windows above the ground floor; dark roofs."""
+    vertical = axis != 1
+    height = -X[1]
+    a = np.where(axis == 0, local[2], local[0])  # along the face
+    b = np.where(vertical, local[1], local[2])
+    off = param[:, 0]
+    lum = _layers(tiles, a + off, b + off * 0.7, cfg)[:, None]
+    floor_h = cfg.buildings.floor_height_m
+    col = _frac(a / param[:, 1] + param[:, 2])
+    row = _frac(height / floor_h)
+    face_half = np.where(axis == 0, half[:, 2], half[:, 0])
+    window = vertical & (param[:, 3] > 0.5) & (height > floor_h) & (height < 2 * half[:, 1] - 0.6)
+    window &= (col > 0.25) & (col < 0.75) & (row > 0.3) & (row < 0.8) & (np.abs(a) < face_half - 0.5)
+    glass = np.float32([0.22, 0.27, 0.34]) * (0.3 + 0.7 * lum)
+    roof = np.float32([0.3, 0.28, 0.27]) * lum
+    return np.where(window[:, None], glass, np.where(vertical[:, None], tint * lum, roof))
+
+
+def _pole(X, local, axis, tint, param, tiles, cfg):
+    a = np.where(axis == 0, local[2], local[0])
+    return tint * _layers(tiles, a + param[:, 0], -X[1] + param[:, 1], cfg)[:, None]
+
+
+def _car(local, axis, sign, half, tint, param, tiles, cfg):
+    """Car paint in object coordinates (moves with the car): windows, wheels, lamps."""
+    l, h, w = 2 * half[:, 0], 2 * half[:, 1], 2 * half[:, 2]
+    x, y, z = local[0], local[1], local[2]
+    lum = _layers(tiles, np.where(axis == 0, z, x) + param[:, 0], np.where(axis == 1, z, y) + param[:, 1], cfg, 0.5)
+    lum = lum[:, None]
+    top_rel = (y + h / 2) / h  # 0 at the roof, 1 at the bottom
+    side, ends = axis == 2, axis == 0
+    glass = (side | ends) & (top_rel > 0.06) & (top_rel < 0.38)
+    glass &= np.where(side, np.abs(x + 0.05 * l) < 0.3 * l, np.abs(z) < 0.42 * w)
+    wheel_r = 0.32
+    wheel = side & ((np.minimum(np.abs(x - 0.3 * l), np.abs(x + 0.3 * l)) ** 2
+                     + (y - (h / 2 - wheel_r)) ** 2) < wheel_r**2)
+    lamp = ends & (top_rel > 0.55) & (top_rel < 0.7) & (np.abs(z) > 0.28 * w) & (np.abs(z) < 0.45 * w)
+    lamp_colour = np.where((sign > 0)[:, None], np.float32([0.95, 0.92, 0.75]), np.float32([0.8, 0.1, 0.08]))
+    colour = np.where(glass[:, None], np.float32([0.22, 0.26, 0.33]) * (0.2 + 0.9 * lum), tint * lum)
+    colour = np.where(wheel[:, None], np.float32([0.14, 0.14, 0.14]) * (0.3 + 0.8 * lum), colour)
+    return np.where(lamp[:, None], lamp_colour * (0.6 + 0.4 * lum), colour)
+
+
+def _box_surface(boxes: Boxes, k: np.ndarray, X: np.ndarray, sun: np.ndarray, light):
+    """Local coordinates (3, N), face axis and sign, and Lambertian shade of points X (3, N) on boxes k."""
+    rel = X - boxes.centre[k].T
+    c, s = np.cos(boxes.yaw)[k], np.sin(boxes.yaw)[k]
+    local = np.stack([c * rel[0] - s * rel[2], rel[1], s * rel[0] + c * rel[2]])
+    half = boxes.half[k].T
+    rx, ry, rz = np.abs(local[0]) / half[0], np.abs(local[1]) / half[1], np.abs(local[2]) / half[2]
+    axis = np.where((rx >= ry) & (rx >= rz), 0, np.where(ry >= rz, 1, 2))
+    sign = np.sign(np.choose(axis, local))
+    # world normal = R_y(yaw) applied to the local face normal; only its dot with the sun matters
+    n_dot_sun = np.where(axis == 0, c * sun[0] - s * sun[2], np.where(axis == 2, s * sun[0] + c * sun[2], sun[1]))
+    lam = light.ambient + light.diffuse * np.maximum(0.0, sign * n_dot_sun)
+    return local, axis, sign, lam.astype(np.float32)
+
+
+def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: np.ndarray, hit_id: np.ndarray,
+          boxes: Boxes, road: RoadCurve, tiles: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+    """Linear RGB in [0, 1] (N, 3) of flat rays (three direction arrays (N,)) with hits (t, hit_id) from `cast`.
+
+    Points are handled component-major, (3, N), one surface kind at a time, so gathers stay small.
+    """
+    rgb = np.empty((len(t), 3), dtype=np.float32)
+    sun = sun_direction(cfg)
+    light = cfg.lighting
+
+    def points(sel):
+        ts = t[sel]
+        return np.stack([origin[i] + ts * d[i][sel] for i in range(3)])
+
+    sel = np.nonzero(hit_id == SKY)[0]
+    rgb[sel] = sky_colour(np.stack([a[sel] for a in d], 1), cfg)
+
+    sel = np.nonzero(hit_id == GROUND)[0]
+    if len(sel):
+        lam = light.ambient + light.diffuse * max(0.0, -sun[1])
+        rgb[sel] = _ground_albedo(points(sel), road, tiles, cfg) * np.float32(lam)
+
+    on_box = np.nonzero(hit_id >= 0)[0]
+    box_of = hit_id[on_box]
+    material = boxes.material[box_of]
+    for kind in (SIDEWALK, BUILDING, POLE, CAR):
+        m = np.nonzero(material == kind)[0]
+        if len(m) == 0:
+            continue
+        sel, k = on_box[m], box_of[m]
+        X = points(sel)
+        local, axis, sign, lam = _box_surface(boxes, k, X, sun, light)
+        tint, param, half = boxes.tint[k].astype(np.float32), boxes.param[k], boxes.half[k]
+        if kind == SIDEWALK:
+            albedo = _sidewalk(X, axis, tint, tiles, cfg)
+        elif kind == BUILDING:
+            albedo = _building(X, local, axis, half, tint, param, tiles, cfg)
+        elif kind == POLE:
+            albedo = _pole(X, local, axis, tint, param, tiles, cfg)
+        else:
+            albedo = _car(local, axis, sign, half, tint, param, tiles, cfg)
+        rgb[sel] = albedo * lam[:, None]
+    return np.clip(rgb, 0.0, 1.0, out=rgb)

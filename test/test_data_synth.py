@@ -1,0 +1,321 @@
+"""The synthetic world's ground truth is exact: geometry, object motion, instances, boxes, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from objdepth_ros.data.synth import (
+    SynthConfig,
+    SynthWorld,
+    config_from_dict,
+    generate_drive,
+    load_config,
+    synth_intrinsics,
+)
+from objdepth_ros.data.synth_config import config_to_dict
+from objdepth_ros.data.synth_scene import EGO_SPEED, ONCOMING, SAME_DIRECTION
+
+ROOT = Path(__file__).resolve().parents[1]
+NO_JITTER = {"pitch_deg": 0.0, "roll_deg": 0.0, "yaw_deg": 0.0, "height_m": 0.0}
+
+
+def tiny(frames=20, width=160, height=48, jitter=True, **cars) -> SynthConfig:
+    data = {"frames": frames, "camera": {"width": width, "height": height},
+            "cars": {"ego_speed_probability": 1.0, **cars}}
+    if not jitter:
+        data["ego"] = {"jitter": NO_JITTER}
+    return config_from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    world = SynthWorld(tiny(), seed=1)
+    return world, [world.render(k) for k in range(world.config.frames)]
+
+
+def backproject(K, u, v, z):
+    return (np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)])) * z
+
+
+def project(K, X):
+    p = K @ X
+    return p[0] / p[2], p[1] / p[2]
+
+
+def test_default_yaml_documents_exactly_the_dataclass_defaults():
+    data = yaml.safe_load((ROOT / "config" / "synth_default.yaml").read_text())
+    assert data == config_to_dict(SynthConfig())
+    assert load_config(ROOT / "config" / "synth_default.yaml") == SynthConfig()
+
+
+def test_config_errors_name_the_key(tmp_path):
+    with pytest.raises(ValueError, match="cars.parkd_mean_gap_m"):
+        config_from_dict({"cars": {"parkd_mean_gap_m": 3}})
+    with pytest.raises(ValueError, match="length_m"):
+        config_from_dict({"cars": {"length_m": [5.0, 3.0]}})
+    with pytest.raises(ValueError, match="camera.width must be an integer"):
+        config_from_dict({"camera": {"width": "wide"}})
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_config(tmp_path / "missing.yaml")
+    partial = tmp_path / "p.yaml"
+    partial.write_text("frames: 7\nroad:\n  lanes_per_direction: 1\n")
+    config = load_config(partial)
+    assert (config.frames, config.road.lanes_per_direction, config.camera.width) == (7, 1, 640)
+
+
+def test_intrinsics_are_kitti_p_rect_02_scaled_to_the_image():
+    K = synth_intrinsics(640, 192)
+    sx, sy = 640 / 1242, 192 / 375
+    expected = [[721.5377 * sx, 0, 609.5593 * sx], [0, 721.5377 * sy, 172.854 * sy], [0, 0, 1]]
+    np.testing.assert_allclose(K, expected, rtol=1e-12)
+
+
+def test_frames_have_the_documented_fields(drive):
+    world, frames = drive
+    assert len(frames) == 20
+    for k, f in enumerate(frames):
+        assert f.stamp_ns == 1_600_000_000_000_000_000 + k * 100_000_000
+        assert f.frame_id == "camera" and f.size == (160, 48)
+        assert f.image.dtype == np.uint8 and f.image.shape == (48, 160, 3)
+        assert f.depth.dtype == np.float32 and f.instances.dtype == np.uint16
+        np.testing.assert_allclose(f.K, world.K)
+        R = f.T_odom_camera[:3, :3]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(frames[0].T_odom_camera, np.eye(4), atol=1e-12)
+    # about 1 m per frame forward (10 m/s at 10 Hz, speed varies by +-10 %)
+    steps = [np.linalg.norm(b.T_odom_camera[:3, 3] - a.T_odom_camera[:3, 3]) for a, b in zip(frames, frames[1:])]
+    assert min(steps) > 0.85 and max(steps) < 1.15
+    # sky (no hit) is NaN and only there; everything else has positive depth within the world's reach
+    top = frames[0].depth[0]
+    assert np.isnan(top).any()
+    hits = np.isfinite(frames[0].depth)
+    assert hits.mean() > 0.5 and np.all(frames[0].depth[hits] > world.config.camera.near_m)
+    assert np.all(frames[0].depth[hits] < world.config.camera.far_m)
+
+
+def test_generate_drive_streams_frames(tmp_path):
+    gen = generate_drive(tiny(frames=3), seed=5)
+    assert isinstance(gen, types.GeneratorType)
+    assert [f.stamp_ns for f in gen] == [1_600_000_000_000_000_000 + k * 100_000_000 for k in range(3)]
+
+
+def test_background_pixels_reproject_exactly_with_the_camera_motion(drive):
+    """p_t -> D K^-1 p_t -> T_t->s -> K: casting a ray through that (sub-pixel) position of frame s hits
+    the same 3D point (depth equal to 1e-9 relative) with the same colour (brightness constancy)."""
+    world, frames = drive
+    K = world.K
+    rng = np.random.default_rng(0)
+    matched = total = 0
+    for t, s in [(5, 6), (5, 4), (12, 14)]:
+        ft, fs = frames[t], frames[s]
+        T = np.linalg.inv(fs.T_odom_camera) @ ft.T_odom_camera  # T_t->s
+        bg = np.argwhere((ft.instances == 0) & np.isfinite(ft.depth))
+        v, u = bg[rng.choice(len(bg), 1500, replace=False)].T.astype(np.float64)
+        at_t = world.cast(t, u, v)
+        np.testing.assert_array_equal(at_t["depth"].astype(np.float32), ft.depth[v.astype(int), u.astype(int)])
+        Xs = T[:3, :3] @ backproject(K, u, v, at_t["depth"]) + T[:3, 3:]
+        us, vs = project(K, Xs)
+        inside = (us > -0.5) & (us < 159.5) & (vs > -0.5) & (vs < 47.5) & (Xs[2] > 0.5)
+        at_s = world.cast(s, us[inside], vs[inside])
+        z = Xs[2, inside]
+        rel = (at_s["depth"] - z) / z
+        same = np.abs(rel) < 1e-9
+        # the rest is occluded in frame s (a nearer surface on the ray), never farther
+        assert np.all(rel[~same] < 0)
+        assert same.mean() > 0.97
+        # the surface point found at (us, vs) is the same 3D point: sub-pixel correspondence
+        found = backproject(K, us[inside], vs[inside], at_s["depth"])
+        np.testing.assert_allclose(found[:, same], Xs[:, inside][:, same], rtol=0, atol=1e-8 * z.max())
+        np.testing.assert_allclose(at_s["rgb"][same], at_t["rgb"][inside][same], atol=1e-6)
+        matched += same.sum()
+        total += len(same)
+    assert matched > 3000  # measured: 99.9 % of in-view points match, all mismatches occluded
+
+
+def _object_local(E, X):
+    return (np.linalg.inv(E) @ np.vstack([X, np.ones(X.shape[1])]))[:3]
+
+
+@pytest.mark.parametrize("jitter", [True, False])
+def test_moving_car_pixels_follow_the_object_pose_not_the_camera_motion(jitter):
+    """K L_s L_t^-1 D K^-1 p lands on the same point of the same car in frame s; K T_t->s D K^-1 p does not.
+
+    Measured (seed 2, 320x96, pairs t -> t+1 over 20 frames, 22400 moving-car pixels): the object mapping
+    lands within 0.09 px of the exact position with camera jitter (ObjectBox keeps only the yaw of the
+    camera-relative rotation; 99 % within 0.076 px) and within 1e-13 px without; the ray there hits the
+    same car within 2 cm of the same object point for 99.0 % (jitter) / 99.9 % of the pixels, the rest
+    being occluded or disoccluded. The camera-only mapping misses the true position by a median 8.9 px
+    (max 49 px) on oncoming cars, 0.39 px on the ego-speed car (which it also puts 1 m too close) and
+    0.13 px on same-direction cars, and hits the same object point for only 1.7 % of the pixels (a
+    same-direction car whose speed is within a few cm per frame of the ego's).
+    """
+    world = SynthWorld(tiny(width=320, height=96, jitter=jitter), seed=2)
+    K = world.K
+    frames = [world.render(k) for k in range(world.config.frames)]
+    truths = [world.truth(k) for k in range(world.config.frames)]
+    kinds = world.scene.cars.kind
+    err_obj, err_cam, kind_of, same_obj, same_cam = [], [], [], [], []
+    for t in range(len(frames) - 1):
+        s = t + 1
+        ft, fs = frames[t], frames[s]
+        T = np.linalg.inv(fs.T_odom_camera) @ ft.T_odom_camera
+        in_s = {o.track_id: o for o in fs.objects}
+        cars = [o for o in ft.objects if o.moving and o.track_id in in_s]
+        exact = {}
+        for tr, key in ((truths[t], "t"), (truths[s], "s")):
+            for tid, E in zip(tr.track_ids, tr.T_camera_objects):
+                exact[key, int(tid)] = E
+        if not jitter:
+            for o in cars:
+                np.testing.assert_allclose(o.pose(), exact["t", o.track_id], atol=1e-9)
+        # every moving-car pixel of frame t, with its car's object motion (ObjectBox) and exact poses
+        track = ft.instances.copy()
+        track[~np.isin(track, [o.track_id for o in cars])] = 0
+        v, u = np.nonzero(track)
+        track = track[v, u].astype(int)
+        u, v = u.astype(np.float64), v.astype(np.float64)
+        per_pixel = {name: np.stack([m[tid] for tid in track]) for name, m in (
+            ("object", {o.track_id: in_s[o.track_id].pose() @ np.linalg.inv(o.pose()) for o in cars}),
+            ("E_t", {o.track_id: exact["t", o.track_id] for o in cars}),
+            ("E_s", {o.track_id: exact["s", o.track_id] for o in cars}))}
+        X = np.vstack([backproject(K, u, v, world.cast(t, u, v)["depth"]), np.ones_like(u)])
+        local_t = np.einsum("nij,jn->in", np.linalg.inv(per_pixel["E_t"]), X)[:3]
+        motion_true = per_pixel["E_s"] @ np.linalg.inv(per_pixel["E_t"])
+        true = project(K, np.einsum("nij,jn->in", motion_true, X)[:3])
+        for motion, errs, same in ((per_pixel["object"], err_obj, same_obj), (T, err_cam, same_cam)):
+            Y = np.einsum("nij,jn->in", motion, X) if motion.ndim == 3 else motion @ X
+            p = project(K, Y[:3])
+            errs.append(np.hypot(p[0] - true[0], p[1] - true[1]))
+            hit = world.cast(s, *p)
+            found = np.vstack([backproject(K, p[0], p[1], hit["depth"]), np.ones_like(u)])
+            local_s = np.einsum("nij,jn->in", np.linalg.inv(per_pixel["E_s"]), found)[:3]
+            same.append((hit["instance"] == track) & (np.linalg.norm(local_s - local_t, axis=0) < 0.02))
+        kind_of.append(kinds[track - 1])
+    err_obj, err_cam, kind_of = np.concatenate(err_obj), np.concatenate(err_cam), np.concatenate(kind_of)
+    same_obj, same_cam = np.concatenate(same_obj), np.concatenate(same_cam)
+    assert len(err_obj) > 3000 and {ONCOMING, SAME_DIRECTION, EGO_SPEED} <= set(kind_of)
+    assert err_obj.max() < (0.15 if jitter else 1e-9)
+    assert same_obj.mean() > 0.98
+    assert same_cam.mean() < 0.05
+    assert np.median(err_cam[kind_of == ONCOMING]) > 4.0
+    assert np.median(err_cam[kind_of == EGO_SPEED]) > 0.2
+
+
+def test_instances_agree_with_the_listed_boxes(drive):
+    world, frames = drive
+    cfg = world.config.cars
+    for k, f in enumerate(frames):
+        truth = world.truth(k)
+        ids = {o.track_id for o in f.objects}
+        assert len(ids) == len(f.objects)
+        assert set(np.unique(f.instances)) - {0} == ids
+        for o in f.objects:
+            v, u = np.nonzero(f.instances == o.track_id)
+            left, top, right, bottom = o.box2d
+            assert left <= u.min() and u.max() <= right and top <= v.min() and v.max() <= bottom
+            assert 0 <= left <= right <= 159 and 0 <= top <= bottom <= 47
+            assert 0.0 <= o.truncation <= 1.0 and o.occlusion in (0, 1, 2)
+            assert o.class_name == "Car" and isinstance(o.moving, bool)
+            lo = np.array([cfg.length_m[0], cfg.height_m[0], cfg.width_m[0]])
+            hi = np.array([cfg.length_m[1], cfg.height_m[1], cfg.width_m[1]])
+            assert np.all(lo <= o.size) and np.all(o.size <= hi)
+            # the car pixels lie on the surface of the listed cuboid (float32 depth: 1e-5 relative)
+            E = truth.T_camera_objects[list(truth.track_ids).index(o.track_id)]
+            np.testing.assert_allclose(o.center, E[:3, 3], atol=1e-9)
+            # ObjectBox keeps the camera-relative yaw; the camera's pitch/roll jitter is below 0.5 degrees
+            cos_angle = (np.trace(o.pose()[:3, :3].T @ E[:3, :3]) - 1) / 2
+            assert cos_angle > np.cos(np.deg2rad(0.5))
+            X = backproject(world.K, u.astype(float), v.astype(float), f.depth[v, u].astype(np.float64))
+            local = _object_local(E, X)
+            on_surface = np.max(np.abs(local) / (o.size[:, None] / 2), axis=0)
+            np.testing.assert_allclose(on_surface, 1.0, atol=2e-4 * max(1.0, np.abs(X[2]).max() / 10))
+    kinds = {world.scene.cars.kind[o.track_id - 1] for f in frames for o in f.objects}
+    assert {0, ONCOMING, SAME_DIRECTION, EGO_SPEED} <= kinds  # parked, oncoming, same direction, ego speed
+
+
+def test_ego_speed_car_keeps_its_distance_and_parked_cars_stay_put(drive):
+    world, frames = drive
+    ego_id = int(world.scene.cars.track_id[world.scene.cars.kind == EGO_SPEED][0])
+    truths = [world.truth(k) for k in range(len(frames))]
+    gaps = []
+    for tr in truths:
+        i = list(tr.track_ids).index(ego_id)
+        gaps.append(tr.T_world_objects[i, 2, 3] - tr.T_world_camera[2, 3])
+    np.testing.assert_allclose(gaps, gaps[0], atol=1e-9)  # same z-distance ahead in every frame
+    parked = {}
+    for tr in truths:
+        for tid, T, moving in zip(tr.track_ids, tr.T_world_objects, tr.moving):
+            if not moving:
+                np.testing.assert_array_equal(parked.setdefault(int(tid), T), T)
+
+
+def test_occlusion_levels_follow_hidden_pixels():
+    """A car behind the ego-speed car is partly hidden; the levels follow the hidden fraction."""
+    world = SynthWorld(tiny(frames=1, width=320, height=96), seed=1)
+    f = world.render(0)
+    levels = {o.occlusion for o in f.objects}
+    assert levels == {0, 1, 2}
+    near = min(f.objects, key=lambda o: o.center[2])
+    assert near.occlusion == 0
+
+
+def test_textures_have_gradient_everywhere_but_the_sky():
+    """No flat patch (all four neighbours equal in uint8 RGB) bigger than a few pixels outside the sky."""
+    import cv2
+
+    world = SynthWorld(tiny(frames=1, width=640, height=192), seed=3)
+    f = world.render(0)
+    img = f.image.astype(np.int16)
+    flat = np.ones(img.shape[:2], bool)
+    for dv, du in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        flat &= np.all(img == np.roll(img, (dv, du), axis=(0, 1)), axis=2)
+    flat &= np.isfinite(f.depth)
+    flat[[0, -1]] = flat[:, [0, -1]] = False
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(flat.astype(np.uint8), connectivity=4)
+    largest = stats[1:, cv2.CC_STAT_AREA].max() if n > 1 else 0
+    assert largest <= 6
+
+
+def test_same_seed_same_bytes_different_seed_differs():
+    a = list(generate_drive(tiny(frames=3), seed=11))
+    b = list(generate_drive(tiny(frames=3), seed=11))
+    c = list(generate_drive(tiny(frames=3), seed=12))
+    for fa, fb in zip(a, b):
+        for name in ("image", "depth", "instances", "T_odom_camera", "K"):
+            assert getattr(fa, name).tobytes() == getattr(fb, name).tobytes()
+        assert len(fa.objects) == len(fb.objects)
+        for oa, ob in zip(fa.objects, fb.objects):
+            for field in dataclasses.fields(oa):
+                np.testing.assert_array_equal(getattr(oa, field.name), getattr(ob, field.name))
+    assert a[0].image.tobytes() != c[0].image.tobytes()
+    assert a[1].depth.tobytes() != c[1].depth.tobytes()
+
+
+def test_synth_command_writes_a_bag_that_reads_back(tmp_path, capsys):
+    from objdepth_ros.cli import main
+    from objdepth_ros.data.bag import read_frames
+
+    out = tmp_path / "drive"
+    assert main(["synth", "--out", str(out), "--frames", "3", "--size", "96x32", "--seed", "4"]) == 0
+    assert "3 frames, 96x32, seed 4" in capsys.readouterr().out
+    config = load_config()
+    config.frames, config.camera.width, config.camera.height = 3, 96, 32
+    for expected, got in zip(generate_drive(config, 4), read_frames(out), strict=True):
+        assert got.stamp_ns == expected.stamp_ns and got.frame_id == "camera"
+        np.testing.assert_array_equal(got.image, expected.image)
+        np.testing.assert_array_equal(got.depth, expected.depth)
+        np.testing.assert_array_equal(got.instances, expected.instances)
+        np.testing.assert_allclose(got.T_odom_camera, expected.T_odom_camera, atol=1e-9)
+        assert [o.track_id for o in got.objects] == [o.track_id for o in expected.objects]
+    assert main(["synth", "--out", str(out), "--frames", "2", "--size", "96x32"]) == 1
+    assert "--force" in capsys.readouterr().err
+    assert main(["synth", "--out", str(out), "--frames", "2", "--size", "96x32", "--force"]) == 0
+    assert main(["synth", "--out", str(tmp_path / "x"), "--config", str(tmp_path / "nope.yaml")]) == 2
+    with pytest.raises(SystemExit):
+        main(["synth", "--size", "640by192"])
