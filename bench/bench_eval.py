@@ -1,12 +1,14 @@
 """Speed of the evaluation protocols on synthetic inputs (run by hand; figures go to docs/evaluation.md).
 
-    .venv/bin/python bench/bench_eval.py [--depth-frames 1000] [--object-frames 3769]
+    .venv/bin/python bench/bench_eval.py [--depth-frames 1000] [--object-frames 3769] [--bag GT_BAG]
 
 Depth: 1000 frames at 640x192 (KITTI-like sparse ground truth, 30 % of pixels, and a 50 % moving mask)
 through `DepthEvaluator`, with the prediction at the same size and at half size (resized as Monodepth2
 does). Objects: 3769 frames (the size of KITTI val1) of synthetic Car / Pedestrian / Cyclist / Van /
 DontCare scenes whose 2D boxes are the projections of the 3D boxes, detections as noisy copies plus false
-positives, through `evaluate_detection` for 2D, BEV and 3D. Timings are wall-clock on whatever machine
+positives, through `evaluate_detection` for 2D, BEV and 3D. With `--bag`, a prediction bag is derived from
+the ground-truth bag (depth x 0.8 at half resolution, odometry at 0.8 scale, boxes jittered) and the three
+`objdepth eval` commands run end to end on it, bag reading included. Timings are wall-clock on whatever machine
 runs this; on a shared machine compare variants run side by side in the same process.
 """
 
@@ -15,10 +17,15 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from objdepth_ros.cli import main as objdepth
+from objdepth_ros.data.bag import BagWriter, read_frames
+from objdepth_ros.data.frame import ObjectBox, Prediction
 from objdepth_ros.evaluation.depth import DepthEvaluator
 from objdepth_ros.evaluation.detection import Boxes, evaluate_detection
 from objdepth_ros.geometry.cuboid import box_corners, project_points
@@ -116,15 +123,50 @@ def bench_depth(frames: int) -> None:
               f"({frames / elapsed:.0f} frames/s); abs_rel {out['unscaled']['abs_rel']:.4f}")
 
 
+def perturbed_predictions(gt_bag: Path, out: Path, scale: float = 0.8) -> int:
+    """A prediction bag for `gt_bag`: depth and odometry `scale` times the truth, boxes jittered."""
+    rng = np.random.default_rng(0)
+    n = 0
+    first = None
+    with BagWriter(out) as bag:
+        for f in read_frames(gt_bag, require=("image", "camera_info", "depth", "objects", "odom")):
+            depth = np.where(np.isfinite(f.depth), f.depth, 80.0).astype(np.float32)[::2, ::2] * scale
+            K = f.K.copy()
+            K[:2] /= 2
+            first = f.T_odom_camera if first is None else first
+            rel = np.linalg.inv(first) @ f.T_odom_camera
+            rel[:3, 3] *= scale
+            objs = [ObjectBox(o.class_name, o.track_id, o.center + rng.normal(0, 0.3, 3), o.size, o.rotation_y,
+                              o.box2d + rng.normal(0, 2, 4), score=float(rng.uniform(0.3, 1.0)),
+                              moving=o.moving) for o in f.objects]
+            bag.write_prediction(Prediction(f.stamp_ns, f.frame_id, depth, K, objs, first @ rel))
+            n += 1
+    return n
+
+
+def bench_bag(gt_bag: Path) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        pred = Path(tmp) / "pred.mcap"
+        n = perturbed_predictions(gt_bag, pred)
+        for what in ("depth", "odom", "objects"):
+            t0 = time.perf_counter()
+            code = objdepth(["eval", what, "--pred", str(pred), "--gt", str(gt_bag), "--json", f"{tmp}/{what}.json"])
+            print(f"objdepth eval {what} on {n} frames of {gt_bag}: exit {code}, "
+                  f"{time.perf_counter() - t0:.2f} s wall including bag reading\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--depth-frames", type=int, default=1000)
     parser.add_argument("--object-frames", type=int, default=3769)
+    parser.add_argument("--bag", type=Path, help="ground-truth bag for the end-to-end command run")
     args = parser.parse_args(argv)
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}, {os.cpu_count()} CPUs visible, "
           f"load average {os.getloadavg()[0]:.1f}")
     bench_depth(args.depth_frames)
     bench_objects(args.object_frames)
+    if args.bag:
+        bench_bag(args.bag)
     return 0
 
 
