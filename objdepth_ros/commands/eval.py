@@ -75,6 +75,16 @@ def _stamps_list(stamps: list[int], limit: int = 8) -> str:
     return f"{shown}{f' and {len(stamps) - limit} more' if len(stamps) > limit else ''}"
 
 
+def _reading(path: Path, role: str, frames: Iterator) -> Iterator:
+    """Iterate a bag reader, naming the bag and its role in any schema error."""
+    from ..data.bag import BagSchemaError
+
+    try:
+        yield from frames
+    except BagSchemaError as err:
+        raise ValueError(f"{role} {path}: {err}") from err
+
+
 def _selection(gt_paths: list[Path], split: Path | None) -> list[set[int] | None]:
     """Per ground-truth bag, the frame indices the split selects (None = all frames)."""
     from ..evaluation.depth import bag_drive_name, read_split, same_drive, split_key
@@ -107,7 +117,8 @@ def _gt_frames(paths: list[Path], split: Path | None, part: str) -> Iterator[tup
     for path, chosen in zip(paths, _selection(paths, split), strict=True):
         name = bag_drive_name(path)
         n = -1
-        for n, frame in enumerate(read_frames(path, require=("image", "camera_info", part))):
+        frames = read_frames(path, require=("image", "camera_info", part))
+        for n, frame in enumerate(_reading(path, "--gt", frames)):
             if chosen is None or n in chosen:
                 yield name, frame
         if chosen is not None and chosen and max(chosen) > n:
@@ -122,7 +133,7 @@ def _pred_stamps(paths: list[Path]) -> dict[int, int]:
     where: dict[int, int] = {}
     dup = []
     for i, path in enumerate(paths):
-        for pred in read_predictions(path):
+        for pred in _reading(path, "--pred", read_predictions(path)):
             if pred.stamp_ns in where:
                 dup.append(pred.stamp_ns)
             where[pred.stamp_ns] = i
@@ -146,7 +157,7 @@ class _PredCursor:
 
         last = self.last.get(bag)
         if last is None or last.stamp_ns > stamp:
-            self.iters[bag] = read_predictions(self.paths[bag])
+            self.iters[bag] = _reading(self.paths[bag], "--pred", read_predictions(self.paths[bag]))
             last = None
         while last is None or last.stamp_ns < stamp:
             last = next(self.iters[bag])
@@ -172,7 +183,7 @@ def _paired_small(args: argparse.Namespace, part: str) -> list[tuple[str, object
 
     preds = {}
     for path in args.pred:
-        for p in read_predictions(path):
+        for p in _reading(path, "--pred", read_predictions(path)):
             if p.stamp_ns in preds:
                 raise ValueError(f"the prediction bags hold stamp {p.stamp_ns} more than once")
             p.depth = None  # keep memory small: only objects and odometry are needed
