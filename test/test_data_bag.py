@@ -331,3 +331,11 @@ def test_bag_info_reports_and_exit_codes(bag, tmp_path, capsys):
     assert "VIOLATED (1 problem)" in out and "encoding 'mono8'" in out
     assert main(["bag", "info", str(tmp_path / "nothing")]) == 1
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_bgr8_images_read_back_as_rgb(tmp_path):
+    rgb = np.arange(H * W * 3, dtype=np.uint8).reshape(H, W, 3)
+    path = _raw_bag(tmp_path / "bgr", [_image(10, "bgr8", rgb), _info(10)])
+    (frame,) = read_frames(path)
+    np.testing.assert_array_equal(frame.image, rgb)
+    assert frame.depth is None and frame.objects is None and frame.T_odom_camera is None
