@@ -35,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the config's, 640x192)")
     p.add_argument("--config", type=Path, help="YAML of scene parameters; missing keys keep their defaults")
     p.add_argument("--force", action="store_true", help="replace --out if it already exists")
+    p.add_argument("--format", choices=("bag", "kitti-raw"), default="bag",
+                   help="bag (default), or kitti-raw: --out is a KITTI raw root that gets "
+                   "<date>/<date>_drive_<NNNN>_sync with images, a simulated 64-beam lidar, OXTS, tracklets "
+                   "and calibration (docs/kitti.md); convert back with objdepth kitti2mcap --raw")
+    p.add_argument("--drive", type=int, default=1, help="kitti-raw: drive number NNNN (default: 1)")
+    p.add_argument("--date", help="kitti-raw: day folder YYYY_MM_DD (default: the UTC day of the first stamp)")
     p.set_defaults(func=_run)
 
 
@@ -54,6 +60,16 @@ def _run(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as err:
         print(f"objdepth synth: {err}", file=sys.stderr)
         return 2
+    if args.format == "kitti-raw":
+        from ..data.kitti_write import write_synth_kitti_raw
+
+        try:
+            drive = write_synth_kitti_raw(config, args.seed, args.out, args.date, args.drive, overwrite=args.force)
+        except (FileExistsError, ValueError) as err:
+            print(f"objdepth synth: {err}", file=sys.stderr)
+            return 1
+        print(f"wrote {drive}: {config.frames} frames in the KITTI raw layout, seed {args.seed}")
+        return 0
     if args.out.exists() and not args.force:
         print(f"objdepth synth: {args.out} exists; pass --force to replace it or choose another --out",
               file=sys.stderr)

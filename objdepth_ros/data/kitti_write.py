@@ -250,15 +250,16 @@ def tracklets_xml(tracks: dict[int, _Track], hidden: dict[int, dict[int, np.ndar
 def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None = None, drive: int = 1, *,
                     object_poses: Iterable[dict[int, np.ndarray]] | None = None, lidar: LidarConfig | None = None,
                     origin: tuple[float, float, float] = ORIGIN, overwrite: bool = False,
-                    progress: bool = True) -> Path:
+                    progress: bool = True, total: int | None = None) -> Path:
     """Write `frames` (camera 2 of one drive; each with depth and T_odom_camera) as a KITTI raw drive.
 
     `date` defaults to the UTC day of the first stamp; the drive folder is `<date>_drive_<NNNN>_sync`.
     `object_poses` optionally gives, per frame, track id -> exact 4x4 object-to-camera pose (KITTI object
     axes, geometric centre) of every object near the camera, listed or not: tracklets then keep the boxes'
     true tilt (so 2D boxes convert back exactly) and the exact poses of frames where an object is hidden.
-    Returns the drive folder. Refuses to replace an existing drive unless `overwrite`, and a date folder
-    whose calibration differs (other intrinsics: use another date).
+    `total` (the number of frames, when known) is for the progress bar. Returns the drive folder.
+    Refuses to replace an existing drive unless `overwrite`, and a date folder whose calibration differs
+    (other intrinsics: use another date).
     """
     lidar = lidar or LidarConfig()
     frames = iter(frames)
@@ -271,7 +272,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
     date_dir = Path(root) / date
     final = date_dir / f"{date}_drive_{drive:04d}_sync"
     if final.exists() and not overwrite:
-        raise FileExistsError(f"{final} exists; pass overwrite=True (--overwrite) to replace it")
+        raise FileExistsError(f"{final} exists; write with overwrite=True (objdepth synth: --force) to replace it")
     date_dir.mkdir(parents=True, exist_ok=True)
     K = np.asarray(first.K, dtype=np.float64)
     size = first.size
@@ -281,7 +282,8 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
     for name, text in calib_files.items():
         if (date_dir / name).exists() and (date_dir / name).read_text() != text:
             raise ValueError(f"{date_dir / name} holds another calibration (other intrinsics or image size); "
-                             "KITTI keeps one calibration per day: write this drive under another date")
+                             "KITTI keeps one calibration per day: write this drive under another date "
+                             "(objdepth synth: --date)")
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.partial-", dir=date_dir))
     try:
         for name, text in calib_files.items():
@@ -294,7 +296,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
         stamps, odom, tracks, hidden = [], {}, {}, {}
         with_instances = first.instances is not None
         for k, frame in enumerate(tqdm(itertools.chain([first], frames), desc=f"kitti-raw {final.name}",
-                                       unit="frame", disable=not progress)):
+                                       unit="frame", total=total, disable=not progress)):
             exact = next(poses_iter) if poses_iter is not None else {}
             _check_frame(frame, k, K, size, with_instances)
             stem = f"{k:010d}"
@@ -379,4 +381,4 @@ def write_synth_kitti_raw(config: SynthConfig, seed: int, root: Path | str, date
 
     frames = (world.render(k) for k in range(len(world)))
     return write_kitti_raw(frames, root, date, drive, object_poses=poses(), lidar=lidar, overwrite=overwrite,
-                           progress=progress)
+                           progress=progress, total=len(world))
