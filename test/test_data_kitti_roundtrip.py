@@ -128,3 +128,14 @@ def test_frames_without_exact_poses_and_hidden_frames(drives, tmp_path):
     unknown = {o.track_id for f in back for o in f.objects if o.moving is None}
     assert all(seen[t] == 1 for t in unknown)
     assert next(o for o in back[1].objects if o.track_id == tid).moving is not None
+
+
+def test_synth_command_writes_the_kitti_raw_layout(tmp_path, capsys):
+    args = ["synth", "--format", "kitti-raw", "--out", str(tmp_path / "raw"), "--frames", "2", "--size", "64x24",
+            "--seed", "5", "--drive", "7", "--date", "2011_09_26"]
+    assert main(args) == 0
+    drive = tmp_path / "raw" / "2011_09_26" / "2011_09_26_drive_0007_sync"
+    assert sorted(p.name for p in (drive / "image_02" / "data").iterdir()) == ["0000000000.png", "0000000001.png"]
+    assert main(args) == 1 and "exists" in capsys.readouterr().err  # never replaced without --force
+    assert main(["kitti2mcap", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    assert len(list(read_frames(tmp_path / "out" / "2011_09_26_drive_0007_sync_image_02"))) == 2

@@ -123,11 +123,6 @@ class RawDrive:
         return (self.path / f"instances_0{camera}" / "data").is_dir()
 
 
-def _count_check(path: Path, count: int, expected: int, what: str) -> None:
-    if count != expected:
-        raise kitti.KittiFormatError(path, f"has {count} {what}, but oxts/data has {expected} packets")
-
-
 def open_drive(root: Path | str, ref: DriveRef, cameras: Sequence[int]) -> RawDrive:
     """Read and check a drive's calibration, stamps, OXTS poses and tracklets for `cameras`.
 
