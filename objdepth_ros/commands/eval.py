@@ -115,6 +115,8 @@ def _gt_frames(paths: list[Path], split: Path | None, part: str) -> Iterator[tup
     from ..evaluation.depth import bag_drive_name
 
     for path, chosen in zip(paths, _selection(paths, split), strict=True):
+        if chosen is not None and not chosen:
+            continue  # the split names no frame of this bag
         name = bag_drive_name(path)
         n = -1
         frames = read_frames(path, require=("image", "camera_info", part))
@@ -261,6 +263,9 @@ def _objects(args: argparse.Namespace):
     pairs = _paired_small(args, "objects")
     gt = [Boxes.from_objects(f.objects) for _, f, _ in pairs]
     dt = [Boxes.from_objects(p.objects) for _, _, p in pairs]
+    if not any(len(d) for d in dt):
+        print("objdepth eval objects: warning: no prediction holds any object; does the prediction bag have "
+              "/objdepth/objects?", file=sys.stderr)
     res = evaluate_detection(gt, dt, classes=args.classes)
     result = res.to_json()
     return result, report.detection_table(result), lambda out: report.plot_pr_curves(res, out)
