@@ -72,7 +72,7 @@ def write_drive(root, name="2011_09_26_drive_0001_sync", frames=3, cameras=(2, 3
 def test_drive_converts_to_a_bag_with_hand_computed_ground_truth(tmp_path):
     write_drive(tmp_path / "raw")
     assert main(["kitti2mcap", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
-    frames = list(read_frames(tmp_path / "out" / "2011_09_26_drive_0001_sync_image_02"))
+    frames = list(read_frames(tmp_path / "out" / "2011_09_26_drive_0001_sync"))
     assert len(frames) == 3
     f = frames[1]
     assert f.stamp_ns == STAMP0_NS + 100_000_000 and f.frame_id == "camera_color_left"
@@ -108,8 +108,8 @@ def test_malformed_drive_is_reported_by_name_and_skipped_then_resumed(tmp_path, 
     err = capsys.readouterr().err
     assert "2011_09_26/2011_09_26_drive_0002_sync camera 2" in err
     assert "oxts/data/0000000001.txt: an OXTS packet has 30 values, found 3" in err
-    assert sorted(p.name for p in out.iterdir()) == ["2011_09_26_drive_0001_sync_image_02",
-                                                     "2011_09_26_drive_0003_sync_image_02"]  # no partial bag
+    assert sorted(p.name for p in out.iterdir()) == ["2011_09_26_drive_0001_sync",
+                                                     "2011_09_26_drive_0003_sync"]  # no partial bag
     # a second run skips the finished bags; once the drive is fixed it converts
     packet.write_bytes(good)
     assert main(args) == 0
@@ -158,12 +158,17 @@ def test_split_file_selects_frames_and_cameras(tmp_path):
     status = {(o.drive.split("/")[1], o.camera): o.status for o in outcomes}
     assert status == {("2011_09_26_drive_0001_sync", 2): "written", ("2011_09_26_drive_0001_sync", 3): "written",
                       ("2011_09_26_drive_0099_sync", 2): "failed"}
-    stamps = lambda cam: [(f.stamp_ns - STAMP0_NS) // 100_000_000  # noqa: E731
-                          for f in read_frames(tmp_path / "out" / f"2011_09_26_drive_0001_sync_image_0{cam}")]
-    assert stamps(2) == [1, 2, 3] and stamps(3) == [3, 4]  # +-1 neighbour, clipped at the drive's end
+    stamps = lambda bag: [(f.stamp_ns - STAMP0_NS) // 100_000_000  # noqa: E731
+                          for f in read_frames(tmp_path / "out" / bag)]
+    assert stamps("2011_09_26_drive_0001_sync") == [1, 2, 3]
+    assert stamps("2011_09_26_drive_0001_sync_image_03") == [3, 4]  # +-1 neighbour, clipped at the drive's end
     # odometry stays anchored at the drive's frame 0, whatever the selection
-    first = next(read_frames(tmp_path / "out" / "2011_09_26_drive_0001_sync_image_02"))
+    first = next(read_frames(tmp_path / "out" / "2011_09_26_drive_0001_sync"))
     np.testing.assert_allclose(first.T_odom_camera[:3, 3], [0, 0, 1.0], atol=1e-6)
+    # bag names are those `objdepth eval --split` looks up for sides l and r
+    from objdepth_ros.evaluation.depth import split_key
+    assert {o.path.name for o in outcomes if o.status == "written"} == {
+        split_key("2011_09_26_drive_0001_sync", "l"), split_key("2011_09_26_drive_0001_sync", "r")}
     (tmp_path / "odom.txt").write_text("9 0 l\n")
     with pytest.raises(ValueError, match="line 1 is not 'YYYY_MM_DD/<drive>_sync FRAME l|r'"):
         read_split(tmp_path / "odom.txt")

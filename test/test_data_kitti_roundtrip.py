@@ -33,7 +33,7 @@ def drives(tmp_path_factory):
         args = ["kitti2mcap", "--raw", str(tmp / "raw"), "--out", str(tmp / name), "--frame-id", "camera",
                 "--no-progress", *extra]
         assert main(args) == 0
-    bag = drive.name + "_image_02"
+    bag = drive.name
     return {"drive": drive, "direct": list(read_frames(tmp / "direct")),
             "eigen": list(read_frames(tmp / "eigen" / bag)), "exact": list(read_frames(tmp / "exact" / bag))}
 
@@ -138,4 +138,4 @@ def test_synth_command_writes_the_kitti_raw_layout(tmp_path, capsys):
     assert sorted(p.name for p in (drive / "image_02" / "data").iterdir()) == ["0000000000.png", "0000000001.png"]
     assert main(args) == 1 and "exists" in capsys.readouterr().err  # never replaced without --force
     assert main(["kitti2mcap", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
-    assert len(list(read_frames(tmp_path / "out" / "2011_09_26_drive_0007_sync_image_02"))) == 2
+    assert len(list(read_frames(tmp_path / "out" / "2011_09_26_drive_0007_sync"))) == 2

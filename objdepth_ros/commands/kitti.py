@@ -22,8 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "kitti2mcap",
         help="convert KITTI raw drives (and the object benchmark) into bags",
         description="Convert each KITTI raw drive under --raw (ROOT/YYYY_MM_DD/<drive>_sync with the day's "
-        "calib_*.txt) into one bag per colour camera, OUT/<drive>_image_0N: rectified images, CameraInfo, "
-        "lidar ground-truth depth (Monodepth2's Eigen protocol), tracklet boxes in the camera frame, OXTS "
+        "calib_*.txt) into one bag per colour camera, OUT/<drive> (camera 2) and OUT/<drive>_image_03 "
+        "(camera 3): rectified images, CameraInfo, lidar ground-truth depth (Monodepth2's Eigen protocol), "
+        "tracklet boxes in the camera frame, OXTS "
         "camera odometry, and instance masks when the drive has instances_0N/. Finished bags are skipped, so "
         "an interrupted run resumes; a drive with missing or malformed files is reported and skipped. "
         "Exit status 1 when any drive failed.",

@@ -1,7 +1,8 @@
 """KITTI raw drives to bags of the project's schema, and the KITTI object benchmark as `Frame`s.
 
-A raw drive `ROOT/YYYY_MM_DD/YYYY_MM_DD_drive_NNNN_sync/` becomes one bag per colour camera (2 = left,
-3 = right), named `<drive>_image_0N`, holding per frame: the rectified image, CameraInfo from P_rect_0N,
+A raw drive `ROOT/YYYY_MM_DD/YYYY_MM_DD_drive_NNNN_sync/` becomes one bag per colour camera, named
+`<drive>` for camera 2 (left) and `<drive>_image_03` for camera 3 (right), the names `objdepth eval --split`
+looks for, holding per frame: the rectified image, CameraInfo from P_rect_0N,
 ground-truth depth from the velodyne scan (Monodepth2's Eigen protocol, `kitti.lidar_depth_map`), 3D boxes
 from `tracklet_labels.xml` in the camera frame (when the drive has tracklets), the camera pose from OXTS
 (`odom` = the camera frame at the drive's frame 0, whatever frames are selected) and, when the drive has
@@ -44,7 +45,8 @@ class DriveRef:
         return f"{self.date}/{self.name}"
 
     def bag_name(self, camera: int) -> str:
-        return f"{self.name}_image_0{camera}"
+        """`<drive>` for camera 2, `<drive>_image_03` for camera 3 (evaluation.depth.split_key's rule)."""
+        return self.name if camera == 2 else f"{self.name}_image_0{camera}"
 
 
 def find_drives(root: Path | str) -> list[DriveRef]:
@@ -256,7 +258,7 @@ class ConvertOptions:
 
 def convert_drive(root: Path | str, ref: DriveRef, camera: int, out_dir: Path | str,
                   frames: Iterable[int] | None = None, options: ConvertOptions | None = None) -> DriveOutcome:
-    """Convert one camera of one drive into `out_dir/<drive>_image_0N`; never raises for bad KITTI files."""
+    """Convert one camera of one drive into `out_dir/<bag_name>`; never raises for bad KITTI files."""
     options = options or ConvertOptions()
     out = Path(out_dir) / ref.bag_name(camera)
     if out.exists() and not options.overwrite:
