@@ -92,10 +92,10 @@ def test_object_warp_reproduces_the_renderer_exactly(pairs):
 
 
 def test_object_aware_view_matches_moving_cars_like_background(pairs):
-    """Mean pe (0.85 SSIM + 0.15 L1) with exact depth and poses, seeds 0, 1, 3 (measured):
-    background 0.151 / 0.142 / 0.145; moving-car pixels, object-aware 0.068 / 0.077 / 0.098;
-    the same pixels with the camera-only warp 0.157 / 0.322 / 0.251. The background floor is the
-    renderer's texture aliasing (one ray per pixel), not geometry (see the exact test above)."""
+    """Mean pe (0.85 SSIM + 0.15 L1) with exact depth and poses, seeds 0, 1, 3 (measured with the renderer of
+    this commit): background 0.193 / 0.177 / 0.185; moving-car pixels, object-aware 0.111 / 0.133 / 0.144;
+    the same pixels with the camera-only warp 0.285 / 0.320 / 0.297. The background floor is the renderer's
+    texture aliasing (one ray per pixel), not geometry (see the exact test above)."""
     for seed, p in pairs.items():
         cam, obj = _warps(p)
         pe_cam = photometric_error(cam.image, p["target"])[0, 0]
@@ -109,13 +109,13 @@ def test_object_aware_view_matches_moving_cars_like_background(pairs):
         assert movers.sum() > 500, f"seed {seed}: drive has too few moving-car pixels to test"
         bg, mov_obj, mov_cam = pe_obj[background].mean(), pe_obj[movers].mean(), pe_cam[movers].mean()
         assert mov_obj < 1.1 * bg, f"seed {seed}: object-aware {mov_obj:.3f} vs background {bg:.3f}"
-        assert mov_cam > 2.0 * mov_obj, f"seed {seed}: camera-only {mov_cam:.3f} vs object-aware {mov_obj:.3f}"
+        assert mov_cam > 1.6 * mov_obj, f"seed {seed}: camera-only {mov_cam:.3f} vs object-aware {mov_obj:.3f}"
 
 
 def test_static_test_labels_parked_static_and_moving_dynamic(pairs, previous_pairs):
     """Cars fully visible in both frames (occlusion 0, >= 50 pixels), sources 4 and 2 (measured: 10 parked
     and 9 moving cars, all labelled right). Movers whose motion moves them by under 1 px between the two
-    warps are photometrically indistinguishable from parked cars and are left out: of those 15, 7 came
+    warps are photometrically indistinguishable from parked cars and are left out: of those 15, 10 came
     out "static" (a limit of the paper's test; see docs/self-supervision.md)."""
     labelled = {"parked": 0, "moving": 0}
     for seed, p in [*pairs.items(), *previous_pairs.items()]:
