@@ -12,6 +12,7 @@ from objdepth_ros.cli import main
 from objdepth_ros.data import kitti
 from objdepth_ros.data.bag import read_frames
 from objdepth_ros.data.kitti_convert import ConvertOptions, convert_raw, read_kitti_object, read_split
+from objdepth_ros.evaluation.depth import split_key
 
 W, H = 20, 10
 K = np.array([[100.0, 0, 10], [0, 100, 5], [0, 0, 1]])
@@ -166,7 +167,6 @@ def test_split_file_selects_frames_and_cameras(tmp_path):
     first = next(read_frames(tmp_path / "out" / "2011_09_26_drive_0001_sync"))
     np.testing.assert_allclose(first.T_odom_camera[:3, 3], [0, 0, 1.0], atol=1e-6)
     # bag names are those `objdepth eval --split` looks up for sides l and r
-    from objdepth_ros.evaluation.depth import split_key
     assert {o.path.name for o in outcomes if o.status == "written"} == {
         split_key("2011_09_26_drive_0001_sync", "l"), split_key("2011_09_26_drive_0001_sync", "r")}
     (tmp_path / "odom.txt").write_text("9 0 l\n")
