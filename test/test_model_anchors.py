@@ -112,6 +112,9 @@ def test_label_targets_scale_boxes_and_project_centres():
     tram = make_car(np.array([0.0, 1.0, 10.0]), (1, 1.7, 0.6), 0, cls="Tram")
     lab = label_targets([car, tram], K_IMAGE, (256, 128), (128, 64), ["Car"])
     assert lab.classes.tolist() == [1, 0]
+    beside = make_car(np.array([0.0, 1.0, 3.0]), (4.0, 1.5, 1.8), 0.0)
+    beside.center = np.array([2.0, 1.0, 0.2])  # its centre is beside the camera, part of it in view
+    assert label_targets([beside], K_IMAGE, (256, 128), (128, 64), ["Car"]).classes.tolist() == [0]
     torch.testing.assert_close(lab.boxes[0], torch.tensor(car.box2d / 2, dtype=torch.float64))
     u, v = (200 * 2 / 20 + 128) / 2, (200 * 1 / 20 + 64) / 2
     expected = [u, v, 20.0, 1.8, 1.5, 4.0, car.alpha]

@@ -150,3 +150,22 @@ def test_width_multiplier_file_mismatch_and_unreadable_file(tmp_path):
         load_pretrained(ResNet("resnet18"), bad)
     with pytest.raises(FileNotFoundError, match="nothere.pth"):
         load_pretrained(ResNet("resnet18"), tmp_path / "nothere.pth")
+
+
+def test_models_load_imagenet_files_into_all_three_encoders(tmp_path):
+    from objdepth_ros.model.config import ModelConfig
+    from objdepth_ros.model.networks import build_models
+
+    cfg = ModelConfig.from_dict({"input_size": [128, 64], "objects": {"head_channels": 8, "bins": 2}})
+    models = build_models(cfg)
+    resnet = _random_state(torchvision_resnet_keys((2, 2, 2, 2)), seed=1)
+    densenet = _random_state(torchvision_densenet121_keys(old_style=True), seed=2)
+    torch.save(resnet, tmp_path / "resnet18-f37072fd.pth")
+    torch.save(densenet, tmp_path / "densenet121-a639ec97.pth")
+    reports = models.load_imagenet(tmp_path / "resnet18-f37072fd.pth", tmp_path / "densenet121-a639ec97.pth")
+    assert all(r.ok for r in reports.values()) and reports["pose"].tiled == ["conv1.weight"]
+    assert torch.equal(models.depth.encoder.layer4[1].bn2.running_var, resnet["layer4.1.bn2.running_var"])
+    assert torch.equal(models.pose.encoder.layer1[0].conv1.weight, resnet["layer1.0.conv1.weight"])
+    torch.testing.assert_close(models.pose.encoder.conv1.weight[:, 3:], resnet["conv1.weight"] / 2)
+    own = models.objects.backbone.state_dict()["features.denseblock4.denselayer16.conv2.weight"]
+    assert torch.equal(own, densenet["features.denseblock4.denselayer16.conv.2.weight"])

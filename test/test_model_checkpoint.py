@@ -74,6 +74,16 @@ def test_missing_corrupt_and_foreign_files_are_explained(tmp_path):
         load_checkpoint(tmp_path / "partial.pt")
 
 
+def test_extra_must_be_loadable_without_pickled_code(tmp_path):
+    models = build_models(tiny())
+    with pytest.raises(TypeError, match=r"extra\['stats'\]\[1\] is a ndarray"):
+        save_checkpoint(tmp_path / "m.pt", models, extra={"stats": [1, np.zeros(2)]})
+    assert not list(tmp_path.iterdir())
+    extra = {"optimizer": {"state": {0: {"exp_avg": torch.ones(2)}}, "lr": 1e-4}, "rng": torch.zeros(3)}
+    _, meta = load_checkpoint(save_checkpoint(tmp_path / "m.pt", models, extra=extra))
+    assert torch.equal(meta["extra"]["optimizer"]["state"][0]["exp_avg"], torch.ones(2))
+
+
 def test_failed_write_keeps_the_previous_file(tmp_path, monkeypatch):
     models = build_models(tiny())
     path = save_checkpoint(tmp_path / "m.pt", models, extra={"step": 1})

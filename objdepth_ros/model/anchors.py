@@ -32,6 +32,7 @@ from .config import ObjectsConfig
 STRIDE = 16
 NUM_TARGETS = 11
 TARGET_NAMES = ("dx", "dy", "dw", "dh", "du", "dv", "dz", "dw3d", "dh3d", "dl3d", "dalpha")
+MIN_Z = 0.5  # metres: labels whose centre is nearer (or behind the camera) are ignore regions
 MIN_STD = 1e-2  # floor of a target's std (a constant target, e.g. identical car sizes, has std 0)
 
 Sample = tuple[Sequence[ObjectBox], np.ndarray, tuple[int, int]]  # (objects, K, image (width, height))
@@ -128,7 +129,9 @@ def label_targets(
 ) -> LabelTargets:
     """Labels of an image of `image_size` (width, height) with intrinsics K, mapped to the network input.
 
-    Objects whose centre is not in front of the camera, or whose 2D box is empty, are left out.
+    Objects with an empty 2D box are left out. An object whose centre is not in front of the camera
+    (z < MIN_Z: a car beside the camera, partly in view) has no projected centre to learn; it becomes an
+    ignore region, like objects of classes outside `classes`.
     """
     sx, sy = input_size[0] / image_size[0], input_size[1] / image_size[1]
     Ks = scale_intrinsics(np.asarray(K, dtype=np.float64), sx, sy)
@@ -136,11 +139,15 @@ def label_targets(
     for ob in objects:
         c = np.asarray(ob.center, dtype=np.float64)
         b = np.asarray(ob.box2d, dtype=np.float64) * [sx, sy, sx, sy]
-        if c[2] <= 0.1 or b[2] - b[0] <= 0 or b[3] - b[1] <= 0:
+        if b[2] - b[0] <= 0 or b[3] - b[1] <= 0:
+            continue
+        boxes.append(b)
+        if c[2] < MIN_Z:
+            cls.append(0)
+            values.append([0.0] * 7)
             continue
         p = Ks @ c
         l, h, w = (float(s) for s in ob.size)
-        boxes.append(b)
         cls.append(classes.index(ob.class_name) + 1 if ob.class_name in classes else 0)
         values.append([p[0] / p[2], p[1] / p[2], c[2], w, h, l, ob.alpha])
     return LabelTargets(

@@ -34,6 +34,7 @@ class CheckpointError(RuntimeError):
 def save_checkpoint(path: str | Path, models: Models, extra: dict[str, Any] | None = None) -> Path:
     """Write `models` (and `extra`) to `path` atomically; returns the path."""
     path = Path(path)
+    _check_plain(extra or {}, "extra")
     path.parent.mkdir(parents=True, exist_ok=True)
     a = models.objects.anchors
     payload = {
@@ -63,6 +64,23 @@ def save_checkpoint(path: str | Path, models: Models, extra: dict[str, Any] | No
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _check_plain(value: Any, where: str) -> None:
+    """Only what `torch.load(weights_only=True)` reads back may go into a checkpoint."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"checkpoint {where}: key {k!r} must be a str or int")
+            _check_plain(v, f"{where}[{k!r}]")
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+    elif not (value is None or isinstance(value, (str, int, float, bool, torch.Tensor))):
+        raise TypeError(
+            f"checkpoint {where} is a {type(value).__name__}; use built-in types or tensors "
+            "(e.g. torch.as_tensor for arrays, .tolist() for NumPy values)"
+        )
 
 
 def _cpu(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
