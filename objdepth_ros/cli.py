@@ -17,6 +17,7 @@ COMMAND_MODULES: list[str] = [
     "kitti",
     "ros",
     "eval",
+    "viz",
 ]
 
 
