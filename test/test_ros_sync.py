@@ -48,14 +48,29 @@ def test_out_of_order_arrivals_pair_by_stamp_not_by_arrival():
     assert [(q.image, q.info) for q in pairs] == [("img200", "i200"), ("img100", "i100"), ("img300", "i300")]
 
 
-def test_one_late_info_completes_all_waiting_images_within_slop_oldest_first():
+def test_a_late_info_completes_the_images_up_to_its_stamp_and_later_ones_wait_for_theirs():
     p = StampPairer(slop_ns=5 * MS)
     p.add_image(99 * MS, "x")
     p.add_image(102 * MS, "y")
     p.add_image(110 * MS, "z")
-    pairs = p.add_info(100 * MS, "info")
-    assert [q.image for q in pairs] == ["x", "y"]
-    assert p.waiting_images == 1
+    assert [q.image for q in p.add_info(100 * MS, "i100")] == ["x"]
+    assert p.waiting_images == 2  # y could still get an info stamped 102..107
+    pairs = p.add_info(110 * MS, "i110")
+    assert [(q.image, q.info) for q in pairs] == [("y", "i100"), ("z", "i110")]
+
+
+def test_an_image_waits_for_its_own_info_rather_than_the_previous_frames():
+    p = StampPairer(slop_ns=5 * MS)  # frames 1 ms apart, closer than the slop
+    p.add_info(1 * MS, "i1")
+    assert p.add_image(2 * MS, "img2") == []
+    (pair,) = p.add_info(2 * MS, "i2")
+    assert (pair.image, pair.info, pair.exact) == ("img2", "i2", True)
+    # CameraInfo stamped a little before each image (another driver): paired once the next one arrives
+    p = StampPairer(slop_ns=5 * MS)
+    p.add_info(98 * MS, "i98")
+    assert p.add_image(100 * MS, "img100") == []
+    (pair,) = p.add_info(198 * MS, "i198")
+    assert (pair.image, pair.info, pair.exact) == ("img100", "i98", False)
 
 
 def test_caches_are_bounded_and_evictions_counted():

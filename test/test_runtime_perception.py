@@ -163,3 +163,21 @@ def test_colorize_depth_is_warm_near_and_black_where_invalid():
     assert rgb.shape == (2, 2, 3) and rgb.dtype == np.uint8
     assert rgb[0, 0].astype(int).sum() > rgb[0, 1].astype(int).sum()  # near is bright/warm on magma
     assert (rgb[1] == 0).all()
+
+
+def test_objects_that_agree_with_no_camera_scale_leave_the_scale_alone_and_are_moving(models):
+    from objdepth_ros.data.frame import ObjectBox
+
+    p = Perception(models, PerceptionConfig())
+    size, box = np.array([4.0, 1.5, 1.7]), np.array([10.0, 10.0, 50.0, 40.0])
+    src = ObjectBox("Car", 3, np.array([0.0, 1.0, 20.0]), size, 0.0, box)
+    tgt = ObjectBox("Car", -1, np.array([5.0, 1.0, 19.0]), size, 0.0, box)  # crossed 5 m in 0.1 s
+    T_raw = np.eye(4)
+    T_raw[2, 3] = 1.0  # implied camera translation (-5, 0, 1): scale 1 fits its z, nothing fits its x
+    T = p._correct_scale(T_raw, [(tgt, src)], 0.1)
+    assert p.scale == 1.0 and p.counters["scale_updates"] == 0
+    np.testing.assert_array_equal(T, T_raw)
+    p._label_motion(T, [(tgt, src)], 0.1)
+    assert tgt.track_id == 3 and tgt.moving is True
+    # V = L_s^-1 T L_t moves the centre by (5, 0, 0): 50 m/s
+    assert p._speeds[3] == pytest.approx(50.0)

@@ -1,6 +1,7 @@
-"""`objdepth play` and `objdepth record`: bags to live topics and back.
+"""`objdepth play`, `objdepth record`, `objdepth infer` and the `objdepth_node` entry point.
 
-rclpy is imported only when one of these runs, so the rest of `objdepth` works without the ROS wheels.
+play/record move bags to live topics and back; infer runs the node's pipeline offline over a bag (no ROS).
+rclpy is imported only when a ROS command runs, so the rest of `objdepth` works without the ROS wheels.
 """
 
 from __future__ import annotations
@@ -47,6 +48,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--topics", nargs="+", metavar="TOPIC", help="topics to record (default: all but /rosout)")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
     r.set_defaults(func=_record)
+
+    i = subparsers.add_parser(
+        "infer",
+        help="run the node's pipeline offline over a bag and write its predictions",
+        description="Run depth, ego-motion and cuboids over every frame of a bag (no ROS needed) and write the "
+        "predictions with the node's topic names (/objdepth/depth, /objdepth/depth/camera_info, "
+        "/objdepth/objects, /objdepth/objects/markers, /objdepth/odom, /tf), as a node recording would.",
+    )
+    i.add_argument("--checkpoint", type=Path, required=True, help="model checkpoint (objdepth train)")
+    i.add_argument("--bag", type=Path, required=True, help="input bag of the schema (camera image + camera_info)")
+    i.add_argument("--out", type=Path, required=True, help="output bag (folder or .mcap)")
+    i.add_argument("--params", type=Path, help="node params YAML (config/objdepth_node.yaml) for the perception "
+                   "settings, so the run matches the node's")
+    i.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the params' device")
+    i.add_argument("--precision", choices=("fp32", "bf16"), help="overrides the checkpoint's precision")
+    i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
+    i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth/colormap")
+    i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    i.set_defaults(func=_infer)
 
 
 def _raise_interrupt(signum, frame) -> None:
@@ -124,3 +144,56 @@ def _record(args: argparse.Namespace) -> int:
     counts = ", ".join(f"{t}: {n}" for t, n in sorted(recorder.counts.items())) or "no messages"
     print(f"objdepth record: wrote {args.out} ({counts})", file=sys.stderr)
     return 0
+
+
+def _infer(args: argparse.Namespace) -> int:
+    from ..data.bag import BagSchemaError
+    from ..model.checkpoint import CheckpointError
+    from ..ros.params import perception_config, read_params_file
+    from ..runtime.offline import infer_bag
+    from ..runtime.perception import Perception
+
+    try:
+        values = read_params_file(args.params) if args.params else {}
+        if args.device:
+            values["device"] = args.device
+        if args.precision:
+            values["precision"] = args.precision
+        if args.no_objects:
+            values["perception.objects"] = False
+        perception = Perception.from_checkpoint(args.checkpoint, perception_config(values))
+        n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite)
+    except (CheckpointError, BagSchemaError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
+        print(f"objdepth infer: {exc}", file=sys.stderr)
+        return 1
+    print(f"objdepth infer: wrote {n} predictions to {args.out}", file=sys.stderr)
+    return 0
+
+
+def node_main(argv: list[str] | None = None) -> int:
+    """The `objdepth_node` console script: `objdepth_node --ros-args --params-file config/objdepth_node.yaml`."""
+    from ..model.checkpoint import CheckpointError
+    from ..ros.node import PerceptionNode
+    from ..ros.session import RosSession
+
+    args = sys.argv[1:] if argv is None else argv
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    with RosSession([sys.argv[0], *args], threads=2) as ros:
+        try:
+            node = PerceptionNode(context=ros.context)
+        except (CheckpointError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
+            print(f"objdepth_node: {exc}", file=sys.stderr)
+            return 2
+        ros.add(node)
+        try:
+            while ros.context.ok():
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            node.get_logger().info("shutting down")
+        finally:
+            node.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(node_main())

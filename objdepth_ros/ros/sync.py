@@ -2,8 +2,9 @@
 
 Drivers and the bag schema stamp an image and its CameraInfo identically, so an exact stamp match is the
 normal case and pairs at once, in either arrival order. Drivers that stamp the two a little apart are paired
-with the nearest CameraInfo within `slop_ns`. Pairing is greedy, so it never adds latency: a message pairs
-as soon as a partner within the slop is known (exact match preferred). Both caches are bounded, so memory
+with the nearest CameraInfo within `slop_ns`, decided as soon as no better partner can come: once a
+CameraInfo stamped at or after the image has arrived (each topic arrives in stamp order), so an image never
+takes the previous frame's CameraInfo while its own is still on the way. Both caches are bounded, so memory
 stays flat when one topic stops; counters say what was dropped and why. No rclpy here: payloads are opaque.
 """
 
@@ -85,9 +86,12 @@ class StampPairer:
     def add_image(self, stamp_ns: int, image: Any) -> list[Pair]:
         self.counters.images += 1
         stamp_ns = int(stamp_ns)
-        info_stamp = self._nearest_info(stamp_ns)
-        if info_stamp is not None:
-            return [self._pair(stamp_ns, image, info_stamp)]
+        if stamp_ns in self._infos:
+            return [self._pair(stamp_ns, image, stamp_ns)]
+        if self._infos and max(self._infos) >= stamp_ns:
+            best = self._nearest_info(stamp_ns)
+            if best is not None:
+                return [self._pair(stamp_ns, image, best)]
         if stamp_ns in self._images:
             self.counters.duplicate_images += 1
         self._images[stamp_ns] = image
@@ -107,9 +111,13 @@ class StampPairer:
             oldest = min(self._infos)
             if not self._infos.pop(oldest).used:
                 self.counters.infos_unused += 1
-        # Waiting images had no partner among the earlier infos, so this one is their only candidate.
-        ready = sorted(s for s in self._images if abs(s - stamp_ns) <= self.slop_ns)
-        return [self._pair(s, self._images.pop(s), stamp_ns) for s in ready]
+        pairs = []
+        # images up to this stamp now know every candidate they can get; later images may still get their own
+        for s in sorted(s for s in self._images if s <= stamp_ns):
+            best = self._nearest_info(s)
+            if best is not None:
+                pairs.append(self._pair(s, self._images.pop(s), best))
+        return pairs
 
     def _nearest_info(self, stamp_ns: int) -> int | None:
         if stamp_ns in self._infos:

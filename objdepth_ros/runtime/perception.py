@@ -62,6 +62,7 @@ class PerceptionConfig:
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
+    input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
 
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
@@ -73,6 +74,11 @@ class PerceptionConfig:
         for name in ("scale_filter", "speed_filter"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"perception.{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.input_size is not None:
+            w, h = (int(v) for v in self.input_size)
+            if w <= 0 or h <= 0 or w % 32 or h % 32:
+                raise ValueError(f"perception.input_size must be positive multiples of 32, got {self.input_size}")
+            self.input_size = (w, h)
         if self.max_scale_step <= 1:
             raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
         for name in ("max_gap_s", "static_speed", "min_translation"):
@@ -98,8 +104,9 @@ class WindowFrame:
     stamp_ns: int
     image: torch.Tensor  # (1, 3, h, w) float [0, 1] at the depth/pose input size, on the device
     K: np.ndarray  # (3, 3) intrinsics of `image`
-    objects: list[ObjectBox]
+    objects: list[ObjectBox]  # box2d in pixels of the image as received (`size`)
     depth: np.ndarray  # (h, w) float32 metres
+    size: tuple[int, int]  # (width, height) of the image as received
 
 
 @dataclass
@@ -160,7 +167,7 @@ class Perception:
         mc = models.config
         self.precision = self.config.precision or mc.precision
         self.channels_last = mc.channels_last if self.config.channels_last is None else self.config.channels_last
-        self.input_size = tuple(mc.input_size)
+        self.input_size = tuple(self.config.input_size or mc.input_size)
         self.objects_input_size = tuple(mc.objects_input_size)
         if self.config.objects and not bool(models.objects.anchors.fitted):
             raise ValueError(
@@ -272,7 +279,7 @@ class Perception:
         self._speeds = {k: v for k, v in self._speeds.items() if k in live}
         lap("tracking", t)
 
-        self.window.append(WindowFrame(stamp_ns, x, K_net, objects, depth))
+        self.window.append(WindowFrame(stamp_ns, x, K_net, objects, depth, size))
         self._last_stamp = stamp_ns
         prediction = Prediction(stamp_ns, str(frame_id), depth, K_net, objects, self._T_odom.copy())
         timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -310,6 +317,8 @@ class Perception:
                 if not lo <= s <= hi:
                     continue
                 inliers = np.linalg.norm(implied - s * t_T, axis=1) <= tol
+                if not inliers.any():  # not even its own object agrees (it moves across the camera's path)
+                    continue
                 key = (int(inliers.sum()), -abs(math.log(s / self.scale)))
                 if best is None or key > best[0]:
                     best = (key, inliers)

@@ -1,0 +1,56 @@
+# Parameters of the objdepth node (objdepth_node / ros2 run objdepth_ros objdepth_node).
+# Load with: objdepth_node --ros-args --params-file config/objdepth_node.yaml -p checkpoint:=model.pt
+# Every parameter, its default and its meaning is defined in objdepth_ros/ros/params.py; this file lists
+# them all with their defaults (a test keeps the two equal). The node name is objdepth, so ~/depth is
+# /objdepth/depth; rename it with --ros-args -r __node:=NAME (then use NAME: below or /**:).
+objdepth:
+  ros__parameters:
+    checkpoint: ""                          # model checkpoint file (objdepth train output); required
+    device: "cpu"                           # cpu | cuda | auto (cuda when available)
+    precision: ""                           # fp32 | bf16; empty = the checkpoint's setting
+    memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
+    threads: 0                              # torch intra-op threads for inference; 0 = torch's default
+    image_topic: "/camera/image_raw"        # input image topic (sensor_msgs/Image rgb8, bgr8 or mono8)
+    compressed: false                       # subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)
+    camera_info_topic: "/camera/camera_info"  # CameraInfo topic of the image (P, else K, is used)
+    queue_size: 2                           # frames waiting for inference; when full the oldest is dropped (and counted)
+    odom_frame: "odom"                      # fixed frame of ~/odom and of the recorded /tf
+    camera_frame: ""                        # child frame of ~/odom; empty = the image header's frame_id
+    output_reliability: "reliable"          # QoS of the outputs: reliable | best_effort
+    output_depth: 5                         # QoS history depth of the outputs
+    log_throttle_s: 5.0                     # repeated warnings about bad input are logged at most this often (s)
+    status_period_s: 5.0                    # period of the counters on ~/status (JSON) and in the log (s); 0 = off
+    sync:
+      slop_ms: 5.0                          # pair an image with the nearest CameraInfo at most this far in stamp (ms)
+      max_waiting: 10                       # images kept while waiting for their CameraInfo (oldest dropped)
+    publish:
+      colormap: true                        # publish ~/depth/colormap (rgb8, near = warm)
+      markers: true                         # publish ~/objects/markers (MarkerArray cuboids and labels)
+      odom: true                            # publish ~/odom (nav_msgs/Odometry, scale-corrected)
+      points: false                         # publish ~/points (PointCloud2 xyz + rgb from the depth)
+    points:
+      stride: 4                             # use every n-th depth pixel in each direction for ~/points
+    record:
+      path: ""                              # record the outputs (+ /tf, Detection3DArray) to this MCAP bag; empty = off
+    perception:
+      objects: true                         # run ObjectNet (false: depth and ego-motion only)
+      score_threshold: -1.0                 # ObjectNet score threshold; -1 = the checkpoint's
+      input_size: [0, 0]                    # DepthNet/PoseNet input (w, h), multiples of 32; [0, 0] = checkpoint's
+      window: 3                             # frames in the sliding window
+      max_gap_s: 1.0                        # a longer gap between frames resets the window and tracks (s)
+      min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
+      static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
+      scale_correction: true                # rescale PoseNet translation from static objects
+      scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
+      max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
+      min_translation: 0.05                 # camera translation below which scale is not updated (m)
+      speed_filter: 0.5                     # weight of one frame's speed in a track's smoothed speed
+    online_finetune:
+      enabled: false                        # self-supervised fine-tuning on the live stream, beside inference
+      lr: 1.0e-5                            # learning rate of the fine-tuning steps (Adam)
+      min_interval_s: 0.0                   # at least this long between two steps (s)
+      swap_every: 1                         # steps between two weight swaps into the inference model
+      checkpoint_path: ""                   # where fine-tuned checkpoints go (atomic writes); empty = <checkpoint>.finetuned.pt
+      checkpoint_every_s: 60.0              # write a checkpoint this often (s)
+      divergence_ratio: 3.0                 # roll back when a loss exceeds this multiple of the running mean (or is NaN)
+      warmup_steps: 3                       # steps before the divergence test applies

@@ -1,0 +1,264 @@
+"""Online self-supervised fine-tuning beside inference (node parameter `online_finetune.enabled`).
+
+A background thread takes the newest 3-frame window of the live stream (offered by the inference worker
+after each frame; older offers are replaced, never queued) and runs one step of the training loss on it:
+the object-aware photometric loss with smoothness (selfsup.losses), the middle frame as target and its
+two neighbours as sources, plus the scale loss (selfsup.motion) over the objects the runtime found static.
+Objects come from the runtime's tracker (same track id = associated); live streams have no instance masks,
+so an object's pixels are its 2D box (nearer boxes drawn over farther ones). ObjectNet is not trained here:
+its poses are treated as given, as in the paper's depth-and-pose stage.
+
+The inference model never waits: it picks verified weights up between frames (`take_weights`). A step is
+verified when its loss is finite and below `divergence_ratio` times the running mean; otherwise the weights
+roll back to the last verified ones and the optimizer restarts. Batch size is 1, so batch-norm layers keep
+their statistics (eval mode) while the weights train. Checkpoints of the verified weights are written
+atomically every `checkpoint_every_s`.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import threading
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..model.checkpoint import save_checkpoint
+from ..model.networks import Models
+from ..selfsup.losses import photometric_loss
+from ..selfsup.motion import scale_loss
+
+TRAINED = ("depth", "pose")
+MAX_OBJECTS = 16
+
+
+@dataclass
+class AdapterConfig:
+    """Online fine-tuning settings (node parameters `online_finetune.*`)."""
+
+    enabled: bool = False
+    lr: float = 1e-5  # Adam learning rate (the paper's fine-tuning rate)
+    min_interval_s: float = 0.0  # at least this long between two steps (bounds the CPU share)
+    swap_every: int = 1  # verified steps between two hand-overs of the weights to inference
+    checkpoint_path: str = ""  # where checkpoints go; "" = no checkpoints
+    checkpoint_every_s: float = 60.0
+    divergence_ratio: float = 3.0  # a loss above this multiple of the running mean rolls back
+    warmup_steps: int = 3  # steps before the divergence test applies (the running mean needs a few)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
+        data = dict(data or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown online_finetune setting(s) {unknown}; known: {sorted(known)}")
+        cfg = cls(**data)
+        if cfg.lr <= 0 or cfg.divergence_ratio <= 1 or cfg.swap_every < 1 or cfg.checkpoint_every_s <= 0:
+            raise ValueError(
+                "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"
+            )
+        return cfg
+
+
+@dataclass
+class StepResult:
+    loss: float
+    accepted: bool  # False: rolled back
+    seconds: float
+
+
+def _freeze_batchnorm(module: nn.Module) -> None:
+    for m in module.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
+def _state(models: Models) -> dict[str, dict[str, torch.Tensor]]:
+    return {name: {k: v.detach().clone() for k, v in getattr(models, name).state_dict().items()} for name in TRAINED}
+
+
+def object_tensors(window: list, height: int, width: int) -> tuple[torch.Tensor, ...] | None:
+    """L_t (1, N, 4, 4), L_s (1, S, N, 4, 4), object_valid (1, S, N), static (1, S, N), slot_map (1, H, W)
+    for the middle frame of a 3-frame window, or None when no target object is seen in a source frame."""
+    prev, target, nxt = window
+    by_id = [{o.track_id: o for o in f.objects} for f in (prev, nxt)]
+    objs = [o for o in target.objects if any(o.track_id in ids for ids in by_id)]
+    objs = sorted(objs, key=lambda o: o.center[2])[:MAX_OBJECTS]
+    if not objs:
+        return None
+    N = len(objs)
+    L_t = torch.from_numpy(np.stack([o.pose() for o in objs])).float()[None]
+    L_s = torch.eye(4).repeat(1, 2, N, 1, 1)
+    valid = torch.zeros(1, 2, N, dtype=torch.bool)
+    for j, ids in enumerate(by_id):
+        for i, o in enumerate(objs):
+            if o.track_id in ids:
+                L_s[0, j, i] = torch.from_numpy(ids[o.track_id].pose()).float()
+                valid[0, j, i] = True
+    static = valid & torch.tensor([o.moving is False for o in objs])[None, None]
+    sx, sy = width / target.size[0], height / target.size[1]
+    slot = torch.zeros(1, height, width, dtype=torch.long)
+    for i in range(N - 1, -1, -1):  # farthest first, so nearer boxes end on top
+        left, top, right, bottom = objs[i].box2d
+        c0, c1 = max(0, int(math.floor(left * sx))), min(width, int(math.ceil(right * sx)))
+        r0, r1 = max(0, int(math.floor(top * sy))), min(height, int(math.ceil(bottom * sy)))
+        slot[0, r0:r1, c0:c1] = i + 1
+    return L_t, L_s, valid, static, slot
+
+
+class OnlineAdapter:
+    """Fine-tunes a copy of the inference networks on live windows (module docstring)."""
+
+    def __init__(self, models: Models, config: AdapterConfig | None = None) -> None:
+        self.config = config or AdapterConfig()
+        self.models = copy.deepcopy(models).float()
+        self.models.train()
+        _freeze_batchnorm(self.models)
+        for p in self.models.objects.parameters():
+            p.requires_grad_(False)
+        self._good = _state(self.models)
+        self._optimizer = self._new_optimizer()
+        self.steps = 0  # verified steps
+        self.rollbacks = 0
+        self.last_loss = math.nan
+        self.mean_loss: float | None = None
+        self.checkpoints = 0
+        self.last_error: str | None = None
+        self._lock = threading.Lock()
+        self._offer: list | None = None
+        self._wake = threading.Condition(self._lock)
+        self._weights: dict | None = None
+        self._since_swap = 0
+        self._last_checkpoint = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _new_optimizer(self) -> torch.optim.Optimizer:
+        params = [p for name in TRAINED for p in getattr(self.models, name).parameters()]
+        return torch.optim.Adam(params, lr=self.config.lr)
+
+    # ------------------------------------------------------------------------------------------- steps
+
+    def loss(self, window: list) -> torch.Tensor:
+        """The full self-supervised loss on a 3-frame window (previous, target, next WindowFrames)."""
+        prev, target, nxt = window
+        x_t = target.image.float()
+        _, _, H, W = x_t.shape
+        depths = [self.models.depth.to_depth(d) for d in self.models.depth(x_t)]
+        T = torch.stack([
+            self.models.pose.target_to_source(x_t, prev.image.float(), source_is_later=False),
+            self.models.pose.target_to_source(x_t, nxt.image.float(), source_is_later=True),
+        ], 1)
+        sources = torch.stack([prev.image.float(), nxt.image.float()], 1)
+        K = torch.from_numpy(target.K).float()[None]
+        objects = object_tensors(window, H, W)
+        if objects is None:
+            return photometric_loss(x_t, sources, depths, K, T).total
+        L_t, L_s, valid, static, slot = objects
+        total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid, slot).total
+        return total + scale_loss(T, L_t[:, None].expand_as(L_s), L_s, static)
+
+    def step(self, window: list) -> StepResult:
+        """One verified-or-rolled-back training step on `window` (also callable without the thread)."""
+        if len(window) != 3:
+            raise ValueError(f"a fine-tuning window has 3 frames (previous, target, next), got {len(window)}")
+        t0 = time.perf_counter()
+        self._optimizer.zero_grad(set_to_none=True)
+        loss = self.loss(window)
+        value = float(loss.detach())
+        self.last_loss = value
+        cfg = self.config
+        diverged = not math.isfinite(value) or (
+            self.steps >= cfg.warmup_steps and self.mean_loss is not None
+            and value > cfg.divergence_ratio * self.mean_loss
+        )
+        if diverged:
+            self._rollback()
+            return StepResult(value, False, time.perf_counter() - t0)
+        self._good = _state(self.models)  # the weights that gave this finite, sane loss
+        loss.backward()
+        self._optimizer.step()
+        self.steps += 1
+        self.mean_loss = value if self.mean_loss is None else 0.9 * self.mean_loss + 0.1 * value
+        self._since_swap += 1
+        if self._since_swap >= cfg.swap_every:
+            self._since_swap = 0
+            with self._lock:
+                self._weights = self._good
+        return StepResult(value, True, time.perf_counter() - t0)
+
+    def _rollback(self) -> None:
+        for name in TRAINED:
+            getattr(self.models, name).load_state_dict(self._good[name])
+        self._optimizer = self._new_optimizer()
+        self.rollbacks += 1
+
+    def take_weights(self) -> dict | None:
+        """Verified weights not yet handed to inference ({'depth': state_dict, 'pose': ...}), or None."""
+        with self._lock:
+            weights, self._weights = self._weights, None
+        return weights
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write the verified weights (with the untouched ObjectNet) as a loadable checkpoint, atomically."""
+        path = Path(path or self.config.checkpoint_path)
+        snapshot = copy.deepcopy(self.models)
+        for name in TRAINED:
+            getattr(snapshot, name).load_state_dict(self._good[name])
+        save_checkpoint(path, snapshot, extra={"online_finetune": {"steps": self.steps, "rollbacks": self.rollbacks,
+                                                                   "loss": self.mean_loss or math.nan}})
+        self.checkpoints += 1
+        return path
+
+    def status(self) -> dict[str, Any]:
+        return {"steps": self.steps, "rollbacks": self.rollbacks, "loss": self.last_loss,
+                "mean_loss": self.mean_loss, "checkpoints": self.checkpoints, "error": self.last_error}
+
+    # ------------------------------------------------------------------------------------------ thread
+
+    def offer(self, window: list) -> None:
+        """Hand the newest window over (never blocks; an unconsumed older offer is replaced)."""
+        if len(window) < 3:
+            return
+        with self._lock:
+            self._offer = list(window)[-3:]
+            self._wake.notify()
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="online-finetune", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 30.0) -> None:
+        self._stop.set()
+        with self._lock:
+            self._wake.notify()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def _run(self) -> None:
+        last = 0.0
+        while not self._stop.is_set():
+            with self._lock:
+                while self._offer is None and not self._stop.is_set():
+                    self._wake.wait(0.5)
+                window, self._offer = self._offer, None
+            if window is None:
+                break
+            wait = self.config.min_interval_s - (time.monotonic() - last)
+            if wait > 0 and self._stop.wait(wait):
+                break
+            last = time.monotonic()
+            try:
+                self.step(window)
+                due = time.monotonic() - self._last_checkpoint >= self.config.checkpoint_every_s
+                if self.config.checkpoint_path and due:
+                    self.save()
+                    self._last_checkpoint = time.monotonic()
+            except Exception as exc:  # noqa: BLE001 - a failed step must not end fine-tuning or the node
+                self.last_error = f"{type(exc).__name__}: {exc}"
