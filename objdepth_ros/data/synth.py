@@ -128,7 +128,8 @@ class SynthWorld:
         d = self._dirs(T_wc[:3, :3], (u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1])
         cam = self.config.camera
         extent = project_boxes(boxes, _rigid_inverse(T_wc), self.K, cam.near_m)
-        t, hit, _ = cast(T_wc[:3, 3], d, boxes, point_regions(extent, u, v), cam.near_m, cam.far_m)
+        t, hit, _ = cast(T_wc[:3, 3], d, boxes, point_regions(extent, u, v), cam.near_m, cam.far_m, extent[:, 4],
+                         np.zeros(len(boxes), bool))
         return self._outputs(T_wc, d, t, hit, boxes, n_static, car_idx, shape)
 
     def _outputs(self, T_wc, d, t, hit, boxes, n_static, car_idx, shape):
@@ -151,7 +152,9 @@ class SynthWorld:
         T_cw = _rigid_inverse(T_wc)
         d = self._dirs(T_wc[:3, :3], self._u[None, :], self._v[:, None])
         extent = project_boxes(boxes, T_cw, self.K, cam.near_m)
-        t, hit, coverage = cast(T_wc[:3, 3], d, boxes, grid_regions(extent, W, H), cam.near_m, cam.far_m)
+        is_car = np.arange(len(boxes)) >= n_static
+        t, hit, coverage = cast(T_wc[:3, 3], d, boxes, grid_regions(extent, W, H), cam.near_m, cam.far_m,
+                                extent[:, 4], is_car)
         out = self._outputs(T_wc, d, t, hit, boxes, n_static, car_idx, (H, W))
         image = (out["rgb"] * 255.0 + 0.5).astype(np.uint8)
         visible = np.bincount(hit.reshape(-1) + 2, minlength=len(boxes) + 2)[2 + n_static:]
@@ -175,7 +178,7 @@ class SynthWorld:
             c, s = np.cos(cars.yaw[j]), np.sin(cars.yaw[j])
             R = T_cw[:3, :3] @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
             ry = float(np.arctan2(-R[2, 0], R[0, 0]))  # yaw of the length axis seen in the camera's x-z plane
-            u0, u1, v0, v1 = extent[j]
+            u0, u1, v0, v1 = extent[j, :4]
             box2d = np.array([np.clip(u0, 0, W - 1), np.clip(v0, 0, H - 1), np.clip(u1, 0, W - 1),
                               np.clip(v1, 0, H - 1)])
             full = (u1 - u0) * (v1 - v0)
@@ -191,8 +194,7 @@ class SynthWorld:
 
 
 def generate_drive(config: SynthConfig, seed: int) -> Iterator[Frame]:
-    """Stream the frames of one drive; only the current frame is held in memory."""
+    """Stream the frames of one drive in order; only the current frame is held in memory."""
     world = SynthWorld(config, seed)
     for k in range(config.frames):
         yield world.render(k)
-

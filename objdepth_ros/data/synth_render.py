@@ -59,14 +59,15 @@ def sample_tile(tile: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def project_boxes(boxes: Boxes, T_cam_W: np.ndarray, K: np.ndarray, near: float) -> np.ndarray:
-    """Image extent (umin, umax, vmin, vmax) of each box's part in front of the near plane; NaN if none.
+    """Image extent and nearest depth (umin, umax, vmin, vmax, zmin) of each box's part in front of the near
+    plane; NaN if none.
 
     The projection of the near-clipped (convex) box is the hull of its projected corners in front of the
-    plane and of the points where its edges cross the plane.
+    plane and of the points where its edges cross the plane; zmin bounds the depth of any of its hits.
     """
     n = len(boxes)
     if n == 0:
-        return np.zeros((0, 4))
+        return np.zeros((0, 5))
     c, s = np.cos(boxes.yaw)[:, None], np.sin(boxes.yaw)[:, None]
     loc = _SIGNS[None] * boxes.half[:, None, :]  # (n, 8, 3)
     world = np.stack([c * loc[..., 0] + s * loc[..., 2], loc[..., 1], -s * loc[..., 0] + c * loc[..., 2]], -1)
@@ -85,29 +86,32 @@ def project_boxes(boxes: Boxes, T_cam_W: np.ndarray, K: np.ndarray, near: float)
     v = K[1, 1] * points[..., 1] / z + K[1, 2]
     inf = np.inf
     out = np.stack([np.where(valid, u, inf).min(1), np.where(valid, u, -inf).max(1),
-                    np.where(valid, v, inf).min(1), np.where(valid, v, -inf).max(1)], 1)
+                    np.where(valid, v, inf).min(1), np.where(valid, v, -inf).max(1), np.where(valid, z, inf).min(1)], 1)
     out[~valid.any(1)] = np.nan
     return out
 
 
 def grid_regions(extent: np.ndarray, width: int, height: int) -> list[tuple[int, tuple[slice, slice]]]:
-    """Per box with a non-empty extent: (box index, (rows, columns)) slices of the pixel centres inside it,
-    with 1 pixel of margin, for rays laid out as an (height, width) grid with centres at integers."""
-    regions = []
-    for i in np.nonzero(np.isfinite(extent).all(1))[0]:
-        u0, u1, v0, v1 = extent[i]
-        r0, r1 = int(np.clip(np.floor(v0) - 1, 0, height)), int(np.clip(np.ceil(v1) + 2, 0, height))
-        c0, c1 = int(np.clip(np.floor(u0) - 1, 0, width)), int(np.clip(np.ceil(u1) + 2, 0, width))
-        if r1 > r0 and c1 > c0:
-            regions.append((int(i), (slice(r0, r1), slice(c0, c1))))
-    return regions
+    """Per box with a non-empty extent, nearest first: (box index, (rows, columns)) slices of the pixel
+    centres inside it, with 1 pixel of margin, for rays laid out as an (height, width) grid."""
+    ok = np.isfinite(extent).all(1)
+    e = np.where(ok[:, None], extent, 0.0)
+    r0 = np.clip(np.floor(e[:, 2]) - 1, 0, height).astype(int)
+    r1 = np.clip(np.ceil(e[:, 3]) + 2, 0, height).astype(int)
+    c0 = np.clip(np.floor(e[:, 0]) - 1, 0, width).astype(int)
+    c1 = np.clip(np.ceil(e[:, 1]) + 2, 0, width).astype(int)
+    keep = np.nonzero(ok & (r1 > r0) & (c1 > c0))[0]
+    keep = keep[np.argsort(extent[keep, 4], kind="stable")]
+    return [(int(i), (slice(r0[i], r1[i]), slice(c0[i], c1[i]))) for i in keep]
 
 
 def point_regions(extent: np.ndarray, u: np.ndarray, v: np.ndarray) -> list[tuple[int, np.ndarray]]:
-    """Per box: (box index, indices of the flat rays at pixel positions (u, v) inside its extent + 1 px)."""
+    """Per box, nearest first: (box index, indices of the flat rays at pixel positions (u, v) inside its
+    extent + 1 px)."""
     regions = []
-    for i in np.nonzero(np.isfinite(extent).all(1))[0]:
-        u0, u1, v0, v1 = extent[i]
+    ok = np.nonzero(np.isfinite(extent).all(1))[0]
+    for i in ok[np.argsort(extent[ok, 4], kind="stable")]:
+        u0, u1, v0, v1 = extent[i, :4]
         idx = np.nonzero((u >= u0 - 1) & (u <= u1 + 1) & (v >= v0 - 1) & (v <= v1 + 1))[0]
         if len(idx):
             regions.append((int(i), idx))
@@ -115,12 +119,14 @@ def point_regions(extent: np.ndarray, u: np.ndarray, v: np.ndarray) -> list[tupl
 
 
 def cast(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], boxes: Boxes, regions: list,
-         near: float, far: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest hit of every ray: ray parameter t (inf = none), hit id (SKY, GROUND or box index), and per box
-    the number of rays that hit it ignoring all other geometry (its unoccluded coverage).
+         near: float, far: float, zmin: np.ndarray, coverage_of: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Nearest hit of every ray: ray parameter t (inf = none), hit id (SKY, GROUND or box index), and for the
+    boxes flagged in `coverage_of` the number of rays that hit them ignoring all other geometry.
 
     `d` are the world ray directions as three arrays of one shape; each box is slab-tested only on the
-    rays of its region (`grid_regions` slices or `point_regions` index arrays).
+    rays of its region (`grid_regions` slices or `point_regions` index arrays, nearest first). A box
+    whose nearest depth `zmin` is not below any current hit in its region cannot win a ray and is
+    skipped (unless its coverage is wanted), which culls most of the occluded far buildings.
     """
     dx, dy, dz = d
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -133,6 +139,8 @@ def cast(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], boxes
     cos, sin = np.cos(boxes.yaw), np.sin(boxes.yaw)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for i, region in regions:
+            if not coverage_of[i] and zmin[i] >= t_best[region].max():
+                continue
             bx, by, bz = dx[region], dy[region], dz[region]
             c, s = cos[i], sin[i]
             ox, oy, oz = c * rel[i, 0] - s * rel[i, 2], rel[i, 1], s * rel[i, 0] + c * rel[i, 2]
