@@ -15,6 +15,7 @@ COMMAND_MODULES: list[str] = [
     "synth",
     "bag",
     "kitti",
+    "train",
     "ros",
     "eval",
     "viz",

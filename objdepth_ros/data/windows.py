@@ -25,7 +25,7 @@ import pickle
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -50,7 +50,6 @@ class WindowConfig:
     min_translation: float = 0.05  # m; with GT odometry: both neighbours at least this far from frame t
     min_image_change: float = 0.01  # without odometry: mean |grey difference| in [0, 1] to both neighbours
     max_gap: float = 1.5  # no window spans a stamp gap above this many median frame intervals
-    classes: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")  # GT class names -> index; others -1
     cache_dir: str | None = None  # None: decoded frames in memory; else a .npy cache folder (memory-mapped)
 
     @classmethod
@@ -62,8 +61,6 @@ class WindowConfig:
             raise ValueError(f"unknown data config key(s) {sorted(unknown)}; known: {known}")
         if "size" in d:
             d["size"] = tuple(int(v) for v in d["size"])
-        if "classes" in d:
-            d["classes"] = tuple(d["classes"])
         return cls(**d)
 
 
@@ -439,33 +436,52 @@ class WindowDataset(Dataset):
         return item
 
 
-def boxes_to_tensors(boxes: list[list[list[ObjectBox]]], classes: Sequence[str]) -> dict[str, torch.Tensor]:
-    """Pad per-window, per-frame box lists (B, 3, n) into tensors (B, 3, M, ...) with a `valid` mask."""
-    B, F = len(boxes), len(boxes[0])
-    M = max(1, max(len(fr) for win in boxes for fr in win))
-    out = {
-        "center": torch.zeros(B, F, M, 3),
-        "size": torch.zeros(B, F, M, 3),
-        "rotation_y": torch.zeros(B, F, M),
-        "box2d": torch.zeros(B, F, M, 4),
-        "track_id": torch.full((B, F, M), -1, dtype=torch.int64),
-        "class_index": torch.full((B, F, M), -1, dtype=torch.int64),
-        "moving": torch.zeros(B, F, M, dtype=torch.bool),
-        "valid": torch.zeros(B, F, M, dtype=torch.bool),
-    }
-    names = {c: i for i, c in enumerate(classes)}
-    for b, win in enumerate(boxes):
-        for f, fr in enumerate(win):
-            for m, box in enumerate(fr):
-                out["center"][b, f, m] = torch.as_tensor(np.asarray(box.center, dtype=np.float32))
-                out["size"][b, f, m] = torch.as_tensor(np.asarray(box.size, dtype=np.float32))
-                out["rotation_y"][b, f, m] = float(box.rotation_y)
-                out["box2d"][b, f, m] = torch.as_tensor(np.asarray(box.box2d, dtype=np.float32))
-                out["track_id"][b, f, m] = int(box.track_id)
-                out["class_index"][b, f, m] = names.get(box.class_name, -1)
-                out["moving"][b, f, m] = bool(box.moving)
-                out["valid"][b, f, m] = True
-    return out
+@dataclass
+class FrameDataset(Dataset):
+    """Single frames with their boxes (ObjectNet pretraining); item `v` is frame `v % len(self)`.
+
+    Mirrored with probability `flip_p` (M3D-RPN's augmentation), boxes and K mirrored to match; drawn from
+    `default_rng([seed, v])` like the windows. Frames without an object list are left out.
+    """
+
+    stores: list[FrameStore]
+    flip_p: float = 0.5
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.index = [(si, i) for si, s in enumerate(self.stores) if s.objects is not None for i in range(len(s))]
+        if not self.index:
+            srcs = ", ".join(s.source or "?" for s in self.stores)
+            raise ValueError(f"no frame of {srcs} has ground-truth objects (/gt/objects); ObjectNet needs labels")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def samples(self) -> list[tuple[list[ObjectBox], np.ndarray, tuple[int, int]]]:
+        """(objects, K, (width, height)) of every frame, unflipped: what anchor fitting takes."""
+        out = []
+        for si, i in self.index:
+            s = self.stores[si]
+            out.append((s.objects[i], np.asarray(s.K[i]), (s.images.shape[2], s.images.shape[1])))
+        return out
+
+    def __getitem__(self, v: int) -> dict:
+        si, i = self.index[int(v) % len(self.index)]
+        s = self.stores[si]
+        flip = bool(np.random.default_rng([self.seed, int(v)]).random() < self.flip_p)
+        image = np.asarray(s.images[i], dtype=np.float32) / 255.0
+        K = np.array(s.K[i], dtype=np.float64)
+        boxes = list(s.objects[i])
+        W = image.shape[1]
+        if flip:
+            image, K, boxes = image[:, ::-1], flip_intrinsics(K, W), [flip_box(b, W) for b in boxes]
+        return {
+            "index": int(v),
+            "flipped": flip,
+            "image": torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))),
+            "K": torch.from_numpy(K.astype(np.float32)),
+            "boxes": boxes,
+        }
 
 
 def collate_windows(items: list[dict]) -> dict:
@@ -531,7 +547,3 @@ class StepSampler(Sampler[list[int]]):
         for step in range(self.start_step, self.steps):
             yield self.batch_for_step(step)
 
-
-def describe(config: WindowConfig, augment: AugmentConfig) -> dict:
-    """Plain dict of the data settings (written into the run folder's config)."""
-    return {"data": asdict(config), "augment": asdict(augment)}

@@ -1,0 +1,72 @@
+# Training on synthetic drives (`objdepth synth`) on a small CPU: the lite networks at 320x96.
+# Every key is defined, with its default and meaning, in objdepth_ros/train/config.py.
+#   objdepth train-objects --config config/train_synth_cpu.yaml --data bags/synth_a bags/synth_b --out runs/objnet
+#   objdepth train --config config/train_synth_cpu.yaml --data bags/synth_a bags/synth_b --out runs/full \
+#       --objects-checkpoint runs/objnet/checkpoints/last.pt
+# docs/training.md gives the measured speed and the Table II results of this config.
+
+model: model_lite.yaml         # the CPU networks (320x96 input)
+mode: full
+
+data:
+  frame_step: 1
+  min_translation: 0.05
+  min_image_change: 0.01
+  max_gap: 1.5
+  cache_dir: null              # small drives: decoded frames stay in memory (about 0.2 MB per frame)
+
+augment:
+  flip_p: 0.5
+  color_p: 0.5
+  brightness: 0.2
+  contrast: 0.2
+  saturation: 0.2
+  hue: 0.1
+
+schedule:                      # steps instead of epochs; the same 3:1 split as the paper's 15 + 5 epochs
+  unit: step
+  length: 2000
+  lr_drop: 1500
+  joint_start: 1500
+
+optim:
+  lr: 1.0e-4
+  lr_factor: 0.1
+  batch_size: 4
+  weight_decay: 0.0
+
+run:
+  precision: bf16              # measured faster than fp32 at equal loss here (docs/training.md)
+  num_workers: 0               # 2 cores: loading in the main process
+  seed: 0
+  threads: 2
+  log_every: 10
+  image_every: 250
+  checkpoint_every: 250
+  val_every: 250
+  val_batches: 8
+
+loss:
+  photometric:
+    ssim_weight: 0.85
+    smoothness_weight: 1.0e-3
+    automask: true
+  static_test:
+    ratio: 1.25
+    margin: 0.01
+    min_pixels: 20
+  scale_weight: 0.05
+
+objects:
+  source: objectnet
+  pretrained: null
+  min_mask_fraction: 0.2
+  max_objects: 16
+
+pretrain:
+  steps: 2000
+  batch_size: 4
+  lr: 0.004
+  momentum: 0.9
+  weight_decay: 5.0e-4
+  flip_p: 0.5

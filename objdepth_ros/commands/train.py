@@ -1,0 +1,124 @@
+"""`objdepth train` (self-supervised depth/pose/objects) and `objdepth train-objects` (ObjectNet pretraining).
+
+Both run data-parallel when launched with `torchrun --nproc_per_node N -m objdepth_ros.cli train ...`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from ..model.checkpoint import CheckpointError
+from ..train.config import MODES, OBJECT_SOURCES, TrainConfig
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="training config YAML (config/train_*.yaml); optional with --resume")
+    p.add_argument("--data", nargs="+", required=True, metavar="BAG", help="training bags (rosbag2 folder or .mcap)")
+    p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder (checkpoints/last.pt, best.pt, tb/)")
+    p.add_argument("--val", nargs="+", metavar="BAG", help="validation bags: decide best.pt by their loss")
+    p.add_argument("--resume", action="store_true", help="continue RUN_DIR exactly from checkpoints/last.pt")
+    p.add_argument("--steps", type=int, help="override the schedule's length in steps (stages scale with it)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--precision", choices=("fp32", "bf16"), help="override run.precision")
+    p.add_argument("--workers", type=int, help="override run.num_workers (DataLoader processes)")
+    p.add_argument("--threads", type=int, help="override run.threads (torch intra-op threads)")
+    p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train", help="self-supervised training of depth, pose (and objects) on bags",
+        description="Train DepthNet + PoseNet with object-aware view synthesis (the paper's schedule and modes).",
+    )
+    _common(p)
+    p.add_argument("--mode", choices=MODES, help="baseline | no-scale | no-joint | full (default: the config's)")
+    p.add_argument("--objects-checkpoint", metavar="CKPT", help="pretrained ObjectNet (objdepth train-objects)")
+    p.add_argument("--objects-source", choices=OBJECT_SOURCES, help="objectnet detections or gt boxes (oracle)")
+    p.set_defaults(func=run_train)
+
+    q = subparsers.add_parser(
+        "train-objects", help="supervised ObjectNet pretraining on the bags' ground-truth boxes",
+        description="Pretrain ObjectNet (M3D-RPN) on /gt/objects; its last.pt feeds `objdepth train`.",
+    )
+    _common(q)
+    q.set_defaults(func=run_train_objects)
+
+
+def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
+    """Apply --mode, --objects-checkpoint and --objects-source (train only)."""
+    if getattr(args, "mode", None):
+        cfg = replace(cfg, mode=args.mode)
+    if getattr(args, "objects_checkpoint", None):
+        cfg = replace(cfg, objects=replace(cfg.objects, pretrained=args.objects_checkpoint))
+    if getattr(args, "objects_source", None):
+        cfg = replace(cfg, objects=replace(cfg.objects, source=args.objects_source))
+    return cfg
+
+
+def _config(args: argparse.Namespace) -> TrainConfig:
+    """The run's config: from --config (new run) or RUN_DIR/config.yaml (--resume), then the overrides."""
+    saved = Path(args.out) / "config.yaml"
+    if args.resume and saved.is_file():
+        cfg = TrainConfig.from_yaml(saved)
+        if args.config:
+            _check_same(_overrides(TrainConfig.from_yaml(args.config), args), cfg, saved)
+        elif getattr(args, "mode", None) and args.mode != cfg.mode:
+            raise ValueError(f"{args.out} was trained in mode '{cfg.mode}'; it cannot resume as '{args.mode}'")
+    elif args.config:
+        cfg = _overrides(TrainConfig.from_yaml(args.config), args)
+    else:
+        raise ValueError("--config is required (except with --resume of an existing RUN_DIR)")
+    run = cfg.run
+    if args.precision:
+        run = replace(run, precision=args.precision)
+    if args.workers is not None:
+        run = replace(run, num_workers=args.workers)
+    if args.threads is not None:
+        run = replace(run, threads=args.threads)
+    return replace(cfg, run=run).validate()
+
+
+def _check_same(given: TrainConfig, saved: TrainConfig, path: Path) -> None:
+    """Refuse to resume a run with a config that changes anything but the `run` settings."""
+    given = replace(given, data=replace(given.data, size=saved.data.size))  # set from the model's input_size
+    a, b = given.to_dict(), saved.to_dict()
+    diff = []
+    for key in a:
+        if key in ("run", "base_dir"):
+            continue
+        va, vb = a[key], b.get(key)
+        if key == "model":
+            va, vb = given.model_config().to_dict(), saved.model_config().to_dict()
+        if va != vb:
+            diff.append(key)
+    if diff:
+        raise ValueError(
+            f"--config differs from the run's saved {path} in {', '.join(diff)}; resume without --config, "
+            "or start a new run folder"
+        )
+
+
+def _run(args: argparse.Namespace, fn) -> int:
+    try:
+        cfg = _config(args)
+        kwargs = {"val_bags": args.val, "resume": args.resume, "steps": args.steps, "device": args.device,
+                  "show_progress": not args.no_progress}
+        return fn(cfg, args.data, args.out, **kwargs)
+    except (ValueError, FileNotFoundError, FileExistsError, CheckpointError, FloatingPointError) as exc:
+        print(f"objdepth {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from ..train.trainer import train
+
+    return _run(args, train)
+
+
+def run_train_objects(args: argparse.Namespace) -> int:
+    from ..train.pretrain import train_objects
+
+    return _run(args, train_objects)

@@ -1,0 +1,237 @@
+"""Training configuration: the one place where every training key is defined, with its default and meaning.
+
+A YAML file (config/train_kitti.yaml, config/train_synth_cpu.yaml) overrides any subset; unknown keys are
+errors. The defaults are the paper's (Sec. IV-A): 20 epochs, lr 1e-4 dropping to 1e-5 for the last 5,
+ObjectNet frozen for the first 15 and its head fine-tuned jointly in the last 5, batch 12 (Monodepth2).
+
+Modes (the rows of the paper's Table II):
+
+| mode       | objects in the warp | scale loss | ObjectNet head trained in the last stage |
+| ---------- | ------------------- | ---------- | ---------------------------------------- |
+| `baseline` | no (Monodepth2)     | no         | no                                       |
+| `no-scale` | yes (their detected, fixed metric scale) | no | no                             |
+| `no-joint` | yes                 | yes        | no (frozen throughout)                   |
+| `full`     | yes                 | yes        | yes (not its feature extractor)          |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ..data.windows import AugmentConfig, WindowConfig
+from ..model.config import ModelConfig
+from ..selfsup.losses import PhotometricConfig
+from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
+
+MODES = ("baseline", "no-scale", "no-joint", "full")
+UNITS = ("epoch", "step")
+OBJECT_SOURCES = ("objectnet", "gt")
+
+
+@dataclass
+class ScheduleConfig:
+    """Length and stage boundaries, in `unit`s (epochs or optimisation steps)."""
+
+    unit: str = "epoch"  # epoch | step
+    length: float = 20  # total training length
+    lr_drop: float = 15  # from here the learning rate is lr * optim.lr_factor
+    joint_start: float = 15  # mode `full`: from here the ObjectNet head trains with the photometric loss
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1e-4  # Adam learning rate of DepthNet, PoseNet (and the ObjectNet head when joint)
+    lr_factor: float = 0.1  # multiplier after schedule.lr_drop (1e-4 -> 1e-5)
+    batch_size: int = 12  # global batch: split over DDP processes
+    weight_decay: float = 0.0
+
+
+@dataclass
+class RunConfig:
+    precision: str = "fp32"  # fp32 | bf16: autocast of the network forwards (losses stay float32)
+    num_workers: int = 4  # DataLoader worker processes per rank
+    seed: int = 0  # sampling, augmentation and initialisation
+    threads: int = 0  # torch intra-op threads per process; 0 = torch's default
+    log_every: int = 10  # steps between TensorBoard scalar writes
+    image_every: int = 500  # steps between sample images (TensorBoard and RUN_DIR/samples/)
+    checkpoint_every: int = 500  # steps between checkpoints (last.pt; best.pt when better)
+    val_every: int = 500  # steps between validations (with --val bags)
+    val_batches: int = 20  # batches per validation
+
+
+@dataclass
+class LossConfig:
+    photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
+    static_test: StaticTestConfig = field(default_factory=StaticTestConfig)
+    scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
+
+
+@dataclass
+class ObjectsTrainConfig:
+    """Where object poses come from during depth training, and how detections meet the instance masks."""
+
+    source: str = "objectnet"  # objectnet: detections (the paper); gt: ground-truth boxes (oracle)
+    pretrained: str | None = None  # checkpoint from `objdepth train-objects` whose ObjectNet is loaded
+    min_mask_fraction: float = 0.2  # a detection owns the instance covering >= this share of its 2D box
+    max_objects: int = 16  # object slots per frame (highest scores first)
+
+
+@dataclass
+class PretrainConfig:
+    """`objdepth train-objects`: supervised ObjectNet pretraining on the bags' ground-truth boxes."""
+
+    steps: int = 50000  # M3D-RPN: 50k iterations per stage
+    batch_size: int = 2
+    lr: float = 0.004  # SGD with momentum 0.9, polynomial decay (power 0.9), as M3D-RPN
+    momentum: float = 0.9
+    weight_decay: float = 5e-4
+    flip_p: float = 0.5  # mirror augmentation (boxes mirrored with it)
+
+
+@dataclass
+class TrainConfig:
+    model: Any = "model_paper.yaml"  # model config: path (relative to this file, else config/) or mapping
+    mode: str = "full"  # baseline | no-scale | no-joint | full (see the module docstring)
+    data: WindowConfig = field(default_factory=WindowConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    objects: ObjectsTrainConfig = field(default_factory=ObjectsTrainConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    base_dir: str = "."  # folder the model path is resolved against (the YAML's folder)
+
+    @property
+    def uses_objects(self) -> bool:
+        return self.mode != "baseline"
+
+    @property
+    def uses_scale_loss(self) -> bool:
+        return self.mode in ("no-joint", "full")
+
+    @property
+    def joint(self) -> bool:
+        return self.mode == "full"
+
+    def model_config(self) -> ModelConfig:
+        """The ModelConfig this run builds (path resolved against the YAML's folder, then `config/`)."""
+        if isinstance(self.model, dict):
+            return ModelConfig.from_dict(self.model)
+        p = Path(self.model)
+        for cand in (p, Path(self.base_dir) / p, Path(__file__).resolve().parents[2] / "config" / p.name):
+            if cand.is_file():
+                return ModelConfig.from_yaml(cand)
+        raise FileNotFoundError(
+            f"model config '{self.model}' not found (looked next to the training config and in config/)"
+        )
+
+    def validate(self) -> TrainConfig:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got '{self.mode}'")
+        s = self.schedule
+        if s.unit not in UNITS:
+            raise ValueError(f"schedule.unit must be one of {UNITS}, got '{s.unit}'")
+        if s.length <= 0 or not 0 <= s.lr_drop <= s.length or not 0 <= s.joint_start <= s.length:
+            raise ValueError(f"need 0 < schedule.length and lr_drop, joint_start in [0, length]; got {s}")
+        if self.run.precision not in ("fp32", "bf16"):
+            raise ValueError(f"run.precision must be fp32 or bf16, got '{self.run.precision}'")
+        if self.objects.source not in OBJECT_SOURCES:
+            raise ValueError(f"objects.source must be one of {OBJECT_SOURCES}, got '{self.objects.source}'")
+        if self.optim.batch_size < 1 or self.pretrain.batch_size < 1:
+            raise ValueError("optim.batch_size and pretrain.batch_size must be >= 1")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None, base_dir: str | Path = ".") -> TrainConfig:
+        cfg = _build(cls, data or {}, "")
+        cfg.base_dir = str(base_dir)
+        return cfg.validate()
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"training config {path} does not exist; see config/train_*.yaml")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ValueError(f"training config {path} is not valid YAML: {exc}") from exc
+        if data is not None and not isinstance(data, dict):
+            raise ValueError(f"training config {path} must be a mapping of keys, got {type(data).__name__}")
+        try:
+            return cls.from_dict(data, base_dir=path.resolve().parent)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"training config {path}: {exc}") from exc
+
+
+@dataclass
+class Schedule:
+    """The schedule in optimisation steps: learning rate and training stage at any step."""
+
+    total: int
+    lr_drop: int
+    joint_start: int
+    lr: float
+    lr_factor: float
+
+    @classmethod
+    def build(cls, cfg: TrainConfig, steps_per_epoch: int, steps_override: int | None = None) -> Schedule:
+        """Convert epochs to steps; `steps_override` (--steps) rescales both boundaries proportionally."""
+        s = cfg.schedule
+        per = steps_per_epoch if s.unit == "epoch" else 1
+        total = max(1, int(round(s.length * per)))
+        drop, joint = s.lr_drop * per, s.joint_start * per
+        if steps_override is not None:
+            if steps_override < 1:
+                raise ValueError(f"--steps must be >= 1, got {steps_override}")
+            ratio = steps_override / total
+            total, drop, joint = steps_override, drop * ratio, joint * ratio
+        return cls(total, int(round(drop)), int(round(joint)), cfg.optim.lr, cfg.optim.lr_factor)
+
+    def lr_at(self, step: int) -> float:
+        return self.lr * (self.lr_factor if step >= self.lr_drop else 1.0)
+
+    def joint_at(self, step: int) -> bool:
+        return step >= self.joint_start
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    """Dataclass `cls` from `data`, recursing into nested dataclasses; unknown keys are errors."""
+    if not isinstance(data, dict):
+        raise ValueError(f"'{prefix.rstrip('.')}' must be a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown key(s) {', '.join(prefix + k for k in unknown)}; known: {', '.join(fields)}")
+    defaults = cls()
+    kwargs = {}
+    for name, value in data.items():
+        default = getattr(defaults, name)
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            kwargs[name] = _build(type(default), value, f"{prefix}{name}.")
+        elif dataclasses.is_dataclass(default):
+            raise ValueError(f"'{prefix}{name}' must be a mapping, got {type(value).__name__}")
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        elif isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            kwargs[name] = float(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)

@@ -1,0 +1,191 @@
+"""The step loop shared by depth training and ObjectNet pretraining: sampling, logging, checkpoints, resume.
+
+A subclass builds `dataset`, `models`, `optimizer` and implements `train_step(batch) -> logs`; this class
+runs `total_steps` steps from `self.step` (exactly resumable, see `train.run`), logs every `log_every`
+steps to TensorBoard and metrics.jsonl, writes sample images, validates, checkpoints last.pt/best.pt,
+and turns Ctrl-C into a saved checkpoint and exit status 130. Under torchrun only rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+from tqdm import tqdm
+
+from ..data.windows import StepSampler
+from ..model.networks import Models
+from . import distributed as dist_utils
+from .run import RunFolder, StopFlag, load_weights, rng_state, set_rng_state
+
+INTERRUPTED = 130
+
+
+class TrainingLoop(ABC):
+    """Base of `Trainer` and `ObjectPretrainer` (see the module docstring)."""
+
+    name = "train"
+    models: Models
+    optimizer: torch.optim.Optimizer
+    dataset: Dataset
+    val: Dataset | None = None
+    collate: Callable[[list], dict]
+
+    def __init__(self, out: str | Path, resume: bool, device: str, show_progress: bool, seed: int):
+        self.dist = dist_utils.setup(device)
+        self.device = self.dist.device
+        self.run_dir = RunFolder(out, write=self.dist.is_main)
+        self.resume, self.show_progress, self.seed = resume, show_progress, seed
+        self.step = 0
+        self.best = math.inf
+        self._interval_losses: list[float] = []
+        self._last_visuals: dict | None = None
+        torch.manual_seed(seed)
+        np.random.seed(seed % 2**32)
+
+    # -- to implement -----------------------------------------------------------------------------------
+
+    total_steps: int
+    batch_size: int
+    log_every = 10
+    image_every = 500
+    checkpoint_every = 500
+    val_every = 500
+    num_workers = 0
+
+    @abstractmethod
+    def train_step(self, batch: dict) -> dict[str, float]:
+        """One optimisation step; returns its scalars (at least `loss/total`)."""
+
+    @abstractmethod
+    def validate(self) -> dict[str, float]:
+        """Validation scalars; `val/loss/total` decides best.pt."""
+
+    @abstractmethod
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration written to RUN_DIR/config.yaml."""
+
+    @abstractmethod
+    def before_step(self) -> None:
+        """Hook at the start of every step (stage changes)."""
+
+    def sample_image(self) -> np.ndarray | None:
+        return None
+
+    def state_extra(self) -> dict[str, Any]:
+        return {}
+
+    @abstractmethod
+    def restore_extra(self, state: dict[str, Any]) -> None:
+        """Called before the optimizer state is loaded (e.g. to rebuild stage-dependent param groups)."""
+
+    # -- shared -----------------------------------------------------------------------------------------
+
+    def to_device(self, batch: dict) -> dict:
+        return {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "kind": self.name,
+            "step": self.step,
+            "optimizer": self.optimizer.state_dict(),
+            "rng": rng_state(),
+            "best": self.best,
+            "total_steps": self.total_steps,
+            "world": self.dist.world,
+            **self.state_extra(),
+        }
+
+    def restore(self) -> None:
+        payload, state = self.run_dir.load_state()
+        if state.get("kind", self.name) != self.name:
+            raise ValueError(
+                f"{self.run_dir.last} is an 'objdepth {state.get('kind')}' run; resume it with that command"
+            )
+        load_weights(self.models, payload)
+        self.step = int(state["step"])
+        self.best = float(state["best"])
+        self.restore_extra(state)
+        self.optimizer.load_state_dict(state["optimizer"])
+        set_rng_state(state["rng"])
+
+    def loader(self) -> DataLoader:
+        sampler = StepSampler(len(self.dataset), self.batch_size, self.total_steps, self.seed, self.step,
+                              self.dist.rank, self.dist.world)
+        g = torch.Generator()
+        g.manual_seed(self.seed)  # the loader never draws from the global RNG (exact resumption)
+        return DataLoader(self.dataset, batch_sampler=sampler, collate_fn=self.collate, num_workers=self.num_workers,
+                          generator=g)
+
+    def checkpoint(self) -> None:
+        """last.pt; best.pt too when, without validation bags, this interval's mean loss is the lowest yet."""
+        best = False
+        if self.val is None and self._interval_losses:
+            score = float(np.mean(self._interval_losses))
+            self._interval_losses = []
+            if score < self.best:
+                self.best, best = score, True
+        self.run_dir.save(self.models, self.state(), best=best)
+
+    def validate_and_keep_best(self) -> None:
+        if not self.dist.is_main:
+            return
+        logs = self.validate()
+        self.run_dir.log(self.step, logs)
+        score = logs.get("val/loss/total", math.inf)
+        if score < self.best:
+            self.best = score
+            self.run_dir.save(self.models, self.state(), best=True)
+
+    def run(self) -> int:
+        """Train to `total_steps` (or Ctrl-C); returns the exit status (0, or 130 when interrupted)."""
+        self.run_dir.prepare(self.config_dict(), self.resume)
+        if self.resume:
+            self.restore()
+            self.run_dir.truncate_metrics(self.step + 1)
+        status = 0
+        bar = tqdm(total=self.total_steps, initial=self.step, desc=self.name, unit="step", dynamic_ncols=True,
+                   disable=not (self.show_progress and self.dist.is_main))
+        t0, seen = time.perf_counter(), 0
+        try:
+            with StopFlag() as stop:
+                for batch in self.loader():
+                    self.before_step()
+                    logs = self.train_step(self.to_device(batch))
+                    self.step += 1
+                    seen += self.batch_size
+                    logs = dist_utils.mean_across(logs, self.dist)
+                    self._interval_losses.append(logs["loss/total"])
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{logs['loss/total']:.4f}")
+                    if self.step % self.log_every == 0 or self.step == 1:
+                        logs["time/samples_per_s"] = seen / max(1e-9, time.perf_counter() - t0)
+                        self.run_dir.log(self.step, logs)
+                    if self.step % self.image_every == 0 and self.dist.is_main:
+                        img = self.sample_image()
+                        if img is not None:
+                            self.run_dir.image(self.step, "sample", img)
+                    if self.val is not None and self.step % self.val_every == 0:
+                        self.validate_and_keep_best()
+                    done = self.step >= self.total_steps
+                    if self.step % self.checkpoint_every == 0 or done:
+                        self.checkpoint()
+                    if dist_utils.any_across(stop.requested, self.dist):
+                        if not done:
+                            self.checkpoint()
+                            tqdm.write(f"interrupted at step {self.step}: saved {self.run_dir.last}; "
+                                       "continue with --resume")
+                            status = INTERRUPTED
+                        break
+        finally:
+            bar.close()
+            self.run_dir.close()
+            dist_utils.barrier(self.dist)
+        return status

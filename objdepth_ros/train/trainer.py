@@ -1,0 +1,328 @@
+"""Self-supervised training of DepthNet + PoseNet with object-aware view synthesis (paper Sec. III, IV-A).
+
+One step on a batch of windows (t-1, t, t+1):
+
+1. DepthNet on the augmented target, PoseNet on (augmented) target/source pairs -> T_t->s (both sources).
+2. Object modes: ObjectNet on the *unflipped* augmented frames, decoded with the unflipped K and mirrored
+   to the flipped view where the window was flipped (or ground-truth boxes, `objects.source: gt`);
+   association, instance masks and padding in `train.objects`.
+3. `photometric_loss` on the un-augmented frames; in scale-loss modes the static test per source and
+   `scale_loss` (beta 0.05); total = photometric + scale.
+4. Adam step; lr from the schedule (1e-4, then 1e-5). In mode `full` the ObjectNet head joins the
+   optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode).
+
+Logged per step: the losses, lr, objects per frame, and the scale med(D*)/med(D) over the batch (paper
+Fig. 5) when the bags have depth ground truth. The networks' forwards run under bf16 autocast when
+`run.precision` is bf16; the losses always run in float32.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional
+
+from ..data.windows import (
+    WindowDataset,
+    collate_windows,
+    flip_boxes2d,
+    load_bag_store,
+    mirror_pose,
+    object_net_inputs,
+)
+from ..geometry.cuboid import object_pose
+from ..model.checkpoint import read_checkpoint
+from ..model.networks import Models, build_models
+from ..model.objects import ObjectOutputs
+from ..model.precision import autocast
+from ..selfsup.losses import photometric_loss
+from ..selfsup.motion import scale_loss, static_test
+from . import distributed as dist_utils
+from .config import Schedule, TrainConfig
+from .loop import TrainingLoop
+from .objects import FrameObjects, build_object_inputs
+from .run import load_weights
+from .visual import sample_panel
+
+
+def median_scale(depth: torch.Tensor, gt: torch.Tensor, max_depth: float = 80.0) -> float:
+    """med(D*) / med(D) over every valid ground-truth pixel of the batch (paper Fig. 5); NaN without any."""
+    d = depth.detach().float().reshape(gt.shape)
+    valid = torch.isfinite(gt) & (gt > 1e-3) & (gt < max_depth)
+    if not bool(valid.any()):
+        return float("nan")
+    return float(gt[valid].median() / d[valid].median())
+
+
+class StepNetworks(nn.Module):
+    """The network forwards of one step in one module, so that DDP wraps all trainable parts at once."""
+
+    def __init__(self, models: Models, use_objectnet: bool, precision: str):
+        super().__init__()
+        self.models = models
+        self.use_objectnet = use_objectnet
+        self.precision = precision
+
+    def forward(self, color_aug: torch.Tensor, object_images: torch.Tensor | None):
+        m = self.models
+        target = color_aug[:, 1]
+        with autocast(self.precision, color_aug.device):
+            disps = m.depth(target)
+            T_prev = m.pose.target_to_source(target, color_aug[:, 0], source_is_later=False)
+            T_next = m.pose.target_to_source(target, color_aug[:, 2], source_is_later=True)
+            objects = None
+            if self.use_objectnet and object_images is not None:
+                objects = m.objects(object_images)
+        disps = [d.float() for d in disps]
+        T = torch.stack([T_prev, T_next], 1).float()
+        return disps, T, objects
+
+
+class Trainer(TrainingLoop):
+    """`objdepth train`: windows, the three networks, Adam, the paper's schedule and modes."""
+
+    name = "train"
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        bags: list[str],
+        out: str | Path,
+        val_bags: list[str] | None = None,
+        resume: bool = False,
+        steps: int | None = None,
+        device: str = "auto",
+        show_progress: bool = True,
+    ):
+        super().__init__(out, resume, device, show_progress, config.run.seed)
+        if config.run.threads > 0:
+            torch.set_num_threads(config.run.threads)
+        self.model_cfg = config.model_config()
+        data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
+        self.cfg = config = replace(config, data=data_cfg)
+        self.dataset = WindowDataset(
+            [load_bag_store(b, data_cfg.size, data_cfg.cache_dir) for b in bags], data_cfg, config.augment,
+            config.run.seed,
+        )
+        if config.uses_objects and not self.dataset.has_objects:
+            raise ValueError(
+                f"mode '{config.mode}' needs instance masks and object boxes in every bag (topics /camera/instances "
+                "and /gt/objects); use --mode baseline for bags without them"
+            )
+        if val_bags:
+            self.val = WindowDataset(
+                [load_bag_store(b, data_cfg.size, data_cfg.cache_dir) for b in val_bags], data_cfg,
+                replace(config.augment, enabled=False), config.run.seed,
+            )
+        self.collate = collate_windows
+        r = config.run
+        self.batch_size = config.optim.batch_size
+        self.log_every, self.image_every, self.num_workers = r.log_every, r.image_every, r.num_workers
+        self.checkpoint_every, self.val_every = r.checkpoint_every, r.val_every
+        self.steps_per_epoch = max(1, len(self.dataset) // self.batch_size)
+        self.schedule = Schedule.build(config, self.steps_per_epoch, steps)
+        self.total_steps = self.schedule.total
+        self.models = build_models(self.model_cfg).to(self.device)
+        self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
+        if self.use_objectnet:
+            self._load_pretrained_objects()
+        self.joint = False
+        self.optimizer = self._make_optimizer(joint=False)
+        self.nets = StepNetworks(self.models, self.use_objectnet, config.run.precision)
+        self.wrapped: nn.Module = self.nets
+        self._wrapped_once = False
+
+    def config_dict(self) -> dict[str, Any]:
+        return {**self.cfg.to_dict(), "model": self.model_cfg.to_dict()}
+
+    # -- setup ------------------------------------------------------------------------------------------
+
+    def _load_pretrained_objects(self) -> None:
+        path = self.cfg.objects.pretrained
+        if path is None:
+            raise ValueError(
+                f"mode '{self.cfg.mode}' uses ObjectNet detections: give a pretrained ObjectNet with "
+                "--objects-checkpoint (from `objdepth train-objects`) or objects.pretrained in the config, "
+                "or set objects.source: gt to use the ground-truth boxes"
+            )
+        payload = read_checkpoint(path)
+        load_weights(self.models, payload, ("objects",))
+        self.models.objects.anchors.require_fitted()
+
+    def _trainable(self, joint: bool) -> list[list[nn.Parameter]]:
+        m = self.models
+        for p in m.objects.parameters():
+            p.requires_grad_(False)
+        groups = [list(m.depth.parameters()) + list(m.pose.parameters())]
+        if joint:
+            head = list(m.objects.head.parameters())
+            for p in head:
+                p.requires_grad_(True)
+            groups.append(head)
+        return groups
+
+    def _make_optimizer(self, joint: bool) -> torch.optim.Optimizer:
+        groups = self._trainable(joint)
+        o = self.cfg.optim
+        return torch.optim.Adam([{"params": g} for g in groups], lr=o.lr, weight_decay=o.weight_decay)
+
+    def before_step(self) -> None:
+        """Enter the joint stage when the schedule says so (mode full); (re)wrap for DDP when needed."""
+        joint = self.cfg.joint and self.schedule.joint_at(self.step)
+        if joint and not self.joint:
+            head = self._trainable(True)[1]
+            self.optimizer.add_param_group({"params": head, "lr": self.optimizer.param_groups[0]["lr"]})
+            self.joint = True
+            self._wrapped_once = False
+        if not self._wrapped_once:
+            self.wrapped = dist_utils.wrap(self.nets, self.dist, find_unused=self.use_objectnet)
+            self._wrapped_once = True
+
+    def state_extra(self) -> dict[str, Any]:
+        return {"mode": self.cfg.mode, "joint": self.joint}
+
+    def restore_extra(self, state: dict[str, Any]) -> None:
+        if state.get("mode") != self.cfg.mode:
+            raise ValueError(f"{self.run_dir.last} was trained in mode '{state.get('mode')}', not '{self.cfg.mode}'")
+        if state["joint"]:
+            self.joint = True
+            self.optimizer = self._make_optimizer(joint=True)
+
+    # -- one step ---------------------------------------------------------------------------------------
+
+    def _detections(self, out: ObjectOutputs, batch: dict) -> list[list[FrameObjects]]:
+        """Decode ObjectNet outputs of the 3 frames per window into FrameObjects of the (flipped) view."""
+        net = self.models.objects
+        images, K = object_net_inputs(batch)
+        B, F_, _, H, W = images.shape
+        Ks = K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)
+        dets = net.decode(out, Ks, image_size=(W, H))
+        frames: list[list[FrameObjects]] = []
+        for b in range(B):
+            row = []
+            for f in range(F_):
+                d = dets[b * F_ + f]
+                pose = object_pose(d.center.float(), d.rotation_y.float())
+                box2d = d.box2d.float()
+                if bool(batch["flipped"][b]):
+                    pose, box2d = mirror_pose(pose), flip_boxes2d(box2d, W)
+                row.append(FrameObjects(pose, box2d, d.size.float(), d.score.float()))
+            frames.append(row)
+        return frames
+
+    def _object_images(self, batch: dict) -> torch.Tensor:
+        images, _ = object_net_inputs(batch)
+        B, F_, C, H, W = images.shape
+        w_in, h_in = self.models.objects.input_size
+        x = images.reshape(B * F_, C, H, W)
+        if (w_in, h_in) != (W, H):
+            x = functional.interpolate(x, size=(h_in, w_in), mode="bilinear", align_corners=False, antialias=True)
+        return x
+
+    def compute(self, batch: dict, train: bool = True) -> tuple[torch.Tensor, dict[str, float], dict]:
+        """Loss, scalar logs and scale-0 maps of one batch (forward only; the caller steps)."""
+        cfg = self.cfg
+        color = batch["color"]
+        obj_in = self._object_images(batch) if self.use_objectnet else None
+        net = self.wrapped if train else self.nets
+        disps, T, detected = net(batch["color_aug"], obj_in)
+        depths = [self.models.depth.to_depth(d) for d in disps]
+        target, sources = color[:, 1], color[:, [0, 2]]
+        K = batch["K"]
+        logs: dict[str, float] = {}
+        objs = None
+        if cfg.uses_objects:
+            if self.use_objectnet:
+                frames = self._detections(detected, batch)
+            else:
+                frames = [[FrameObjects.from_boxes(fr) for fr in win] for win in batch["boxes"]]
+            objs = build_object_inputs(frames, batch["instances"], cfg.objects.max_objects,
+                                       cfg.objects.min_mask_fraction)
+            logs.update({f"objects/{k}": v for k, v in objs.counts.items()})
+        pcfg = cfg.loss.photometric if train else replace(cfg.loss.photometric, identity_noise=0.0)
+        if objs is None:
+            photo = photometric_loss(target, sources, depths, K, T, config=replace(pcfg, use_objects=False))
+        else:
+            photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, objs.valid, objs.slot_map,
+                                     config=pcfg)
+        total = photo.total
+        logs["loss/appearance"] = float(photo.parts["appearance"].detach())
+        logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
+        if objs is not None and cfg.uses_scale_loss:
+            statics = [
+                static_test(target, sources[:, j], depths[0].detach(), K, T[:, j].detach(), objs.L_t.detach(),
+                            objs.L_s[:, j].detach(), objs.valid[:, j], objs.slot_map, cfg.loss.static_test).static
+                for j in range(2)
+            ]
+            static = torch.stack(statics, 1)
+            L_t = objs.L_t[:, None].expand_as(objs.L_s)
+            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight)
+            total = total + sl
+            logs["loss/scale"] = float(sl.detach())
+            logs["objects/static"] = float(static.float().sum() / max(1, static.shape[0] * 2))
+        logs["loss/total"] = float(total.detach())
+        if "depth" in batch:
+            logs["scale/median_ratio"] = median_scale(depths[0], batch["depth"], self.model_cfg.max_depth)
+        if "T_gt" in batch:
+            t_pred = torch.linalg.vector_norm(T[..., :3, 3].detach(), dim=-1)
+            t_gt = torch.linalg.vector_norm(batch["T_gt"][..., :3, 3], dim=-1)
+            logs["scale/translation_ratio"] = float(t_gt.sum() / t_pred.sum().clamp(min=1e-9))
+        visuals = {"target": target, "disp": disps[0].detach(), "synth": photo.synthesized, "error": photo.min_loss}
+        return total, logs, visuals
+
+    def train_step(self, batch: dict) -> dict[str, float]:
+        lr = self.schedule.lr_at(self.step)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        self.models.depth.train()
+        self.models.pose.train()
+        self.models.objects.eval()
+        total, logs, visuals = self.compute(batch)
+        if not torch.isfinite(total):
+            raise FloatingPointError(
+                f"loss is {float(total)} at step {self.step}; lower optim.lr or use run.precision fp32"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        logs["lr"] = lr
+        self._last_visuals = visuals
+        return logs
+
+    # -- validation -------------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        assert self.val is not None
+        self.models.eval()
+        bs = self.cfg.optim.batch_size
+        n = min(len(self.val), self.cfg.run.val_batches * bs)
+        idx = np.linspace(0, len(self.val) - 1, n).round().astype(int).tolist() if n else []
+        sums: dict[str, float] = {}
+        count = 0
+        for start in range(0, len(idx), bs):
+            batch = self.to_device(collate_windows([self.val[i] for i in idx[start : start + bs]]))
+            _, logs, _ = self.compute(batch, train=False)
+            for k, v in logs.items():
+                if math.isfinite(v):
+                    sums[k] = sums.get(k, 0.0) + v
+            count += 1
+        return {f"val/{k}": v / max(1, count) for k, v in sums.items()}
+
+    def sample_image(self) -> np.ndarray | None:
+        return None if self._last_visuals is None else sample_panel(self._last_visuals)
+
+
+def train(config: TrainConfig, bags: list[str], out: str | Path, **kwargs) -> int:
+    """Run `objdepth train`; see `Trainer` for the keyword arguments."""
+    trainer = Trainer(config, bags, out, **kwargs)
+    try:
+        return trainer.run()
+    finally:
+        dist_utils.cleanup()

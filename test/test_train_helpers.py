@@ -1,0 +1,66 @@
+"""Shared pieces of the training tests: a tiny synthetic bag and a tiny model (imported by test_train_*)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from objdepth_ros.data.bag import BagWriter
+from objdepth_ros.data.synth import generate_drive
+from objdepth_ros.data.synth_config import SynthConfig
+
+# A model small enough for a step to take a fraction of a second at 128x64.
+TINY_MODEL = {
+    "input_size": [128, 64],
+    "depth": {"width": 0.25, "decoder_channels": [4, 8, 16, 32, 64]},
+    "pose": {"width": 0.25, "decoder_channels": 32},
+    "objects": {"growth_rate": 8, "block_config": [2, 2, 2, 2], "num_init_features": 16, "head_channels": 32,
+                "classes": ["Car"], "score_thresh": 0.0, "max_dets": 16, "pre_nms": 64},
+}
+
+
+def one_thread():
+    """Generator for a module fixture: 1 intra-op thread while training (the shared 2-core machine runs many
+    processes; OpenMP threads that spin while waiting make small ops ~50x slower there), restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def write_drive(path: Path, frames: int, seed: int = 1, size: tuple[int, int] = (128, 64)) -> Path:
+    cfg = SynthConfig()
+    cfg.frames = frames
+    cfg.camera.width, cfg.camera.height = size
+    with BagWriter(path) as bag:
+        for f in generate_drive(cfg, seed):
+            bag.write_frame(f)
+    return path
+
+
+def tiny_config(mode: str = "baseline", steps: int = 6, **sections) -> dict:
+    """A training config dict: fixed batches (no augmentation), every step logged; `sections` merge in."""
+    cfg = {
+        "model": TINY_MODEL,
+        "mode": mode,
+        "augment": {"enabled": False},
+        "schedule": {"unit": "step", "length": steps, "lr_drop": steps, "joint_start": steps},
+        "optim": {"lr": 1e-3, "batch_size": 2},
+        "run": {"num_workers": 0, "log_every": 1, "checkpoint_every": 100, "image_every": 100, "val_every": 100},
+        "pretrain": {"steps": steps, "batch_size": 2, "lr": 0.004, "flip_p": 0.0},
+        # an ObjectNet trained for 3 steps detects noise: let its boxes own instances they barely cover, so
+        # that the object-aware path (masks, association, static test, joint gradients) is exercised
+        "objects": {"min_mask_fraction": 0.01},
+    }
+    for key, value in sections.items():
+        cfg[key] = {**cfg.get(key, {}), **value}
+    return cfg
+
+
+def test_tiny_drive_has_what_the_trainer_needs(tmp_path):
+    from objdepth_ros.data.windows import WindowConfig, WindowDataset, load_bag_store
+
+    store = load_bag_store(write_drive(tmp_path / "d", 4), (128, 64))
+    ds = WindowDataset([store], WindowConfig(size=(128, 64)))
+    assert len(ds) == 2 and ds.has_objects and ds.has_depth and store.poses is not None

@@ -1,0 +1,151 @@
+"""`objdepth train`: every mode lowers the loss, joint fine-tuning moves only the ObjectNet head, Ctrl-C and
+resume continue exactly, and bad checkpoints give clear errors."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+import torch
+import yaml
+from test_train_helpers import one_thread, tiny_config, write_drive
+
+from objdepth_ros.cli import main
+from objdepth_ros.model.checkpoint import CheckpointError, load_checkpoint
+from objdepth_ros.train.config import TrainConfig
+from objdepth_ros.train.loop import INTERRUPTED
+from objdepth_ros.train.pretrain import train_objects
+from objdepth_ros.train.run import RunFolder
+from objdepth_ros.train.trainer import Trainer
+
+
+_threads = pytest.fixture(scope="module", autouse=True)(one_thread)
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    # 4 frames = 2 windows = one batch of 2: every step sees the same batch, so the loss must fall.
+    return str(write_drive(tmp_path_factory.mktemp("bags") / "tiny", 4))
+
+
+@pytest.fixture(scope="module")
+def objnet(drive, tmp_path_factory):
+    out = tmp_path_factory.mktemp("objnet")
+    assert train_objects(TrainConfig.from_dict(tiny_config(steps=3)), [drive], out, show_progress=False) == 0
+    return str(out / "checkpoints" / "last.pt")
+
+
+def losses(run_dir) -> dict[int, float]:
+    return {m["step"]: m["loss/total"] for m in RunFolder(run_dir).read_metrics() if "loss/total" in m}
+
+
+@pytest.mark.parametrize("mode", ["baseline", "no-scale", "no-joint", "full"])
+def test_a_few_steps_of_each_mode_lower_the_loss(mode, drive, objnet, tmp_path):
+    cfg = TrainConfig.from_dict(tiny_config(mode, steps=4, schedule={"joint_start": 2},
+                                            objects={"pretrained": objnet}))
+    trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
+    before = {k: v.clone() for k, v in trainer.models.objects.state_dict().items()}
+    assert trainer.run() == 0
+    curve = losses(tmp_path)
+    assert sorted(curve) == [1, 2, 3, 4]
+    assert curve[4] < curve[1], curve
+    metrics = RunFolder(tmp_path).read_metrics()
+    if mode != "baseline":
+        assert all(m["objects/with_pixels"] > 0 for m in metrics)  # detections owned instance pixels
+    if mode in ("no-joint", "full"):
+        assert all("loss/scale" in m for m in metrics)
+    else:
+        assert not any("loss/scale" in m for m in metrics)
+    after = trainer.models.objects.state_dict()
+    head_moved = any(not torch.equal(before[k], after[k]) for k in after if k.startswith("head."))
+    backbone_moved = any(not torch.equal(before[k], after[k]) for k in after if k.startswith("backbone."))
+    assert head_moved == (mode == "full")  # joint fine-tuning of the head, from step 2
+    assert not backbone_moved  # the feature extractor is never trained (and its BN stats stay)
+    models, meta = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert meta["extra"]["train"]["step"] == 4 and meta["extra"]["train"]["joint"] == (mode == "full")
+    assert (tmp_path / "checkpoints" / "best.pt").is_file() and (tmp_path / "config.yaml").is_file()
+
+
+def test_ground_truth_boxes_as_the_object_source(drive, tmp_path):
+    cfg = TrainConfig.from_dict(tiny_config("no-joint", steps=2, objects={"source": "gt"}))
+    assert Trainer(cfg, [drive], tmp_path, show_progress=False).run() == 0
+    metrics = RunFolder(tmp_path).read_metrics()
+    assert all(m["objects/associated"] > 0 for m in metrics)
+    assert all(0 < m["scale/median_ratio"] for m in metrics)  # the Fig. 5 scale is logged every step
+
+
+def _interrupt_after(step: int, monkeypatch) -> None:
+    original = Trainer.train_step
+
+    def train_step(self, batch):
+        logs = original(self, batch)
+        if self.step + 1 == step:  # self.step counts completed steps; this one completes now
+            signal.raise_signal(signal.SIGINT)
+        return logs
+
+    monkeypatch.setattr(Trainer, "train_step", train_step)
+
+
+def test_ctrl_c_saves_and_resume_continues_with_the_same_losses(drive, objnet, tmp_path, monkeypatch):
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=4, schedule={"joint_start": 3},
+                                            augment={"enabled": True}, objects={"pretrained": objnet}))
+    straight = tmp_path / "straight"
+    assert Trainer(cfg, [drive], straight, show_progress=False).run() == 0
+
+    split = tmp_path / "split"
+    with monkeypatch.context() as m:
+        _interrupt_after(2, m)
+        assert Trainer(cfg, [drive], split, show_progress=False).run() == INTERRUPTED
+    assert load_checkpoint(split / "checkpoints" / "last.pt")[1]["extra"]["train"]["step"] == 2
+    assert sorted(losses(split)) == [1, 2]
+    assert Trainer(cfg, [drive], split, resume=True, show_progress=False).run() == 0  # joint from step 3
+    a, b = losses(straight), losses(split)
+    assert sorted(b) == [1, 2, 3, 4]
+    for s in range(1, 5):  # the same batches, augmentation draws, RNG streams and optimizer state
+        assert b[s] == pytest.approx(a[s], rel=1e-6, abs=1e-9), (s, a, b)
+
+
+def test_missing_and_corrupted_checkpoints_give_clear_errors(drive, tmp_path, capsys):
+    cfg_path = tmp_path / "train.yaml"
+    cfg_path.write_text(yaml.safe_dump(tiny_config("baseline", steps=2)))
+    out = tmp_path / "run"
+    argv = ["train", "--config", str(cfg_path), "--data", drive, "--out", str(out), "--no-progress"]
+    assert main(argv + ["--resume"]) == 1
+    assert "last.pt does not exist" in capsys.readouterr().err
+
+    assert main(argv) == 0
+    assert main(argv) == 1
+    assert "already holds a run" in capsys.readouterr().err
+
+    last = out / "checkpoints" / "last.pt"
+    last.write_bytes(last.read_bytes()[:1000])  # truncated
+    assert main(argv + ["--resume"]) == 1
+    err = capsys.readouterr().err
+    assert "corrupt" in err and str(last) in err
+    with pytest.raises(CheckpointError, match="corrupt"):
+        RunFolder(out).load_state()
+
+
+def test_objectnet_modes_need_a_pretrained_objectnet(drive, tmp_path):
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=2))
+    with pytest.raises(ValueError, match="--objects-checkpoint"):
+        Trainer(cfg, [drive], tmp_path, show_progress=False)
+    missing = TrainConfig.from_dict(tiny_config("full", steps=2, objects={"pretrained": str(tmp_path / "no.pt")}))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        Trainer(missing, [drive], tmp_path, show_progress=False)
+
+
+def test_cli_train_and_resume_from_the_run_folder(drive, objnet, tmp_path, capsys):
+    cfg_path = tmp_path / "train.yaml"
+    cfg_path.write_text(yaml.safe_dump(tiny_config("full", steps=4, schedule={"joint_start": 2})))
+    out = tmp_path / "run"
+    base = ["train", "--data", drive, "--out", str(out), "--no-progress"]
+    assert main(base + ["--config", str(cfg_path), "--objects-checkpoint", objnet, "--steps", "2"]) == 0
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["mode"] == "full" and saved["objects"]["pretrained"] == objnet
+    assert saved["model"]["input_size"] == [128, 64]
+    # --resume needs no --config; --steps 4 extends the schedule
+    assert main(base + ["--resume", "--steps", "4"]) == 0
+    assert load_checkpoint(out / "checkpoints" / "last.pt")[1]["extra"]["train"]["step"] == 4
+    assert main(base + ["--resume", "--mode", "baseline"]) == 1
+    assert "cannot resume as 'baseline'" in capsys.readouterr().err
