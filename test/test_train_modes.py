@@ -18,7 +18,6 @@ from objdepth_ros.train.pretrain import train_objects
 from objdepth_ros.train.run import RunFolder
 from objdepth_ros.train.trainer import Trainer
 
-
 _threads = pytest.fixture(scope="module", autouse=True)(one_thread)
 
 
@@ -71,7 +70,7 @@ def test_ground_truth_boxes_as_the_object_source(drive, tmp_path):
     assert Trainer(cfg, [drive], tmp_path, show_progress=False).run() == 0
     metrics = RunFolder(tmp_path).read_metrics()
     assert all(m["objects/associated"] > 0 for m in metrics)
-    assert all(0 < m["scale/median_ratio"] for m in metrics)  # the Fig. 5 scale is logged every step
+    assert all(m["scale/median_ratio"] > 0 for m in metrics)  # the Fig. 5 scale is logged every step
 
 
 def _interrupt_after(step: int, monkeypatch) -> None:
