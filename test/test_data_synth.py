@@ -146,12 +146,12 @@ def _object_local(E, X):
 def test_moving_car_pixels_follow_the_object_pose_not_the_camera_motion(jitter):
     """K L_s L_t^-1 D K^-1 p lands on the same point of the same car in frame s; K T_t->s D K^-1 p does not.
 
-    Measured (seed 2, 320x96, pairs t -> t+1 over 20 frames, 22400 moving-car pixels): the object mapping
+    Measured (seed 2, 320x96, pairs t -> t+1 over 20 frames, 22500 moving-car pixels): the object mapping
     lands within 0.09 px of the exact position with camera jitter (ObjectBox keeps only the yaw of the
     camera-relative rotation; 99 % within 0.076 px) and within 1e-13 px without; the ray there hits the
     same car within 2 cm of the same object point for 99.0 % (jitter) / 99.9 % of the pixels, the rest
     being occluded or disoccluded. The camera-only mapping misses the true position by a median 8.9 px
-    (max 49 px) on oncoming cars, 0.39 px on the ego-speed car (which it also puts 1 m too close) and
+    (max 49 px) on oncoming cars, 0.38 px on the ego-speed car (which it also puts 1 m too close) and
     0.13 px on same-direction cars, and hits the same object point for only 1.7 % of the pixels (a
     same-direction car whose speed is within a few cm per frame of the ego's).
     """

@@ -23,7 +23,7 @@ SIDEWALK, BUILDING, POLE, CAR = 1, 2, 3, 4
 PARKED, ONCOMING, SAME_DIRECTION, EGO_SPEED = 0, 1, 2, 3
 
 # Independent random streams, so changing one part of the config leaves the other parts as they were.
-_STREAM_ROAD, _STREAM_EGO, _STREAM_BUILDINGS, _STREAM_POLES, _STREAM_CARS = range(5)
+_STREAM_ROAD, _STREAM_EGO, _STREAM_BUILDINGS, _STREAM_POLES, _STREAM_CARS, _STREAM_EGO_SPEED_CAR = range(6)
 
 
 def rotation_x(a: float) -> np.ndarray:
@@ -184,7 +184,8 @@ def _lane_queue(rng, config, z_lo, z_hi, mean_gap, empty_probability=0.0):
     return np.array(zs, dtype=np.float64), np.array(sizes, dtype=np.float64).reshape(-1, 3)
 
 
-def make_cars(config: SynthConfig, ego: EgoPath, rng: np.random.Generator) -> CarTracks:
+def make_cars(config: SynthConfig, ego: EgoPath, rng: np.random.Generator, rng_ego_speed: np.random.Generator
+              ) -> CarTracks:
     """Parked cars in both parking strips, traffic in every lane but the ego's, maybe one ego-speed car.
 
     Cars in one lane share a lane speed plus a small spread sorted so that leaders are faster: gaps never
@@ -223,9 +224,9 @@ def make_cars(config: SynthConfig, ego: EgoPath, rng: np.random.Generator) -> Ca
         u = direction * (i + 0.5) * r.lane_width_m + rng.uniform(-c.lateral_jitter_m, c.lateral_jitter_m, len(zs))
         groups.append((ONCOMING if oncoming else SAME_DIRECTION, u, zs, v, 0.0, oncoming, sizes))
 
-    if rng.uniform() < c.ego_speed_probability:
-        size = _car_sizes(rng, config, 1)
-        distance = _uniform(rng, c.ego_speed_distance_m) + size[0, 0] / 2
+    if rng_ego_speed.uniform() < c.ego_speed_probability:  # own stream: the same drives have it whatever else changes
+        size = _car_sizes(rng_ego_speed, config, 1)
+        distance = _uniform(rng_ego_speed, c.ego_speed_distance_m) + size[0, 0] / 2
         groups.append((EGO_SPEED, np.array([ego.lane_u]), np.array([z_ego0 + distance]), np.zeros(1), 1.0, False,
                        size))
 
@@ -341,7 +342,8 @@ class Scene:
         static = make_static(config, self.road, z_lo, z_hi, self.seed)
         self.static = static.take(np.argsort(static.centre[:, 2], kind="stable"))
         self._static_reach = float(np.max(np.linalg.norm(self.static.half, axis=1)))
-        self.cars = make_cars(config, self.ego, np.random.default_rng([self.seed, _STREAM_CARS]))
+        self.cars = make_cars(config, self.ego, np.random.default_rng([self.seed, _STREAM_CARS]),
+                              np.random.default_rng([self.seed, _STREAM_EGO_SPEED_CAR]))
         self.half_road = config.road.lanes_per_direction * config.road.lane_width_m + config.road.parking_width_m
 
     def time(self, k: int) -> float:
