@@ -51,7 +51,8 @@ class PerceptionNode(Node):
         self.throttle = float(p["log_throttle_s"])
         self.counters = {"images": 0, "infos": 0, "processed": 0, "dropped_queue": 0, "bad_input": 0,
                          "errors": 0, "recorded": 0, "record_skipped": 0}
-        self.latency_ms: deque[float] = deque(maxlen=100)
+        self.latency_ms: deque[float] = deque(maxlen=100)  # decode + pipeline + publish, per frame
+        self.stage_ms: deque[tuple[int, dict[str, float]]] = deque(maxlen=100)  # (stamp, pipeline stage times)
         self.pairer = StampPairer(slop_ns=int(p["sync.slop_ms"] * 1e6), max_images=int(p["sync.max_waiting"]))
         if p["queue_size"] < 1:
             raise ValueError(f"parameter queue_size must be >= 1, got {p['queue_size']}")
@@ -197,6 +198,7 @@ class PerceptionNode(Node):
         if self.adapter is not None:
             self.adapter.offer(list(self.perception.window))
         self.counters["processed"] += 1
+        self.stage_ms.append((pair.stamp_ns, result.timings))
         self.latency_ms.append((time.perf_counter() - t0) * 1e3)
 
     def _publish(self, result: PerceptionResult, pair: Pair, image: np.ndarray) -> None:

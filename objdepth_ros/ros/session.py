@@ -62,6 +62,8 @@ class RosSession:
         return node
 
     def close(self) -> None:
+        for node in self._nodes:  # no new callbacks on nodes about to be destroyed
+            self.executor.remove_node(node)
         self.executor.shutdown(timeout_sec=2.0)
         self._thread.join(timeout=5.0)
         for node in self._nodes:
