@@ -139,3 +139,14 @@ def test_synth_command_writes_the_kitti_raw_layout(tmp_path, capsys):
     assert main(args) == 1 and "exists" in capsys.readouterr().err  # never replaced without --force
     assert main(["kitti2mcap", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     assert len(list(read_frames(tmp_path / "out" / "2011_09_26_drive_0007_sync"))) == 2
+
+
+def test_frames_without_labels_give_a_drive_without_tracklets(tmp_path):
+    frames = list(generate_drive(SynthConfig(frames=3, camera=CameraConfig(width=64, height=24)), SEED))
+    for f in frames:
+        f.objects, f.instances = None, None
+    drive = write_kitti_raw(frames, tmp_path / "raw", lidar=LIDAR, progress=False)
+    assert not (drive / "tracklet_labels.xml").exists() and not (drive / "instances_02").exists()
+    assert main(["kitti2mcap", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    back = list(read_frames(tmp_path / "out" / drive.name))
+    assert len(back) == 3 and all(f.objects is None and f.instances is None for f in back)

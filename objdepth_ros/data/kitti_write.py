@@ -295,6 +295,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
         poses_iter: Iterator[dict[int, np.ndarray]] = iter(object_poses) if object_poses is not None else None
         stamps, odom, tracks, hidden = [], {}, {}, {}
         with_instances = first.instances is not None
+        with_objects = False  # KITTI drives without labels have no tracklet_labels.xml
         for k, frame in enumerate(tqdm(itertools.chain([first], frames), desc=f"kitti-raw {final.name}",
                                        unit="frame", total=total, disable=not progress)):
             exact = next(poses_iter) if poses_iter is not None else {}
@@ -309,6 +310,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
             stamps.append(int(frame.stamp_ns))
             odom[k] = np.asarray(frame.T_odom_camera, dtype=np.float64)
             _add_objects(tracks, hidden, k, frame, exact, T_cam_velo)
+            with_objects |= frame.objects is not None
         stamps = np.array(stamps, dtype=np.int64)
         if np.any(np.diff(stamps) <= 0):
             raise ValueError("frame stamps must increase strictly")
@@ -326,7 +328,8 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
         for name, offset in (("timestamps_start.txt", -half_turn), ("timestamps_end.txt", half_turn)):
             (tmp / "velodyne_points" / name).write_text("".join(kitti.format_timestamp(s + offset) + "\n"
                                                                 for s in stamps))
-        (tmp / "tracklet_labels.xml").write_text(tracklets_xml(tracks, hidden, odom, T_cam_velo))
+        if with_objects:
+            (tmp / "tracklet_labels.xml").write_text(tracklets_xml(tracks, hidden, odom, T_cam_velo))
         for name, text in calib_files.items():
             if not (date_dir / name).exists():
                 _write_atomic(date_dir / name, text.encode())
