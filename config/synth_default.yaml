@@ -76,8 +76,8 @@ cars:                                  # textured cuboids, KITTI sizes l, h, w
 lighting:                              # Lambertian shade = ambient + diffuse * max(0, n . sun); no shadows
   sun_azimuth_deg: 35.0                # from the road's start direction (+z) towards the right (+x)
   sun_elevation_deg: 40.0
-  ambient: 0.45
-  diffuse: 0.65
+  ambient: 0.4
+  diffuse: 0.55
   sky_horizon_rgb: [0.78, 0.84, 0.9]   # sky colour depends on the ray direction only
   sky_zenith_rgb: [0.35, 0.55, 0.85]
 

@@ -99,8 +99,8 @@ class CarConfig:
 class LightingConfig:
     sun_azimuth_deg: float = 35.0  # sun direction: azimuth from the road's start direction towards the right
     sun_elevation_deg: float = 40.0
-    ambient: float = 0.45  # Lambertian shade = ambient + diffuse * max(0, n . sun)
-    diffuse: float = 0.65
+    ambient: float = 0.4  # Lambertian shade = ambient + diffuse * max(0, n . sun)
+    diffuse: float = 0.55
     sky_horizon_rgb: list[float] = field(default_factory=lambda: [0.78, 0.84, 0.9])
     sky_zenith_rgb: list[float] = field(default_factory=lambda: [0.35, 0.55, 0.85])
 
