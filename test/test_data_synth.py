@@ -255,14 +255,26 @@ def test_ego_speed_car_keeps_its_distance_and_parked_cars_stay_put(drive):
                 np.testing.assert_array_equal(parked.setdefault(int(tid), T), T)
 
 
-def test_occlusion_levels_follow_hidden_pixels():
-    """A car behind the ego-speed car is partly hidden; the levels follow the hidden fraction."""
+def test_occlusion_levels_follow_the_hidden_fraction_of_each_car():
+    """Occlusion = 1 - visible pixels / pixels the car covers when rendered alone, thresholds 0.1 and 0.5."""
+    from objdepth_ros.data.synth_render import cast, grid_regions, project_boxes
+
     world = SynthWorld(tiny(frames=1, width=320, height=96), seed=1)
     f = world.render(0)
-    levels = {o.occlusion for o in f.objects}
-    assert levels == {0, 1, 2}
-    near = min(f.objects, key=lambda o: o.center[2])
-    assert near.occlusion == 0
+    T_wc, boxes, n_static, car_idx = world._geometry(0)
+    d = world._dirs(T_wc[:3, :3], world._u[None, :], world._v[:, None])  # the pixel grid's world rays
+    track_of = {int(world.scene.cars.track_id[i]): n_static + j for j, i in enumerate(car_idx)}
+    levels = []
+    for o in f.objects:
+        alone = boxes.take([track_of[o.track_id]])
+        extent = project_boxes(alone, np.linalg.inv(T_wc), world.K, world.config.camera.near_m)
+        _, hit, _ = cast(T_wc[:3, 3], d, alone, grid_regions(extent, 320, 96), world.config.camera.near_m,
+                         world.config.camera.far_m, extent[:, 4], np.ones(1, bool))
+        hidden = 1 - np.count_nonzero(f.instances == o.track_id) / np.count_nonzero(hit == 0)
+        assert 0 <= hidden < 1
+        assert o.occlusion == (0 if hidden < 0.1 else 1 if hidden < 0.5 else 2)
+        levels.append(o.occlusion)
+    assert set(levels) == {0, 1, 2}
 
 
 def test_textures_have_gradient_everywhere_but_the_sky():
