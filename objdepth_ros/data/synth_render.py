@@ -216,8 +216,8 @@ def _ground_albedo(X: np.ndarray, road: RoadCurve, tiles: np.ndarray, cfg: Synth
         dashed |= np.abs(np.abs(u) - i * r.lane_width_m) < half_w
     dashed &= _frac(X[2] / (r.dash_length_m + r.dash_gap_m)) < r.dash_length_m / (r.dash_length_m + r.dash_gap_m)
     paint = solid | dashed
-    albedo[paint] = np.float32([0.85, 0.85, 0.82]) * (0.85 + 0.15 * lum[paint, None])
-    return albedo
+    paint_colour = np.float32([0.85, 0.85, 0.82]) * (0.85 + 0.15 * lum[:, None])
+    return np.where(paint[:, None], paint_colour, albedo)
 
 
 def _sidewalk(X, axis, tint, tiles, cfg):
@@ -276,10 +276,10 @@ def _car(local, axis, sign, half, tint, param, tiles, cfg):
 
 def _box_surface(boxes: Boxes, k: np.ndarray, X: np.ndarray, sun: np.ndarray, light):
     """Local coordinates (3, N), face axis and sign, and Lambertian shade of points X (3, N) on boxes k."""
-    rel = X - boxes.centre[k].T
+    rel = X - np.take(boxes.centre, k, axis=0).T
     c, s = np.cos(boxes.yaw)[k], np.sin(boxes.yaw)[k]
     local = np.stack([c * rel[0] - s * rel[2], rel[1], s * rel[0] + c * rel[2]])
-    half = boxes.half[k].T
+    half = np.take(boxes.half, k, axis=0).T
     rx, ry, rz = np.abs(local[0]) / half[0], np.abs(local[1]) / half[1], np.abs(local[2]) / half[2]
     axis = np.where((rx >= ry) & (rx >= rz), 0, np.where(ry >= rz, 1, 2))
     sign = np.sign(np.choose(axis, local))
@@ -295,8 +295,12 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
 
     Points are handled component-major, (3, N), one surface kind at a time, so gathers stay small.
     """
-    rgb = np.empty((len(t), 3), dtype=np.float32)
+    rgb = np.empty((3, len(t)), dtype=np.float32)  # colour planes: 1-D scatters are fast, row scatters are not
     sun = sun_direction(cfg)
+
+    def put(sel, colour):
+        for c in range(3):
+            rgb[c][sel] = colour[:, c]
     light = cfg.lighting
 
     def points(sel):
@@ -304,12 +308,12 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
         return np.stack([origin[i] + ts * d[i][sel] for i in range(3)])
 
     sel = np.nonzero(hit_id == SKY)[0]
-    rgb[sel] = sky_colour(np.stack([a[sel] for a in d], 1), cfg)
+    put(sel, sky_colour(np.stack([a[sel] for a in d], 1), cfg))
 
     sel = np.nonzero(hit_id == GROUND)[0]
     if len(sel):
         lam = light.ambient + light.diffuse * max(0.0, -sun[1])
-        rgb[sel] = _ground_albedo(points(sel), road, tiles, cfg) * np.float32(lam)
+        put(sel, _ground_albedo(points(sel), road, tiles, cfg) * np.float32(lam))
 
     on_box = np.nonzero(hit_id >= 0)[0]
     box_of = hit_id[on_box]
@@ -321,7 +325,8 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
         sel, k = on_box[m], box_of[m]
         X = points(sel)
         local, axis, sign, lam = _box_surface(boxes, k, X, sun, light)
-        tint, param, half = boxes.tint[k].astype(np.float32), boxes.param[k], boxes.half[k]
+        tint = np.take(boxes.tint, k, axis=0).astype(np.float32)
+        param, half = np.take(boxes.param, k, axis=0), np.take(boxes.half, k, axis=0)
         if kind == SIDEWALK:
             albedo = _sidewalk(X, axis, tint, tiles, cfg)
         elif kind == BUILDING:
@@ -330,5 +335,5 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
             albedo = _pole(X, local, axis, tint, param, tiles, cfg)
         else:
             albedo = _car(local, axis, sign, half, tint, param, tiles, cfg)
-        rgb[sel] = albedo * lam[:, None]
-    return np.clip(rgb, 0.0, 1.0, out=rgb)
+        put(sel, albedo * lam[:, None])
+    return np.clip(rgb, 0.0, 1.0, out=rgb).T
