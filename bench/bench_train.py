@@ -1,0 +1,164 @@
+"""Training speed (samples/s) and peak memory per step, fp32 vs bf16 autocast, at two input sizes; and
+whether bf16 trains as well as fp32 (the same batches from the same initialisation, side by side).
+
+    .venv/bin/python bench/bench_train.py --bag bags/table2/drive_1 --json runs/bench_train.json
+
+Variants run interleaved in one process (step i of every variant, then step i+1), so machine load hits
+them alike; the figures to compare are the ratios within one run. Peak memory is the process's peak RSS
+during a step above its RSS before the step (Linux VmHWM, reset through /proc/self/clear_refs).
+`full` uses ObjectNet detections (anchors fitted to the bag's labels, untrained weights) and joint
+fine-tuning of its head, i.e. the most expensive step of the method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from objdepth_ros.data.windows import collate_windows  # noqa: E402
+from objdepth_ros.model.checkpoint import save_checkpoint  # noqa: E402
+from objdepth_ros.model.config import ModelConfig  # noqa: E402
+from objdepth_ros.model.networks import build_models  # noqa: E402
+from objdepth_ros.train.config import TrainConfig  # noqa: E402
+from objdepth_ros.train.trainer import Trainer  # noqa: E402
+
+
+def _rss_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field):
+            return int(line.split()[1])
+    return 0
+
+
+def _reset_peak() -> bool:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tmp: Path, seed: int) -> Trainer:
+    mcfg = ModelConfig.from_yaml(ROOT / "config" / model)
+    ckpt = tmp / f"objects_{model}.pt"
+    if mode == "full" and not ckpt.exists():
+        models = build_models(mcfg)
+        from objdepth_ros.data.windows import FrameDataset, load_bag_store
+
+        store = load_bag_store(bag, tuple(mcfg.input_size))
+        models.objects.anchors.fit_anchors(FrameDataset([store]).samples())
+        save_checkpoint(ckpt, models)
+    cfg = TrainConfig.from_dict({
+        "model": mcfg.to_dict(), "mode": mode,
+        "schedule": {"unit": "step", "length": 10**6, "lr_drop": 10**6, "joint_start": 0},
+        "optim": {"batch_size": batch},
+        "run": {"precision": precision, "num_workers": 0, "seed": seed},
+        "objects": {"pretrained": str(ckpt) if mode == "full" else None},
+    })
+    tr = Trainer(cfg, [bag], tmp / f"run_{model}_{mode}_{precision}_{time.time_ns()}", show_progress=False)
+    tr.before_step()
+    return tr
+
+
+def speed(args, tmp: Path) -> list[dict]:
+    variants = []
+    for model in args.models:
+        for mode in args.modes:
+            for precision in ("fp32", "bf16"):
+                tr = make_trainer(model, mode, precision, args.batch, args.bag, tmp, 0)
+                variants.append({"model": model, "mode": mode, "precision": precision, "trainer": tr,
+                                 "times": [], "peak_mb": []})
+    ds = variants[0]["trainer"].dataset
+    can_peak = _reset_peak()
+    for i in range(args.warmup + args.steps):
+        for v in variants:
+            tr = v["trainer"]
+            batch = collate_windows([tr.dataset[(i * args.batch + k) % len(ds)] for k in range(args.batch)])
+            before = _rss_kb("VmRSS")
+            _reset_peak()
+            t = time.perf_counter()
+            tr.train_step(batch)
+            dt = time.perf_counter() - t
+            if i >= args.warmup:
+                v["times"].append(dt)
+                if can_peak:
+                    v["peak_mb"].append((_rss_kb("VmHWM") - before) / 1024)
+        print(f"step {i + 1}/{args.warmup + args.steps}", flush=True)
+    rows = []
+    for v in variants:
+        med = statistics.median(v["times"])
+        rows.append({
+            "model": v["model"], "input_size": list(v["trainer"].model_cfg.input_size), "mode": v["mode"],
+            "precision": v["precision"], "batch": args.batch, "step_s_median": med,
+            "samples_per_s": args.batch / med,
+            "peak_step_mb": max(v["peak_mb"]) if v["peak_mb"] else None,
+        })
+    return rows
+
+
+def quality(args, tmp: Path) -> dict:
+    """fp32 and bf16 from the same initialisation on the same batches: loss curves side by side."""
+    trs = {p: make_trainer(args.quality_model, "baseline", p, args.batch, args.bag, tmp, 0) for p in ("fp32", "bf16")}
+    trs["bf16"].models.load_state_dict(trs["fp32"].models.state_dict())
+    curves: dict[str, list[float]] = {"fp32": [], "bf16": []}
+    ds = trs["fp32"].dataset
+    for i in range(args.quality_steps):
+        items = [ds[(i * args.batch + k) % len(ds)] for k in range(args.batch)]
+        for p, tr in trs.items():
+            torch.manual_seed(i)  # the same automasking noise for both
+            curves[p].append(tr.train_step(collate_windows(items))["loss/total"])
+        if (i + 1) % 10 == 0:
+            print(f"quality step {i + 1}/{args.quality_steps}", flush=True)
+    k = max(1, args.quality_steps // 5)
+    return {
+        "model": args.quality_model, "steps": args.quality_steps, "batch": args.batch,
+        "fp32_first": curves["fp32"][0], "bf16_first": curves["bf16"][0],
+        "fp32_last_mean": statistics.mean(curves["fp32"][-k:]), "bf16_last_mean": statistics.mean(curves["bf16"][-k:]),
+        "curves": curves,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", required=True, help="a synthetic drive (objdepth synth), 640x192")
+    ap.add_argument("--models", nargs="+", default=["model_paper.yaml", "model_lite.yaml"])
+    ap.add_argument("--modes", nargs="+", default=["baseline", "full"], choices=("baseline", "full"))
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--quality-model", default="model_lite.yaml")
+    ap.add_argument("--quality-steps", type=int, default=0, help="0: skip the fp32/bf16 loss comparison")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", required=True)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = {"args": vars(args), "threads": torch.get_num_threads()}
+        if args.steps > 0:
+            result["speed"] = speed(args, Path(tmp))
+        if args.quality_steps > 0:
+            result["quality"] = quality(args, Path(tmp))
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(result, indent=1))
+    for r in result.get("speed", []):
+        print(f"{r['model']:18s} {r['input_size']} {r['mode']:8s} {r['precision']}: {r['samples_per_s']:.3f} samples/s,"
+              f" peak +{r['peak_step_mb']:.0f} MB")
+    if "quality" in result:
+        q = result["quality"]
+        print(f"quality: fp32 {q['fp32_first']:.4f} -> {q['fp32_last_mean']:.4f}, "
+              f"bf16 {q['bf16_first']:.4f} -> {q['bf16_last_mean']:.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

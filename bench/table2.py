@@ -1,0 +1,160 @@
+"""The paper's Table II (ablation) on synthetic drives: baseline, no-scale, no-joint, full.
+
+Trains each mode on drives rendered with one set of seeds, with the same step budget, then runs
+`objdepth infer` on drives with other seeds and scores them with `objdepth eval depth`. Reported per mode:
+Eigen metrics without median scaling, abs rel with median scaling, abs rel on moving-object pixels alone
+(unscaled), and the depth scale med(D*)/med(D) (median over test frames; 1.0 = metric).
+
+    .venv/bin/python bench/table2.py --out runs/table2 --steps 2000 --parallel 4 --threads 1
+
+Modes run as separate `objdepth train` processes (`--parallel` at a time). `--objects-source gt` (the
+default here) gives the object modes the ground-truth boxes, i.e. an exact detector at the true (fixed)
+object scale; `objectnet` first pretrains the lite ObjectNet (`--pretrain-steps`) and uses its
+detections, as the paper does. Results: OUT/table2.json and OUT/table2.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+MODES = ("baseline", "no-scale", "no-joint", "full")
+METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+def objdepth(*args: str, threads: int, log: Path | None = None) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "OMP_WAIT_POLICY": "PASSIVE"}
+    cmd = [sys.executable, "-m", "objdepth_ros.cli", *args]
+    out = open(log, "w") if log else None  # noqa: SIM115 - closed by the caller's wait()
+    return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT if out else None, cwd=ROOT)
+
+
+def run(*args: str, threads: int, log: Path | None = None) -> None:
+    p = objdepth(*args, threads=threads, log=log)
+    if p.wait() != 0:
+        raise SystemExit(f"failed ({p.returncode}): objdepth {' '.join(args)}" + (f"; see {log}" if log else ""))
+
+
+def drives(folder: Path, seeds: list[int], frames: int, threads: int) -> list[str]:
+    out = []
+    for s in seeds:
+        bag = folder / f"drive_{s}"
+        if not bag.exists():
+            run("synth", "--out", str(bag), "--seed", str(s), "--frames", str(frames), threads=threads)
+        out.append(str(bag))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/table2")
+    ap.add_argument("--config", default=str(ROOT / "config" / "train_synth_cpu.yaml"))
+    ap.add_argument("--bags", default="bags/table2", help="folder of the rendered drives (reused when present)")
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument("--test-seeds", type=int, nargs="+", default=[101, 102])
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--steps", type=int, default=2000, help="the same step budget for every mode")
+    ap.add_argument("--lr", type=float, help="override optim.lr (it drops by optim.lr_factor at 3/4)")
+    ap.add_argument("--size", help="override the model's input size WxH (multiples of 32), for a smaller budget")
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    ap.add_argument("--objects-source", default="gt", choices=("gt", "objectnet"))
+    ap.add_argument("--pretrain-steps", type=int, default=2000)
+    ap.add_argument("--parallel", type=int, default=1, help="modes trained at the same time")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads per process")
+    args = ap.parse_args()
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    train_bags = drives(Path(args.bags), args.train_seeds, args.frames, args.threads)
+    test_bags = drives(Path(args.bags), args.test_seeds, args.frames, args.threads)
+
+    cfg = yaml.safe_load(Path(args.config).read_text())
+    model_path = Path(args.config).parent / cfg["model"]
+    if args.size:
+        model = yaml.safe_load(model_path.read_text())
+        model["input_size"] = [int(v) for v in args.size.lower().split("x")]
+        model_path = out / "model.yaml"
+        model_path.write_text(yaml.safe_dump(model, sort_keys=False))
+    cfg["model"] = str(model_path.resolve())
+    cfg["objects"]["source"] = args.objects_source
+    if args.lr is not None:
+        cfg["optim"]["lr"] = args.lr
+    cfg_path = out / "train.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    extra: list[str] = []
+    if args.objects_source == "objectnet":
+        obj = out / "objectnet"
+        if not (obj / "checkpoints" / "last.pt").exists():
+            run("train-objects", "--config", str(cfg_path), "--data", *train_bags, "--out", str(obj),
+                "--steps", str(args.pretrain_steps), "--threads", str(args.threads), "--no-progress",
+                threads=args.threads, log=out / "objectnet.log")
+        extra = ["--objects-checkpoint", str(obj / "checkpoints" / "last.pt")]
+
+    pending = [m for m in args.modes if not (out / m / "checkpoints" / "last.pt").exists()]
+    running: dict[str, subprocess.Popen] = {}
+    times: dict[str, float] = {}
+    starts: dict[str, float] = {}
+    while pending or running:
+        while pending and len(running) < args.parallel:
+            m = pending.pop(0)
+            starts[m] = time.time()
+            running[m] = objdepth("train", "--config", str(cfg_path), "--data", *train_bags, "--out", str(out / m),
+                                  "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
+                                  "--no-progress", *extra, threads=args.threads, log=out / f"{m}.log")
+        for m, p in list(running.items()):
+            if p.poll() is not None:
+                if p.returncode != 0:
+                    raise SystemExit(f"training {m} failed; see {out / (m + '.log')}")
+                times[m] = time.time() - starts.pop(m)
+                del running[m]
+        time.sleep(5)
+
+    rows = {}
+    for m in args.modes:
+        preds = []
+        for bag in test_bags:
+            pred = out / m / f"pred_{Path(bag).name}"
+            if not pred.exists():
+                run("infer", "--checkpoint", str(out / m / "checkpoints" / "last.pt"), "--bag", bag,
+                    "--out", str(pred), "--no-objects", "--no-colormap", threads=args.threads)
+            preds.append(str(pred))
+        js = out / m / "eval_depth.json"
+        run("eval", "depth", "--pred", *preds, "--gt", *test_bags, "--json", str(js), threads=args.threads,
+            log=out / m / "eval_depth.txt")
+        r = json.loads(js.read_text())
+        rows[m] = {
+            "unscaled": r["unscaled"],
+            "median_scaled": r["median_scaled"],
+            "moving_abs_rel": (r["moving"] or {}).get("unscaled", {}).get("abs_rel"),
+            "moving_abs_rel_median_scaled": (r["moving"] or {}).get("median_scaled", {}).get("abs_rel"),
+            "scale": r["median_ratio"]["median"],
+            "train_seconds": times.get(m),
+        }
+    summary = {"args": vars(args), "rows": rows, "wall_seconds": time.time() - t0}
+    (out / "table2.json").write_text(json.dumps(summary, indent=1))
+    lines = [
+        "| mode | " + " | ".join(METRICS) + " | abs_rel (median scaled) | abs_rel moving | scale med(D*)/med(D) |",
+        "|" + "---|" * (len(METRICS) + 4),
+    ]
+    for m, r in rows.items():
+        u = r["unscaled"]
+        mv = r["moving_abs_rel"]
+        lines.append(f"| {m} | " + " | ".join(f"{u[k]:.3f}" for k in METRICS)
+                     + f" | {r['median_scaled']['abs_rel']:.3f} | {'-' if mv is None else f'{mv:.3f}'}"
+                     + f" | {r['scale']:.3f} |")
+    (out / "table2.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+"""Objects in training: detections own instance masks, association into padded loss tensors, and
+`objdepth train-objects` (supervised ObjectNet pretraining) lowers its loss and feeds `objdepth train`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_train_helpers import one_thread, tiny_config, write_drive
+
+from objdepth_ros.data.frame import Frame, ObjectBox
+from objdepth_ros.data.windows import FrameDataset, FrameStore
+from objdepth_ros.geometry.cuboid import object_pose
+from objdepth_ros.model.checkpoint import load_checkpoint
+from objdepth_ros.train.config import TrainConfig
+from objdepth_ros.train.objects import FrameObjects, build_object_inputs, instance_ids_from_masks
+from objdepth_ros.train.pretrain import ObjectPretrainer
+from objdepth_ros.train.run import RunFolder
+
+_threads = pytest.fixture(scope="module", autouse=True)(one_thread)
+
+
+def _box(track, center, box2d, size=(4.0, 1.5, 1.8), ry=0.0, score=1.0):
+    return ObjectBox("Car", track, np.array(center, float), np.array(size), ry, np.array(box2d, float), score=score)
+
+
+def _detections(boxes):
+    """FrameObjects as ObjectNet would give them (no track ids)."""
+    fo = FrameObjects.from_boxes(boxes)
+    fo.track_id = None
+    return fo
+
+
+def test_a_detection_owns_the_instance_covering_enough_of_its_box():
+    inst = torch.zeros(20, 30, dtype=torch.int64)
+    inst[5:15, 2:12] = 4  # 100 px
+    inst[5:10, 20:25] = 9  # 25 px
+    dets = _detections([
+        _box(-1, [0, 0, 10], [2, 5, 11, 14], score=0.9),  # exactly instance 4: owns it
+        _box(-1, [0, 0, 10], [0, 0, 29, 19], score=0.8),  # whole image: 4 covers 100/600 < 0.2
+        _box(-1, [1, 0, 10], [18, 4, 26, 11], score=0.7),  # instance 9 covers 25/72 >= 0.2
+        _box(-1, [1, 0, 10], [19, 5, 24, 9], score=0.95),  # also instance 9, higher score: takes it
+    ])
+    ids = instance_ids_from_masks(dets, inst, min_fraction=0.2)
+    assert ids.tolist() == [4, 0, 0, 9]
+    gt = FrameObjects.from_boxes([_box(4, [0, 0, 10], [2, 5, 11, 14]), _box(5, [0, 0, 10], [0, 0, 1, 1])])
+    assert instance_ids_from_masks(gt, inst, 0.2).tolist() == [4, 0]  # GT: by track id, if visible
+
+
+def test_object_inputs_associate_pad_and_map_slots():
+    H, W = 20, 30
+    inst = torch.zeros(2, 3, H, W, dtype=torch.int64)
+    inst[0, :, 5:15, 2:12] = 4
+    inst[0, 1, 5:10, 20:25] = 9
+    a_t = _box(4, [-2.0, 0.5, 10.0], [2, 5, 11, 14])
+    b_t = _box(9, [3.0, 0.5, 20.0], [20, 5, 24, 9])
+    a_s = _box(4, [-2.0, 0.5, 11.0], [3, 5, 12, 14], ry=0.1)  # the same car one metre further
+    frames = [
+        [FrameObjects.from_boxes([a_s]), FrameObjects.from_boxes([a_t, b_t]), FrameObjects.from_boxes([])],
+        [FrameObjects.from_boxes([]) for _ in range(3)],  # a window without objects
+    ]
+    out = build_object_inputs(frames, inst, max_objects=8, min_mask_fraction=0.2)
+    assert out.L_t.shape == (2, 2, 4, 4) and out.L_s.shape == (2, 2, 2, 4, 4) and out.valid.shape == (2, 2, 2)
+    assert out.ids.tolist() == [[4, 9], [0, 0]]
+    assert out.valid[0].tolist() == [[True, False], [False, False]]  # car 4 found in source t-1 only
+    torch.testing.assert_close(out.L_t[0, 0], torch.as_tensor(a_t.pose(), dtype=torch.float32))
+    torch.testing.assert_close(out.L_s[0, 0, 0], torch.as_tensor(a_s.pose(), dtype=torch.float32))
+    torch.testing.assert_close(out.L_s[1], torch.eye(4).expand(2, 2, 4, 4))  # padding: identity
+    assert out.slot_map[0, 7, 5] == 1 and out.slot_map[0, 6, 21] == 2 and out.slot_map[0, 0, 0] == 0
+    assert int(out.slot_map[1].abs().sum()) == 0
+    assert out.counts == {"per_frame": 1.0, "with_pixels": 1.0, "associated": 0.25}
+
+
+def test_object_inputs_keep_the_gradient_to_detected_poses():
+    inst = torch.zeros(1, 3, 20, 30, dtype=torch.int64)
+    inst[0, 1, 5:15, 2:12] = 4
+    center = torch.tensor([[-2.0, 0.5, 10.0]], requires_grad=True)
+
+    def frame(c):
+        return FrameObjects(object_pose(c, torch.zeros(1)), torch.tensor([[2.0, 5, 11, 14]]),
+                            torch.tensor([[4.0, 1.5, 1.8]]), torch.ones(1))
+
+    frames = [[frame(center + torch.tensor([0.0, 0, 1])), frame(center), frame(center - torch.tensor([0.0, 0, 1]))]]
+    out = build_object_inputs(frames, inst, min_mask_fraction=0.2)
+    assert out.valid.all()
+    (out.L_t[..., :3, 3].sum() + out.L_s[..., :3, 3].sum()).backward()
+    assert center.grad is not None and torch.allclose(center.grad, torch.full((1, 3), 3.0))
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    return str(write_drive(tmp_path_factory.mktemp("bags") / "tiny", 4))
+
+
+def test_pretraining_fits_anchors_lowers_the_loss_and_writes_a_loadable_objectnet(drive, tmp_path):
+    cfg = TrainConfig.from_dict(tiny_config(steps=8, pretrain={"lr": 0.01}, run={"val_every": 8}))
+    trainer = ObjectPretrainer(cfg, [drive], tmp_path, val_bags=[drive], show_progress=False)
+    assert bool(trainer.net.anchors.fitted)
+    assert trainer.run() == 0
+    metrics = RunFolder(tmp_path).read_metrics()
+    train_losses = [m["loss/total"] for m in metrics if "loss/total" in m]
+    val = [m for m in metrics if "val/loss/total" in m]
+    assert len(train_losses) == 8 and len(val) == 1
+    assert np.mean(train_losses[-3:]) < np.mean(train_losses[:3]), train_losses
+    assert 0 <= val[0]["val/recall_2d"] <= 1
+    models, meta = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert meta["anchors"]["fitted"] and meta["extra"]["train"]["kind"] == "train-objects"
+    torch.testing.assert_close(models.objects.anchors.priors, trainer.net.anchors.priors.cpu())
+    assert (tmp_path / "checkpoints" / "best.pt").is_file()
+
+
+def test_pretraining_needs_ground_truth_objects():
+    frames = [Frame(i, "cam", np.zeros((64, 128, 3), np.uint8), np.eye(3)) for i in range(3)]
+    with pytest.raises(ValueError, match="ground-truth objects"):
+        FrameDataset([FrameStore.from_frames(frames, (128, 64))])
