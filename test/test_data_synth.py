@@ -135,7 +135,7 @@ def test_background_pixels_reproject_exactly_with_the_camera_motion(drive):
         np.testing.assert_allclose(at_s["rgb"][same], at_t["rgb"][inside][same], atol=1e-6)
         matched += same.sum()
         total += len(same)
-    assert matched > 3000  # measured: 99.9 % of in-view points match, all mismatches occluded
+    assert matched > 3000  # measured: 99.4-99.7 % of in-view points match, all mismatches occluded
 
 
 def _object_local(E, X):
