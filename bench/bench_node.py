@@ -51,9 +51,9 @@ def stage_latency(models, frames, repeats: int) -> dict:
     for r in range(repeats):
         for k, frame in enumerate(frames):
             for name, pipe in pipes.items():
-                stamp = frame.stamp_ns + r * 10**10
+                stamp = frames[0].stamp_ns + (r * len(frames) + k) * 10**8
                 res = pipe.process(stamp, frame.image, frame.K, frame.frame_id)
-                if k == 0:  # the first frame of a pass has no pose; warm-up
+                if r == 0 and k == 0:  # the first frame has no pose; warm-up
                     continue
                 for s in STAGES:
                     times[name][s].append(res.timings[s])
@@ -112,7 +112,7 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
         # overhead: one frame in flight
         sent: dict[int, float] = {}
         for k, frame in enumerate(frames * 2):
-            stamp = frame.stamp_ns + k * 10**8 + 10**12
+            stamp = frames[0].stamp_ns + k * 10**8 + 10**12
             done.clear()
             sent[stamp] = send(frame, stamp)
             done.wait(60.0)
@@ -132,7 +132,7 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
         k = 0
         while time.perf_counter() - t0 < seconds:
             frame = frames[k % len(frames)]
-            send(frame, frame.stamp_ns + k * 10**8 + 2 * 10**12)
+            send(frame, frames[0].stamp_ns + k * 10**8 + 2 * 10**12)
             k += 1
             time.sleep(max(0.0, t0 + k * 0.1 - time.perf_counter()))
         time.sleep(2.0)

@@ -181,3 +181,16 @@ def test_objects_that_agree_with_no_camera_scale_leave_the_scale_alone_and_are_m
     assert tgt.track_id == 3 and tgt.moving is True
     # V = L_s^-1 T L_t moves the centre by (5, 0, 0): 50 m/s
     assert p._speeds[3] == pytest.approx(50.0)
+
+
+def test_detections_with_non_finite_geometry_are_dropped_and_counted(models):
+    from objdepth_ros.data.frame import ObjectBox
+
+    p = Perception(models, PerceptionConfig())
+    good = ObjectBox("Car", -1, np.array([0.0, 1.0, 20.0]), np.array([4.0, 1.5, 1.7]), 0.1, np.array([1.0, 2, 3, 4]))
+    bad = [dataclasses.replace(good, center=np.array([np.nan, 1.0, 20.0])),
+           dataclasses.replace(good, size=np.array([np.inf, 1.5, 1.7])),
+           dataclasses.replace(good, size=np.array([0.0, 1.5, 1.7])),
+           dataclasses.replace(good, rotation_y=float("nan"))]
+    assert p._valid_objects([bad[0], good, *bad[1:]]) == [good]
+    assert p.counters["objects_invalid"] == 4

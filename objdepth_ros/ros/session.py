@@ -39,14 +39,15 @@ class RosSession:
         else:
             self.executor = SingleThreadedExecutor(context=self.context)
         self._nodes: list[Node] = []
+        self._closing = False
         self._thread = threading.Thread(target=self._spin, name="rclpy-executor", daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
         try:
             self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context was shut down under the executor: nothing to do
-            if self.context.ok():
+        except Exception:  # noqa: BLE001 - nodes removed or context shut down under the executor while closing
+            if not self._closing and self.context.ok():
                 raise
 
     def node(self, name: str, **kwargs) -> Node:
@@ -62,6 +63,7 @@ class RosSession:
         return node
 
     def close(self) -> None:
+        self._closing = True
         for node in self._nodes:  # no new callbacks on nodes about to be destroyed
             self.executor.remove_node(node)
         self.executor.shutdown(timeout_sec=2.0)

@@ -178,7 +178,8 @@ class Perception:
         for net in (self.models.depth, self.models.pose, self.models.objects):
             prepare_module(net, self.channels_last)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
-        self.counters = {"frames": 0, "resets_time": 0, "resets_gap": 0, "size_changes": 0, "scale_updates": 0}
+        self.counters = {"frames": 0, "resets_time": 0, "resets_gap": 0, "size_changes": 0, "scale_updates": 0,
+                         "objects_invalid": 0}
         self.scale = 1.0
         self._next_track = 1
         self._speeds: dict[int, float] = {}
@@ -228,7 +229,18 @@ class Perception:
         with inference(self.precision, self.device):
             out = self.models.objects(prepare_input(x, self.channels_last))
         size = (image.shape[1], image.shape[0])
-        return self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
+        objects = self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
+        return self._valid_objects(objects)
+
+    def _valid_objects(self, objects: list[ObjectBox]) -> list[ObjectBox]:
+        """Drop (and count) cuboids with non-finite or non-positive geometry: they would poison tracking."""
+        kept = [
+            o for o in objects
+            if np.isfinite(o.center).all() and np.isfinite(o.size).all() and (np.asarray(o.size) > 0).all()
+            and np.isfinite(o.box2d).all() and math.isfinite(o.rotation_y)
+        ]
+        self.counters["objects_invalid"] += len(objects) - len(kept)
+        return kept
 
     # ------------------------------------------------------------------------------------------- frame
 
