@@ -19,6 +19,7 @@ COMMAND_MODULES: list[str] = [
     "ros",
     "eval",
     "viz",
+    "demo",
 ]
 
 

@@ -1,0 +1,56 @@
+"""`objdepth demo`: train, evaluate, replay and report on the built-in synthetic world in one command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="the whole system on synthetic drives: train, evaluate against the baseline, replay live, report",
+        description="Generate synthetic train and held-out test drives, pretrain ObjectNet, train depth + pose "
+        "with the object-aware losses (mode full) and the Monodepth2 baseline (config/train_synth_cpu.yaml), "
+        "evaluate both on the test drives (depth, ego-motion, 3D objects), replay a test drive through the "
+        "ROS 2 node with recording on, and write OUT/report/report.md and report.html with the tables, the "
+        "scale curve, figures and the exact commands. About 15 minutes on 2 CPU cores.",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder (default: runs/demo)")
+    p.add_argument("--reuse", action="store_true",
+                   help="keep the drives, checkpoints and predictions of an earlier run in OUT (interrupted "
+                   "training resumes); steps downstream of anything that runs again run again")
+    p.add_argument("--quick", action="store_true",
+                   help="tiny drives, a tiny model and 2 training steps: the whole pipeline in well under a minute "
+                   "(what the test suite runs); the numbers mean nothing")
+    # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
+    p.set_defaults(func=lambda args: _run(args, subparsers))
+
+
+def _runner(subparsers: argparse._SubParsersAction):
+    def run(argv: list[str]) -> int:
+        parser = subparsers.choices.get(argv[0])
+        if parser is None:
+            print(f"objdepth demo: this installation has no 'objdepth {argv[0]}' command", file=sys.stderr)
+            return 2
+        args = parser.parse_args(argv[1:])
+        args.command = argv[0]
+        return int(args.func(args) or 0)
+
+    return run
+
+
+def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> int:
+    from ..demo import DemoError, run_demo
+
+    try:
+        report = run_demo(args.out, _runner(subparsers), quick=args.quick, reuse=args.reuse)
+    except (DemoError, FileNotFoundError, ValueError) as err:
+        print(f"objdepth demo: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"objdepth demo: interrupted; run again with --reuse --out {args.out} to continue", file=sys.stderr)
+        return 130
+    print(f"wrote {report}")
+    return 0

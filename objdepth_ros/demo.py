@@ -1,0 +1,372 @@
+"""`objdepth demo`: the whole system on the embedded synthetic world, from nothing to a report.
+
+Steps, each an `objdepth` command line run in-process (so the report's commands are exactly what ran):
+synthetic train and held-out test drives (different seeds) -> ObjectNet pretraining -> depth + pose
+training in mode `full` (object-aware warping, scale loss, joint fine-tuning) and the Monodepth2
+`baseline`, the same config and steps -> offline inference on the test drives -> depth / odometry /
+object evaluation -> a live replay of one test drive through the ROS 2 node with recording on -> viz
+panels -> OUT/report/report.md and report.html (tables, scale curve, figures, commands, timings).
+With `reuse`, finished steps of an earlier run in the same folder are kept (and interrupted training
+resumes); anything downstream of a step that ran again runs again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .demo_report import write_report
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+TRAIN_CONFIG = CONFIG_DIR / "train_synth_cpu.yaml"
+NODE_PARAMS = CONFIG_DIR / "objdepth_node.yaml"
+MODELS = ("baseline", "full")
+Runner = Callable[[list[str]], int]
+
+
+class DemoError(RuntimeError):
+    """A demo step failed; the message names the step and its command."""
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    """Sizes and lengths of one demo run (the full default, or the test suite's `quick` mode)."""
+
+    size: tuple[int, int] = (320, 96)  # rendered drives = the lite networks' input
+    train_seeds: tuple[int, ...] = (11, 12, 13)
+    test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
+    train_frames: int = 100
+    test_frames: int = 50
+    objects_steps: int = 300
+    depth_steps: int = 150  # for both the full and the baseline run
+    viz_every: int = 5
+    replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
+    train_config: str = str(TRAIN_CONFIG)  # quick mode writes its own tiny-model config instead
+
+
+QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2,), train_frames=6, test_frames=5,
+                     objects_steps=2, depth_steps=2, viz_every=2, replay_rate=4.0, train_config="")
+
+# quick mode: a model small enough for a training step in a fraction of a second at 128x64
+QUICK_MODEL = {
+    "input_size": [128, 64],
+    "depth": {"width": 0.25, "decoder_channels": [4, 8, 16, 32, 64]},
+    "pose": {"width": 0.25, "decoder_channels": 32},
+    "objects": {"growth_rate": 8, "block_config": [2, 2, 2, 2], "num_init_features": 16, "head_channels": 32,
+                "classes": ["Car"], "score_thresh": 0.0, "max_dets": 16, "pre_nms": 64},
+}
+
+
+@dataclass
+class Step:
+    """One demo step: its command line(s), what it writes, and how it went."""
+
+    name: str
+    argv: list[str]  # the objdepth command ([] for the replay, whose commands are in `shown`)
+    outputs: list[Path]
+    inputs: list[Path] = field(default_factory=list)  # outputs of earlier steps it reads
+    shown: list[str] = field(default_factory=list)  # command lines for the report (default: argv)
+    always: bool = False  # cheap steps (evaluation, replay, viz) run on every call, --reuse or not
+    status: str = "pending"  # ran | reused
+    seconds: float = 0.0
+    note: str = ""
+
+    def commands(self) -> list[str]:
+        return self.shown or ["objdepth " + shlex.join(self.argv)]
+
+
+# ------------------------------------------------------------------------------------------- planning
+
+
+class Layout:
+    """Where everything goes under OUT."""
+
+    def __init__(self, out: Path, s: DemoSettings):
+        self.out = out
+        self.data = out / "data"
+        w, h = s.size
+        self.train = [self.data / f"train_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.train_seeds]
+        self.test = [self.data / f"test_s{seed}_{w}x{h}_f{s.test_frames}" for seed in s.test_seeds]
+        self.runs = out / "runs"
+        self.objnet = self.runs / "objnet"
+        self.report = out / "report"
+        self.replay = out / "replay" / f"full_{self.test[0].name}"
+
+    def run(self, model: str) -> Path:
+        return self.runs / model
+
+    def checkpoint(self, run: Path) -> Path:
+        return run / "checkpoints" / "last.pt"
+
+    def pred(self, model: str, test: Path) -> Path:
+        return self.out / "pred" / model / test.name
+
+    def eval_json(self, model: str, what: str) -> Path:
+        return self.report / "eval" / model / f"{what}.json"
+
+
+def quick_config(path: Path) -> Path:
+    """The quick mode's training config: config/train_synth_cpu.yaml with the tiny model and batch 2."""
+    cfg = yaml.safe_load(TRAIN_CONFIG.read_text())
+    cfg["model"] = QUICK_MODEL
+    cfg["optim"]["batch_size"] = 2
+    cfg["pretrain"]["batch_size"] = 2
+    cfg["run"].update({"log_every": 1, "image_every": 1000, "checkpoint_every": 1000, "val_every": 1000})
+    cfg["objects"]["min_mask_fraction"] = 0.01  # an ObjectNet trained 2 steps still owns some pixels
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text("# written by objdepth demo --quick: config/train_synth_cpu.yaml with a tiny model\n"
+                   + yaml.safe_dump(cfg, sort_keys=False))
+    os.replace(tmp, path)
+    return path
+
+
+def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
+    """The demo's steps in order."""
+    w, h = s.size
+    steps: list[Step] = []
+    for kind, bags, seeds, frames in (("train", lay.train, s.train_seeds, s.train_frames),
+                                      ("test", lay.test, s.test_seeds, s.test_frames)):
+        for bag, seed in zip(bags, seeds):
+            steps.append(Step(f"synthetic {kind} drive, seed {seed}",
+                              ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed),
+                               "--size", f"{w}x{h}"], [bag]))
+    cfg = s.train_config
+    data = [str(b) for b in lay.train]
+    common = ["--config", cfg, "--data", *data, "--device", "cpu"]
+    steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
+                      ["train-objects", *common, "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
+                      [lay.checkpoint(lay.objnet)], list(lay.train)))
+    objnet = lay.checkpoint(lay.objnet)
+    for model in MODELS:
+        argv = ["train", *common, "--out", str(lay.run(model)), "--steps", str(s.depth_steps), "--mode", model]
+        inputs = list(lay.train)
+        if model != "baseline":
+            argv += ["--objects-checkpoint", str(objnet)]
+            inputs.append(objnet)
+        steps.append(Step(f"depth + pose training, mode {model}", argv, [lay.checkpoint(lay.run(model))], inputs))
+    for model in MODELS:
+        for test in lay.test:
+            out = lay.pred(model, test)
+            argv = ["infer", "--checkpoint", str(lay.checkpoint(lay.run(model))), "--bag", str(test), "--out", str(out),
+                    "--params", str(NODE_PARAMS)]
+            if model == "baseline":
+                argv.append("--no-objects")  # Monodepth2 has no objects (and so no scale correction)
+            steps.append(Step(f"inference, {model}, {test.name}", argv, [out], [lay.checkpoint(lay.run(model)), test]))
+    for model in MODELS:
+        preds = [str(lay.pred(model, t)) for t in lay.test]
+        for what in ("depth", "odom") + (("objects",) if model != "baseline" else ()):
+            json_path = lay.eval_json(model, what)
+            argv = ["eval", what, "--pred", *preds, "--gt", *map(str, lay.test), "--json", str(json_path),
+                    "--plots", str(json_path.parent / "plots")]
+            if what == "objects":
+                argv += ["--classes", "Car"]  # the synthetic world has cars only
+            steps.append(Step(f"evaluation, {what}, {model}", argv, [json_path],
+                              [lay.pred(model, t) for t in lay.test], always=True))
+    ckpt = lay.checkpoint(lay.run("full"))
+    shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {NODE_PARAMS} "
+             f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} &",
+             f"ROS_DOMAIN_ID={domain_id} objdepth play {lay.test[0]} --rate {s.replay_rate:g} "
+             "--topics /camera/image_raw /camera/camera_info --wait-for /camera/image_raw /camera/camera_info",
+             "kill -INT %1  # the node finalises its recording on shutdown"]
+    steps.append(Step(f"live replay of {lay.test[0].name} through the ROS 2 node, recording on", [], [lay.replay],
+                      [ckpt, lay.test[0]], shown=shown, always=True))
+    viz = lay.report / "viz" / "full"
+    steps.append(Step("visualization of the full model on a test drive",
+                      ["viz", str(lay.pred("full", lay.test[0])), "--gt", str(lay.test[0]), "--out", str(viz),
+                       "--every", str(s.viz_every), "--video", "--sheet", "8", "--overwrite"],
+                      [viz / "contact_sheet.png"], [lay.pred("full", lay.test[0])], always=True))
+    return steps
+
+
+# ------------------------------------------------------------------------------------------ execution
+
+
+def _checkpoint_step(path: Path) -> tuple[int, int] | None:
+    """(step, total_steps) of a training checkpoint, or None when it cannot be read."""
+    from .model.checkpoint import CheckpointError, read_checkpoint
+
+    try:
+        state = read_checkpoint(path).get("extra", {}).get("train", {})
+    except CheckpointError:
+        return None
+    if "step" not in state:
+        return None
+    return int(state["step"]), int(state.get("total_steps", state["step"]))
+
+
+def _prepare(step: Step, reuse: bool, fresh: set[Path]) -> bool:
+    """Decide whether `step` runs; adapts its command for outputs left by an earlier run. True = run it."""
+    stale = any(p in fresh for p in step.inputs)
+    if step.always:
+        return True
+    exists = all(p.exists() for p in step.outputs)
+    if step.argv and step.argv[0] in ("train", "train-objects"):
+        if not step.outputs[0].exists():
+            return True
+        progress = _checkpoint_step(step.outputs[0])
+        if reuse and not stale and progress is not None and progress[0] >= progress[1]:
+            return False
+        if reuse and not stale and progress is not None:
+            step.argv.append("--resume")  # an interrupted earlier run continues exactly
+            step.note = f"resumed at step {progress[0]}"
+            return True
+        run_dir = step.outputs[0].parent.parent
+        shutil.rmtree(run_dir)  # only inside the demo's own folder; the inputs changed or it is unreadable
+        step.note = "earlier run discarded (its inputs changed)"
+        return True
+    if reuse and exists and not stale:
+        return False
+    if exists:
+        step.argv.append("--force" if step.argv[0] == "synth" else "--overwrite")
+    return True
+
+
+def _run_step(step: Step, run: Runner) -> None:
+    try:
+        code = run(step.argv)
+    except SystemExit as exc:  # argparse rejected the arguments
+        code = exc.code if isinstance(exc.code, int) else 2
+    if code != 0:
+        raise DemoError(f"step '{step.name}' failed with status {code}: {step.commands()[0]}")
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _domain_id() -> int:
+    env = os.environ.get("ROS_DOMAIN_ID", "")
+    return int(env) if env.isdigit() else 100 + os.getpid() % 100  # away from the default domain 0
+
+
+def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: float, queue: int, domain_id: int,
+                        timeout_s: float = 600.0) -> dict[str, Any]:
+    """Play `bag`'s camera topics live into the objdepth node (recording to `record`); returns counters.
+
+    Everything runs in this process on ROS domain `domain_id`: the node as `objdepth_node` runs it, the
+    player as `objdepth play` does. Waits until the node has handled every played image.
+    """
+    from rclpy.parameter import Parameter
+
+    from .ros.node import PerceptionNode
+    from .ros.player import BagPlayer
+    from .ros.session import RosSession
+
+    if record.exists():
+        shutil.rmtree(record) if record.is_dir() else record.unlink()
+    topics = ["/camera/image_raw", "/camera/camera_info"]
+    params = {"checkpoint": str(checkpoint), "record.path": str(record), "queue_size": queue, "status_period_s": 0.0}
+    with RosSession(domain_id=domain_id, threads=3) as ros:
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        node = PerceptionNode(context=ros.context, parameter_overrides=overrides)
+        ros.add(node)
+        player = BagPlayer(ros.node("objdepth_player"), bag, rate=rate, topics=topics)
+        try:
+            matched = player.wait_for_subscribers(20.0, topics)
+            stats = player.play()
+        finally:
+            player.close()
+        images = stats.published["/camera/image_raw"]
+        deadline = time.monotonic() + timeout_s
+        c = node.counters
+        seen, since = -1, time.monotonic()
+        while time.monotonic() < deadline:
+            handled = c["processed"] + c["bad_input"] + c["errors"] + c["dropped_queue"]
+            if handled >= images:
+                break
+            if c["images"] != seen:
+                seen, since = c["images"], time.monotonic()
+            elif handled >= seen and time.monotonic() - since > 5.0:
+                break  # nothing waits in the node and nothing arrives: the rest was lost on the way
+            time.sleep(0.1)
+        status = node.status()
+        node.close()
+    return {"played_images": images, "subscribers_matched": matched, "received_images": status["images"],
+            "processed": status["processed"], "recorded": status["recorded"], "dropped_queue": status["dropped_queue"],
+            "bad_input": status["bad_input"], "errors": status["errors"],
+            "latency_ms_mean": status["latency_ms_mean"], "scale": status["scale"]}
+
+
+def compare_recordings(live: Path, offline: Path) -> dict[str, Any]:
+    """How far the live node's recorded depth is from offline inference of the same frames (per stamp)."""
+    import numpy as np
+
+    from .data.bag import read_predictions
+
+    ref = {p.stamp_ns: p.depth for p in read_predictions(offline)}
+    diffs, common, count = [], 0, 0
+    for p in read_predictions(live):
+        count += 1
+        if p.stamp_ns in ref:
+            common += 1
+            a, b = ref[p.stamp_ns], p.depth
+            ok = np.isfinite(a) & np.isfinite(b) & (a > 0)
+            diffs.append(float(np.abs(a[ok] - b[ok]).max()) if ok.any() else 0.0)
+    return {"live_frames": count, "offline_frames": len(ref), "common_frames": common,
+            "max_abs_depth_difference_m": max(diffs) if diffs else None}
+
+
+def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool = False,
+             settings: DemoSettings | None = None) -> Path:
+    """Run every step (see the module docstring) and write OUT/report; returns the report.md path.
+
+    `run(argv)` executes one `objdepth` command line in-process and returns its exit status.
+    """
+    start = time.time()
+    out = Path(out)
+    s = settings or (QUICK if quick else DemoSettings())
+    lay = Layout(out, s)
+    if not reuse and (lay.runs.exists() or lay.data.exists()):
+        raise DemoError(f"{out} holds an earlier demo run; pass --reuse to reuse its drives and checkpoints "
+                        "(interrupted training resumes), or choose another --out")
+    if not s.train_config:
+        s = replace(s, train_config=str(quick_config(out / "config" / "train_quick.yaml")))
+    domain = _domain_id()
+    steps = plan(lay, s, domain)
+    fresh: set[Path] = set()
+    load = [os.getloadavg()[0]]
+    replay: dict[str, Any] = {}
+    for k, step in enumerate(steps, 1):
+        if not _prepare(step, reuse, fresh):
+            step.status = "reused"
+            _say(f"[demo {k}/{len(steps)}] {step.name}: reused from the earlier run")
+            continue
+        _say(f"[demo {k}/{len(steps)}] {step.name}\n  {step.commands()[0]}")
+        t0 = time.perf_counter()
+        if step.argv:
+            _run_step(step, run)
+        else:
+            replay = replay_through_node(lay.checkpoint(lay.run("full")), lay.test[0], lay.replay,
+                                         rate=s.replay_rate, queue=s.test_frames + 10, domain_id=domain)
+            if replay["recorded"]:
+                replay.update(compare_recordings(lay.replay, lay.pred("full", lay.test[0])))
+            step.note = f"{replay['recorded']} of {replay['played_images']} frames recorded"
+        step.seconds = time.perf_counter() - t0
+        step.status = "ran"
+        fresh.update(step.outputs)
+        load.append(os.getloadavg()[0])
+        _say(f"  done in {step.seconds:.1f} s{f' ({step.note})' if step.note else ''}")
+    wall = time.time() - start
+    summary = {"quick": quick, "reuse": reuse, "settings": asdict(s), "wall_s": wall, "cpu_count": os.cpu_count(),
+               "load_average": {"min": min(load), "max": max(load)}, "replay": replay, "ros_domain_id": domain,
+               "steps": [{"name": st.name, "commands": st.commands(), "status": st.status, "seconds": st.seconds,
+                          "note": st.note} for st in steps]}
+    report = write_report(lay, s, steps, summary)
+    _say(f"[demo] finished in {wall / 60:.1f} min: {report} (and report.html)")
+    return report
+
+
+def load_summary(report_dir: str | Path) -> dict[str, Any]:
+    """The demo.json a run wrote next to its report."""
+    return json.loads((Path(report_dir) / "demo.json").read_text())

@@ -1,0 +1,250 @@
+"""The demo's report: OUT/report/report.md and report.html from the evaluation JSON, training logs and figures.
+
+One list of blocks (headings, paragraphs, tables, figures, code) renders to both Markdown and HTML, so the
+two always say the same. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEPTH_COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+LABELS = {"baseline": "baseline (Monodepth2)", "full": "full (objects + scale loss + joint)"}
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _num(v: Any, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}"
+
+
+def _load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+class Doc:
+    """Blocks: ('h', level, text) ('p', text) ('table', header, rows) ('img', path, caption) ('code', text)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.blocks: list[tuple] = []
+
+    def h(self, level: int, text: str) -> None:
+        self.blocks.append(("h", level, text))
+
+    def p(self, text: str) -> None:
+        self.blocks.append(("p", text))
+
+    def table(self, header: list[str], rows: list[list[str]]) -> None:
+        self.blocks.append(("table", header, rows))
+
+    def img(self, path: Path, caption: str) -> None:
+        if path.is_file():
+            self.blocks.append(("img", os.path.relpath(path, self.root), caption))
+
+    def code(self, text: str) -> None:
+        self.blocks.append(("code", text))
+
+    def markdown(self) -> str:
+        def md(text: str) -> str:  # '*' would start emphasis, '|' end a table cell
+            return text.replace("*", "\\*").replace("|", "\\|")
+
+        out = []
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append(f"{'#' * b[1]} {md(b[2])}")
+            elif b[0] == "p":
+                out.append(md(b[1]))
+            elif b[0] == "table":
+                out.append("\n".join(["| " + " | ".join(map(md, b[1])) + " |", "|" + " --- |" * len(b[1])]
+                                     + ["| " + " | ".join(map(md, r)) + " |" for r in b[2]]))
+            elif b[0] == "img":
+                out.append(f"![{md(b[2])}]({b[1]})\n\n*{md(b[2])}*")
+            else:
+                out.append(f"```\n{b[1]}\n```")
+        return "\n\n".join(out) + "\n"
+
+    def html(self, title: str) -> str:
+        e = html.escape
+        out = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title><style>"
+               "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+               "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:3px 8px;"
+               "text-align:right}th{background:#eee}td:first-child{text-align:left}"
+               "pre{background:#f4f4f4;padding:8px;overflow-x:auto}img{max-width:100%}"
+               "figcaption{font-style:italic;color:#444}</style></head><body>"]
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append(f"<h{b[1]}>{e(b[2])}</h{b[1]}>")
+            elif b[0] == "p":
+                out.append(f"<p>{e(b[1]).replace('`', '')}</p>")
+            elif b[0] == "table":
+                head = "".join(f"<th>{e(c)}</th>" for c in b[1])
+                rows = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in b[2])
+                out.append(f"<table><tr>{head}</tr>{rows}</table>")
+            elif b[0] == "img":
+                out.append(f"<figure><img src='{e(b[1])}' alt='{e(b[2])}'><figcaption>{e(b[2])}</figcaption></figure>")
+            else:
+                out.append(f"<pre>{e(b[1])}</pre>")
+        return "\n".join(out) + "</body></html>\n"
+
+
+def scale_curve(runs: dict[str, Path], path: Path) -> dict[str, float | None]:
+    """Plot med(D*)/med(D) over training steps per run (paper Fig. 5); returns each run's last value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .train.run import RunFolder
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    last: dict[str, float | None] = {}
+    for name, run in runs.items():
+        rows = [m for m in RunFolder(run).read_metrics() if math.isfinite(m.get("scale/median_ratio", math.nan))]
+        last[name] = rows[-1]["scale/median_ratio"] if rows else None
+        if rows:
+            ax.plot([m["step"] for m in rows], [m["scale/median_ratio"] for m in rows], ".-", label=LABELS[name])
+    ax.axhline(1.0, color="k", lw=0.8, ls="--", label="metric scale")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("med(D*) / med(D)")
+    ax.set_title("scale of the predicted depth during training")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.partial.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return last
+
+
+def _depth_tables(doc: Doc, results: dict[str, dict]) -> None:
+    rows = []
+    for model, r in results.items():
+        for key, label in (("unscaled", "none (metric)"), ("median_scaled", "per-image median")):
+            rows.append([LABELS[model], label, *(_num(r[key][c]) for c in DEPTH_COLUMNS),
+                         _num(r["median_ratio"]["median"])])
+    doc.table(["model", "scaling", *DEPTH_COLUMNS, "med(D*)/med(D)"], rows)
+    rows = []
+    for model, r in results.items():
+        cells = []
+        for part in ("moving", "static"):
+            block = r.get(part)
+            cells += [_num(block["unscaled"]["abs_rel"]), _num(block["unscaled"]["rmse"])] if block else ["-", "-"]
+        rows.append([LABELS[model], *cells])
+    doc.table(["model", "moving abs_rel", "moving rmse", "static abs_rel", "static rmse"], rows)
+
+
+def _odom_table(doc: Doc, results: dict[str, dict]) -> None:
+    rows = [[LABELS[m], f"{_num(r['snippet_ate']['mean'], 4)} ± {_num(r['snippet_ate']['std'], 4)}", _num(r["ate"]),
+             _num(r["rte_percent"], 2), _num(r["scale_ratio"])] for m, r in results.items()]
+    doc.table(["model", "snippet ATE (m, scale aligned)", "ATE (m, unscaled)", "RTE %", "scale (pred / true distance)"],
+              rows)
+
+
+def _objects_table(doc: Doc, result: dict) -> None:
+    rows = []
+    for cls, entry in result["classes"].items():
+        for metric in ("bbox", "bev", "3d", "aos"):
+            if metric in entry:
+                ap = entry[metric]["AP40"]
+                rows.append([cls, metric, *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
+    doc.table(["class", "metric", "AP|R40 easy", "moderate", "hard"], rows)
+
+
+def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
+    """Write report.md, report.html, demo.json and the scale figure into `lay.report`; returns report.md."""
+    from .evaluation import report as tables
+
+    root = lay.report
+    doc = Doc(root)
+    mode = "quick (test-suite) mode" if summary["quick"] else "full mode"
+    doc.h(1, "objdepth demo report")
+    w, h = settings.size
+    doc.p(f"Run in {mode} in {summary['wall_s'] / 60:.1f} min on {summary['cpu_count']} CPU cores "
+          f"(load average {summary['load_average']['min']:.1f} to {summary['load_average']['max']:.1f} during the run; "
+          "the machine may have been shared, so times are indicative). "
+          f"Synthetic drives at {w}x{h}: {len(settings.train_seeds)} for training (seeds "
+          f"{', '.join(map(str, settings.train_seeds))}, {settings.train_frames} frames each), "
+          f"{len(settings.test_seeds)} held out for testing (seeds {', '.join(map(str, settings.test_seeds))}, "
+          f"{settings.test_frames} frames each). ObjectNet pretrained {settings.objects_steps} steps; both depth "
+          f"models trained {settings.depth_steps} steps with {Path(settings.train_config).name}. Short schedules: "
+          "these numbers show the system working end to end, not the paper's converged results.")
+    depth = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "depth")))}
+    odom = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "odom")))}
+    objects = _load(lay.eval_json("full", "objects"))
+    if depth:
+        doc.h(2, "Depth on the held-out drives")
+        doc.p(f"Eigen protocol (crop, 80 m cap), {next(iter(depth.values()))['frames']} frames. 'none (metric)' "
+              "uses the predicted depth as it is: only a method that recovers metric scale does well there.")
+        _depth_tables(doc, depth)
+    if odom:
+        doc.h(2, "Ego-motion on the held-out drives")
+        _odom_table(doc, odom)
+    if objects:
+        doc.h(2, "3D objects (full model: ObjectNet after joint fine-tuning)")
+        _objects_table(doc, objects)
+    doc.h(2, "Scale during training")
+    last = scale_curve({m: lay.run(m) for m in ("baseline", "full")}, root / "figures" / "scale_curve.png")
+    doc.p("Last logged med(D*)/med(D) on training batches: "
+          + ", ".join(f"{LABELS[m]} {_num(v)}" for m, v in last.items()) + " (1 = metric scale).")
+    doc.img(root / "figures" / "scale_curve.png", "med(D*)/med(D) over training (paper Fig. 5)")
+    replay = summary.get("replay") or {}
+    if replay:
+        doc.h(2, "Live replay through the ROS 2 node")
+        keys = ("played_images", "received_images", "processed", "recorded", "dropped_queue", "bad_input", "errors",
+                "latency_ms_mean", "scale", "common_frames", "max_abs_depth_difference_m")
+        cell = {k: _num(v) if isinstance(v, float) else str(v) for k, v in replay.items()}
+        doc.table(["counter", "value"], [[k, cell[k]] for k in keys if k in cell])
+        doc.p("The recording holds the node's outputs; max_abs_depth_difference_m compares it with offline "
+              "inference (objdepth infer) of the same frames: both run the same runtime.Perception code.")
+    doc.h(2, "Figures")
+    viz = root / "viz" / "full"
+    doc.img(viz / "contact_sheet.png", "full model on a held-out drive: image + cuboids (white: ground truth), "
+            "depth (near = warm), error vs ground truth (blue too near, red too far), top view")
+    for model in ("full", "baseline"):
+        plots = lay.eval_json(model, "depth").parent / "plots"
+        doc.img(plots / "trajectory_top_view.png", f"camera path, {LABELS[model]} (no scale alignment)")
+    doc.img(lay.eval_json("full", "objects").parent / "plots" / "pr_car.png", "Car precision / recall, full model")
+    doc.h(2, "Full tables")
+    for model, r in depth.items():
+        doc.code(f"{LABELS[model]}\n{tables.depth_table(r)}")
+    for model, r in odom.items():
+        doc.code(f"{LABELS[model]}\n{tables.odometry_table(r)}")
+    if objects:
+        doc.code(tables.detection_table(objects))
+    doc.h(2, "Commands run")
+    doc.p("Each step is the objdepth command shown, run in-process in this order; 'reused' steps kept the outputs "
+          "of an earlier run (objdepth demo --reuse).")
+    doc.table(["#", "step", "status", "seconds"],
+              [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1)]
+               for k, st in enumerate(steps, 1)])
+    doc.code("\n".join(c for st in steps for c in st.commands()))
+    _atomic_text(root / "report.md", doc.markdown())
+    _atomic_text(root / "report.html", doc.html("objdepth demo report"))
+    summary = {**summary, "scale_last": last,
+               "metrics": {"depth": depth, "odom": odom, "objects": objects}}
+    _atomic_text(root / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    return root / "report.md"
+
+
+def _json_default(v: Any):
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")

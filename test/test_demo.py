@@ -1,0 +1,74 @@
+"""objdepth demo --quick end to end: every step runs, the report holds the evaluation's numbers, the live node
+records what offline inference computes, and --reuse keeps finished steps."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import pytest
+
+from objdepth_ros.cli import main
+from objdepth_ros.demo import QUICK
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "run"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    return out
+
+
+def _md_row(report: str, first: str, second: str) -> list[str]:
+    for line in report.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) > 2 and cells[0] == first and cells[1] == second:
+            return cells
+    raise AssertionError(f"no table row '{first} | {second}' in the report")
+
+
+def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
+    report_dir = demo / "report"
+    for name in ("report.md", "report.html", "demo.json", "figures/scale_curve.png", "viz/full/contact_sheet.png",
+                 "eval/full/depth.json", "eval/full/odom.json", "eval/full/objects.json", "eval/baseline/depth.json",
+                 "eval/baseline/odom.json", "eval/full/plots/trajectory_top_view.png"):
+        assert (report_dir / name).is_file(), name
+    report = (report_dir / "report.md").read_text()
+    for model, label in (("baseline", "baseline (Monodepth2)"), ("full", "full (objects + scale loss + joint)")):
+        depth = json.loads((report_dir / "eval" / model / "depth.json").read_text())
+        row = _md_row(report, label, "none (metric)")
+        assert row[2:9] == [f"{depth['unscaled'][k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log",
+                                                                      "a1", "a2", "a3")]
+        scaled = _md_row(report, label, "per-image median")
+        assert scaled[2] == f"{depth['median_scaled']['abs_rel']:.3f}" and depth["frames"] == QUICK.test_frames
+        odom = json.loads((report_dir / "eval" / model / "odom.json").read_text())
+        assert f"| {label} | {odom['snippet_ate']['mean']:.4f} ± " in report
+    assert "| Car | 3d |" in report and "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
+    html = (report_dir / "report.html").read_text()
+    separators = sum(line.startswith("| --- |") for line in report.splitlines())
+    assert html.count("<table>") == separators >= 6 and "scale_curve.png" in html
+    for command in ("objdepth synth", "objdepth train-objects", "objdepth train --config", "--mode full",
+                    "--mode baseline", "objdepth infer", "objdepth eval depth", "objdepth eval odom",
+                    "objdepth eval objects", "objdepth viz", "objdepth_node --ros-args", "objdepth play"):
+        assert command in report, command
+    video = cv2.VideoCapture(str(report_dir / "viz" / "full" / "video.mp4"))
+    assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == len(range(0, QUICK.test_frames, QUICK.viz_every))
+
+
+def test_live_replay_records_every_frame_as_offline_inference_computes_it(demo):
+    summary = json.loads((demo / "report" / "demo.json").read_text())
+    replay = summary["replay"]
+    assert replay["played_images"] == replay["recorded"] == replay["common_frames"] == QUICK.test_frames
+    assert replay["max_abs_depth_difference_m"] == 0.0
+    assert all(step["status"] == "ran" for step in summary["steps"])
+
+
+def test_reuse_keeps_finished_steps_and_a_second_plain_run_is_refused(demo, capsys):
+    assert main(["demo", "--quick", "--out", str(demo)]) == 1
+    assert "--reuse" in capsys.readouterr().err
+    assert main(["demo", "--quick", "--reuse", "--out", str(demo)]) == 0
+    steps = json.loads((demo / "report" / "demo.json").read_text())["steps"]
+    status = {s["name"]: s["status"] for s in steps}
+    for name, st in status.items():
+        expected = "ran" if name.startswith(("evaluation", "live replay", "visualization")) else "reused"
+        assert st == expected, (name, st)
