@@ -64,6 +64,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=2000, help="the same step budget for every mode")
     ap.add_argument("--lr", type=float, help="override optim.lr (it drops by optim.lr_factor at 3/4)")
     ap.add_argument("--size", help="override the model's input size WxH (multiples of 32), for a smaller budget")
+    ap.add_argument("--pose-output-scale", type=float,
+                    help="override pose.output_scale (0.01 Monodepth2; 0.5 equals the paper's 0.02 object scaling)")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     ap.add_argument("--objects-source", default="gt", choices=("gt", "objectnet"))
     ap.add_argument("--pretrain-steps", type=int, default=2000)
@@ -79,9 +81,12 @@ def main() -> int:
 
     cfg = yaml.safe_load(Path(args.config).read_text())
     model_path = Path(args.config).parent / cfg["model"]
-    if args.size:
+    if args.size or args.pose_output_scale:
         model = yaml.safe_load(model_path.read_text())
-        model["input_size"] = [int(v) for v in args.size.lower().split("x")]
+        if args.size:
+            model["input_size"] = [int(v) for v in args.size.lower().split("x")]
+        if args.pose_output_scale:
+            model.setdefault("pose", {})["output_scale"] = args.pose_output_scale
         model_path = out / "model.yaml"
         model_path.write_text(yaml.safe_dump(model, sort_keys=False))
     cfg["model"] = str(model_path.resolve())

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+import objdepth_ros.data.bag as bag_module
 from objdepth_ros.data.frame import Frame, ObjectBox
 from objdepth_ros.data.windows import (
     AugmentConfig,
@@ -18,6 +19,7 @@ from objdepth_ros.data.windows import (
     color_jitter,
     flip_box,
     flip_intrinsics,
+    load_bag_store,
     mirror_pose,
     object_net_inputs,
     select_windows,
@@ -205,15 +207,36 @@ def test_flipped_items_mirror_everything_and_object_net_sees_the_unflipped_view(
     assert K[0, 0, 2] == pytest.approx(30.5)
 
 
-def test_cache_folder_round_trip_is_memory_mapped(tmp_path):
-    store = FrameStore.from_frames(make_frames(4), size=(32, 20), source="drive")
-    store.save(tmp_path / "c")
-    back = FrameStore.load(tmp_path / "c")
-    assert isinstance(back.images, np.memmap)
-    np.testing.assert_array_equal(back.images, store.images)
-    np.testing.assert_array_equal(back.depth, store.depth)
-    assert back.objects[2][0].track_id == 7 and back.source == "drive"
+def test_cache_folder_streams_to_memory_mapped_npy_and_is_reused(tmp_path, monkeypatch):
+    frames = make_frames(4)
+    mem = FrameStore.from_frames(frames, size=(32, 20), source="drive")
+    disk = FrameStore.from_frames(frames, size=(32, 20), source="drive", folder=tmp_path / "c")
+    assert isinstance(disk.images, np.memmap) and isinstance(disk.depth, np.memmap)
+    np.testing.assert_array_equal(disk.images, mem.images)
+    np.testing.assert_array_equal(disk.instances, mem.instances)
+    np.testing.assert_array_equal(disk.depth, mem.depth)
+    np.testing.assert_array_equal(disk.K, mem.K)
+    assert disk.objects[2][0].track_id == 7 and disk.source == "drive"
     assert not list(tmp_path.glob("*.tmp*"))
+
+    calls = []
+    monkeypatch.setattr(bag_module, "read_frames", lambda path: calls.append(path) or iter(frames))
+    src = tmp_path / "drive.mcap"
+    src.write_bytes(b"x")
+    a = load_bag_store(src, (32, 20), tmp_path / "cache")
+    b = load_bag_store(src, (32, 20), tmp_path / "cache")  # same bag, same size: no second decode
+    assert len(calls) == 1 and isinstance(b.images, np.memmap)
+    np.testing.assert_array_equal(a.images, mem.images)
+
+
+def test_a_field_missing_in_a_later_frame_is_dropped_and_memory_is_bounded(tmp_path):
+    frames = make_frames(4)
+    frames[2].depth = None
+    for folder in (None, tmp_path / "c"):
+        store = FrameStore.from_frames(frames, size=(32, 20), folder=folder)
+        assert store.depth is None and store.instances is not None
+    with pytest.raises(ValueError, match="data.max_memory_mb.*data.cache_dir"):
+        FrameStore.from_frames(make_frames(4), size=(64, 40), max_memory_mb=0.05)
 
 
 def test_no_windows_gives_a_clear_error():

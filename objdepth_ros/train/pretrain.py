@@ -63,11 +63,12 @@ class ObjectPretrainer(TrainingLoop):
         self.model_cfg = config.model_config()
         size = tuple(self.model_cfg.input_size)
         p = config.pretrain
-        self.dataset = FrameDataset([load_bag_store(b, size, config.data.cache_dir) for b in bags], p.flip_p,
-                                    config.run.seed)
+        def stores(paths: list[str]) -> list:
+            return [load_bag_store(b, size, config.data.cache_dir, config.data.max_memory_mb) for b in paths]
+
+        self.dataset = FrameDataset(stores(bags), p.flip_p, config.run.seed)
         if val_bags:
-            self.val = FrameDataset([load_bag_store(b, size, config.data.cache_dir) for b in val_bags], 0.0,
-                                    config.run.seed)
+            self.val = FrameDataset(stores(val_bags), 0.0, config.run.seed)
         self.collate = collate_frames
         r = config.run
         self.batch_size = p.batch_size

@@ -106,20 +106,18 @@ class Trainer(TrainingLoop):
         self.model_cfg = config.model_config()
         data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
         self.cfg = config = replace(config, data=data_cfg)
-        self.dataset = WindowDataset(
-            [load_bag_store(b, data_cfg.size, data_cfg.cache_dir) for b in bags], data_cfg, config.augment,
-            config.run.seed,
-        )
+        def stores(paths: list[str]) -> list:
+            return [load_bag_store(b, data_cfg.size, data_cfg.cache_dir, data_cfg.max_memory_mb) for b in paths]
+
+        self.dataset = WindowDataset(stores(bags), data_cfg, config.augment, config.run.seed)
         if config.uses_objects and not self.dataset.has_objects:
             raise ValueError(
                 f"mode '{config.mode}' needs instance masks and object boxes in every bag (topics /camera/instances "
                 "and /gt/objects); use --mode baseline for bags without them"
             )
         if val_bags:
-            self.val = WindowDataset(
-                [load_bag_store(b, data_cfg.size, data_cfg.cache_dir) for b in val_bags], data_cfg,
-                replace(config.augment, enabled=False), config.run.seed,
-            )
+            no_aug = replace(config.augment, enabled=False)
+            self.val = WindowDataset(stores(val_bags), data_cfg, no_aug, config.run.seed)
         self.collate = collate_windows
         r = config.run
         self.batch_size = config.optim.batch_size
