@@ -267,6 +267,10 @@ def birds_eye_view(height: int, *, pred_objects: Sequence[ObjectBox] = (), gt_ob
             if not thin and obj.moving:
                 centre = foot.mean(0)
                 cv2.circle(img, (int(round(centre[0])), int(round(centre[1]))), 2, colour, -1)
+    legend = [(name, c) for name, c, path in (("gt path", GT_PATH_COLOUR, gt_path), ("pred path", PRED_PATH_COLOUR,
+                                                                                     pred_path)) if len(path) >= 2]
+    for k, (name, c) in enumerate(legend):
+        _put_text(img, name, (3, height - 4 - 11 * k), c, 0.32)
     ego = px([[0, 0]])[0]
     tri = np.array([[ego[0], ego[1] - 6], [ego[0] - 4, ego[1] + 3], [ego[0] + 4, ego[1] + 3]], np.int32)
     cv2.fillPoly(img, [tri], (255, 60, 60))
@@ -321,7 +325,7 @@ def render_panel(frame: Frame | None, pred: Prediction | None, *, pred_path: Seq
     bev = birds_eye_view(left.shape[0] - BAND, pred_objects=pred_objects, gt_objects=gt_objects, pred_path=pred_odom,
                          gt_path=gt_odom, K=K, image_width=w, view=view,
                          gt_colour=GT_COLOUR if pred is not None else None)
-    return np.concatenate([left, _tile(bev, "top view, path: pred cyan, gt white")], 1)
+    return np.concatenate([left, _tile(bev, "top view")], 1)
 
 
 def contact_sheet(images: Sequence[np.ndarray], columns: int = 4, tile_width: int = 480,
