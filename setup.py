@@ -48,6 +48,7 @@ setup(
     entry_points={
         "console_scripts": [
             "objdepth = objdepth_ros.cli:main",
+            "objdepth_node = objdepth_ros.commands.ros:node_main",
         ],
     },
 )
