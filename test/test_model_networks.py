@@ -222,3 +222,15 @@ def test_build_models_and_precision_paths_agree():
     assert rel < 0.02, rel
     with pytest.raises(ValueError, match="precision must be one of"), inference("fp16"):
         pass
+
+
+def test_nms_keeps_the_best_of_overlapping_boxes():
+    from objdepth_ros.model.objects import nms
+
+    boxes = torch.tensor([[0, 0, 10, 10], [1, 0, 11, 10], [20, 20, 30, 30], [0, 0, 10, 9], [21, 20, 31, 30.0]])
+    scores = torch.tensor([0.5, 0.9, 0.3, 0.8, 0.2])
+    # box 1 (best) suppresses 0 (IoU 0.82) and 3 (IoU 0.74); 2 suppresses 4 (IoU 0.82)
+    assert nms(boxes, scores, 0.5).tolist() == [1, 2]
+    assert nms(boxes, scores, 0.8).tolist() == [1, 3, 2]  # IoU(1, 0) = 9/11 > 0.8 still suppresses 0
+    assert nms(boxes, scores, 0.5, max_keep=1).tolist() == [1]
+    assert nms(boxes[:0], scores[:0], 0.5).tolist() == []

@@ -119,16 +119,21 @@ class Detections:
     objects: list[ObjectBox]
 
 
-def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float) -> torch.Tensor:
-    """Greedy non-maximum suppression; indices of kept boxes, best score first."""
+def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float, max_keep: int | None = None) -> torch.Tensor:
+    """Greedy non-maximum suppression; indices of kept boxes, best score first (at most `max_keep`).
+
+    Computes overlaps only for kept boxes against the remaining ones: O(kept x n) memory and time.
+    """
     order = scores.argsort(descending=True)
     boxes = boxes[order]
-    overlap = iou_2d(boxes, boxes) > iou
-    keep = torch.ones(len(order), dtype=torch.bool, device=boxes.device)
-    for i in range(len(order)):
-        if keep[i]:
-            keep[i + 1 :] &= ~overlap[i, i + 1 :]
-    return order[keep]
+    remaining = torch.arange(len(order), device=boxes.device)
+    kept = []
+    while remaining.numel() and (max_keep is None or len(kept) < max_keep):
+        i = remaining[:1]
+        kept.append(i)
+        rest = remaining[1:]
+        remaining = rest[iou_2d(boxes[i], boxes[rest])[0] <= iou]
+    return order[torch.cat(kept)] if kept else order[:0]
 
 
 class ObjectNet(nn.Module):
@@ -193,7 +198,7 @@ class ObjectNet(nn.Module):
                 cand = torch.nonzero(score >= score_thresh).squeeze(1)
                 cand = cand[score[cand].argsort(descending=True)[: cfg.pre_nms]]
                 boxes2d = self._decode_targets(outputs, b, cand, anchors, priors)[0]
-                keep = cand[nms(boxes2d, score[cand], nms_iou)[:max_dets]]
+                keep = cand[nms(boxes2d, score[cand], nms_iou, max_dets)]
             result.append(self._detections(outputs, b, keep, score, cls, anchors, priors, K[b], (sx, sy)))
         return result
 
