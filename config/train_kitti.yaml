@@ -66,6 +66,7 @@ objects:
 pretrain:                      # objdepth train-objects (M3D-RPN: SGD, poly decay, mirror p 0.5)
   steps: 50000
   batch_size: 2
+  optimizer: sgd
   lr: 0.004
   momentum: 0.9
   weight_decay: 5.0e-4

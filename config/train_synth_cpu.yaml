@@ -63,10 +63,11 @@ objects:
   min_mask_fraction: 0.2
   max_objects: 16
 
-pretrain:
+pretrain:                      # from scratch on a CPU: AdamW converges in far fewer steps than SGD
   steps: 2000
   batch_size: 4
-  lr: 0.004
+  optimizer: adamw
+  lr: 0.003
   momentum: 0.9
-  weight_decay: 5.0e-4
+  weight_decay: 1.0e-4
   flip_p: 0.5

@@ -113,3 +113,14 @@ def test_pretraining_needs_ground_truth_objects():
     frames = [Frame(i, "cam", np.zeros((64, 128, 3), np.uint8), np.eye(3)) for i in range(3)]
     with pytest.raises(ValueError, match="ground-truth objects"):
         FrameDataset([FrameStore.from_frames(frames, (128, 64))])
+
+
+def test_pretraining_optimizer_is_configurable(drive, tmp_path):
+    sgd = ObjectPretrainer(TrainConfig.from_dict(tiny_config()), [drive], tmp_path / "a", show_progress=False)
+    adamw = ObjectPretrainer(TrainConfig.from_dict(tiny_config(pretrain={"optimizer": "adamw", "lr": 3e-3})),
+                             [drive], tmp_path / "b", show_progress=False)
+    assert isinstance(sgd.optimizer, torch.optim.SGD) and sgd.optimizer.defaults["momentum"] == 0.9
+    assert isinstance(adamw.optimizer, torch.optim.AdamW) and adamw.optimizer.defaults["lr"] == 3e-3
+    assert adamw.lr_at(0) == pytest.approx(3e-3) and adamw.lr_at(adamw.total_steps // 2) < 3e-3
+    with pytest.raises(ValueError, match="pretrain.optimizer"):
+        TrainConfig.from_dict(tiny_config(pretrain={"optimizer": "lbfgs"}))

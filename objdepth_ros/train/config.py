@@ -87,8 +87,9 @@ class PretrainConfig:
 
     steps: int = 50000  # M3D-RPN: 50k iterations per stage
     batch_size: int = 2
-    lr: float = 0.004  # SGD with momentum 0.9, polynomial decay (power 0.9), as M3D-RPN
-    momentum: float = 0.9
+    optimizer: str = "sgd"  # sgd (M3D-RPN, momentum) | adamw (faster from scratch on short CPU budgets)
+    lr: float = 0.004  # with polynomial decay (power 0.9), as M3D-RPN
+    momentum: float = 0.9  # sgd only
     weight_decay: float = 5e-4
     flip_p: float = 0.5  # mirror augmentation (boxes mirrored with it)
 
@@ -143,6 +144,8 @@ class TrainConfig:
             raise ValueError(f"run.precision must be fp32 or bf16, got '{self.run.precision}'")
         if self.objects.source not in OBJECT_SOURCES:
             raise ValueError(f"objects.source must be one of {OBJECT_SOURCES}, got '{self.objects.source}'")
+        if self.pretrain.optimizer not in ("sgd", "adamw"):
+            raise ValueError(f"pretrain.optimizer must be sgd or adamw, got '{self.pretrain.optimizer}'")
         if self.optim.batch_size < 1 or self.pretrain.batch_size < 1:
             raise ValueError("optim.batch_size and pretrain.batch_size must be >= 1")
         return self

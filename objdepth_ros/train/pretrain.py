@@ -3,7 +3,8 @@
 The paper pretrains ObjectNet on KITTI object before the self-supervised stages; here the labels are the
 bags' `/gt/objects`. Before the first step the anchors' 3D priors and the target statistics are fitted
 to the training labels (`Anchors.fit_anchors`). Optimiser as M3D-RPN: SGD, momentum 0.9, weight decay
-5e-4, lr 0.004 with polynomial decay (power 0.9); mirror augmentation p 0.5. The run folder is the same
+5e-4, lr 0.004 with polynomial decay (power 0.9), or AdamW (`pretrain.optimizer`) for short CPU budgets
+from scratch; mirror augmentation p 0.5. The run folder is the same
 as `objdepth train`'s; its last.pt (all three networks, ObjectNet trained) is what
 `objdepth train --objects-checkpoint` takes. Validation (with --val) logs the loss and the 2D recall and
 precision at IoU 0.5 of the decoded detections.
@@ -81,8 +82,11 @@ class ObjectPretrainer(TrainingLoop):
         self.net = self.models.objects
         if not resume:  # on resume the fitted anchors come back with the weights
             self.net.anchors.fit_anchors(self.dataset.samples())
-        self.optimizer = torch.optim.SGD(self.net.parameters(), lr=p.lr, momentum=p.momentum,
-                                         weight_decay=p.weight_decay)
+        if p.optimizer == "sgd":
+            self.optimizer = torch.optim.SGD(self.net.parameters(), lr=p.lr, momentum=p.momentum,
+                                             weight_decay=p.weight_decay)
+        else:
+            self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
         self.wrapped = None
 
     def config_dict(self) -> dict[str, Any]:
