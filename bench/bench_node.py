@@ -47,6 +47,8 @@ def stage_latency(models, frames, repeats: int) -> dict:
     """Median ms per stage for each variant; the variants alternate frame by frame."""
     pipes = {name: Perception(models, PerceptionConfig(precision=p, channels_last=cl))
              for name, (p, cl) in VARIANTS.items()}
+    for pipe in pipes.values():
+        pipe.warm_up()
     times = {name: {s: [] for s in STAGES} for name in VARIANTS}
     for r in range(repeats):
         for k, frame in enumerate(frames):

@@ -10,6 +10,7 @@ objdepth:
     precision: ""                           # fp32 | bf16; empty = the checkpoint's setting
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
     threads: 0                              # torch intra-op threads for inference; 0 = torch's default
+    warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up
     image_topic: "/camera/image_raw"        # input image topic (sensor_msgs/Image rgb8, bgr8 or mono8)
     compressed: false                       # subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)
     camera_info_topic: "/camera/camera_info"  # CameraInfo topic of the image (P, else K, is used)

@@ -35,7 +35,7 @@ from objdepth_ros.ros.node import PerceptionNode
 from objdepth_ros.ros.session import RosSession
 
 DOMAIN = (os.getpid() + 2) % 200 + 20
-NET = (160, 64)
+NET = (64, 64)
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 Image = message_class("sensor_msgs/msg/Image")
 CameraInfo = message_class("sensor_msgs/msg/CameraInfo")
@@ -276,7 +276,8 @@ def test_a_burst_is_bounded_by_the_queue_and_drops_the_oldest(system, drive):
     _wait_counter(node, "processed", len(out.got["depth"]))
     s = node.status()
     assert max_queue <= 2 and s["queue"] == 0
-    assert s["dropped_queue"] > 0 and s["processed"] + s["dropped_queue"] == s["pairing"]["paired_exact"]
+    paired = s["pairing"]["paired_exact"] + s["pairing"]["paired_slop"]  # slop: an image whose info DDS dropped
+    assert s["dropped_queue"] > 0 and s["processed"] + s["dropped_queue"] == paired
     assert s["processed"] < s["images"] <= sent
     got = [_ns(m.header) for m in out.got["depth"]]
     assert got == sorted(got) and set(got) <= set(stamps)

@@ -36,7 +36,7 @@ def setup(tmp_path_factory):
         for f in frames:
             w.write_frame(f)
     torch.manual_seed(1)
-    cfg = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+    cfg = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(64, 64)).validate()
     models = build_models(cfg)
     models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in frames])
     ckpt = save_checkpoint(tmp / "lite.pt", models)
@@ -67,7 +67,7 @@ def test_infer_writes_one_prediction_per_frame_with_the_node_topics(setup):
                  str(params)]) == 0
     preds = list(read_predictions(out))
     assert [p.stamp_ns for p in preds] == stamps
-    assert all(p.depth.shape == (64, 160) and p.T_odom_camera is not None for p in preds)
+    assert all(p.depth.shape == (64, 64) and p.T_odom_camera is not None for p in preds)
     assert main(["infer", "--checkpoint", str(ckpt), "--bag", str(bag), "--out", str(out)]) == 1  # exists
     assert main(["infer", "--checkpoint", str(tmp / "none.pt"), "--bag", str(bag), "--out", str(tmp / "x")]) == 1
 

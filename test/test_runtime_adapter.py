@@ -20,7 +20,7 @@ from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.adapter import AdapterConfig, OnlineAdapter, object_tensors
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig, WindowFrame
 
-LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(64, 64)).validate()
 
 
 @pytest.fixture(scope="module")

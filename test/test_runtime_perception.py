@@ -194,3 +194,10 @@ def test_detections_with_non_finite_geometry_are_dropped_and_counted(models):
            dataclasses.replace(good, rotation_y=float("nan"))]
     assert p._valid_objects([bad[0], good, *bad[1:]]) == [good]
     assert p.counters["objects_invalid"] == 4
+
+
+def test_warm_up_runs_the_networks_without_touching_the_state(models):
+    p = Perception(models, PerceptionConfig(score_threshold=0.0))
+    assert p.warm_up() > 0
+    assert len(p.window) == 0 and p.counters["frames"] == 0 and p._last_stamp is None
+    assert np.array_equal(p._T_odom, np.eye(4)) and p._next_track == 1

@@ -47,6 +47,8 @@ class PerceptionNode(Node):
                 raise ValueError("parameter 'checkpoint' is empty: give the model file, e.g. -p checkpoint:=model.pt")
             perception = Perception.from_checkpoint(p["checkpoint"], perception_config(p))
         self.perception = perception
+        if p["warmup"]:
+            self.get_logger().info(f"networks warmed up in {perception.warm_up():.1f} s")
         self.build = rclpy_builder()
         self.throttle = float(p["log_throttle_s"])
         self.counters = {"images": 0, "infos": 0, "processed": 0, "dropped_queue": 0, "bad_input": 0,

@@ -35,6 +35,7 @@ PARAMS: tuple[Param, ...] = (
     Param("precision", "", "fp32 | bf16; empty = the checkpoint's setting"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
+    Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
     Param("image_topic", "/camera/image_raw", "input image topic (sensor_msgs/Image rgb8, bgr8 or mono8)"),
     Param("compressed", False, "subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)"),
     Param("camera_info_topic", "/camera/camera_info", "CameraInfo topic of the image (P, else K, is used)"),

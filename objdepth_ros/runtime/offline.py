@@ -28,6 +28,7 @@ def infer_bag(
     Returns the number of frames written.
     """
     count = 0
+    perception.warm_up()
     max_depth = float(perception.models.config.max_depth)
     with BagWriter(out, overwrite=overwrite) as writer:
         for frame in tqdm(read_frames(bag), desc=f"infer {Path(bag).name}", unit="frame", disable=not progress):

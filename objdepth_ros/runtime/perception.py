@@ -207,6 +207,21 @@ class Perception:
         for name, sd in state.items():
             getattr(self.models, name).load_state_dict(sd)
 
+    def warm_up(self) -> float:
+        """Run every network once on a grey frame (no state change), so that the first camera frames do not
+        pay for the kernels' one-time set-up (seconds on a CPU). Returns the seconds it took."""
+        t0 = time.perf_counter()
+        w, h = self.input_size
+        x = torch.full((1, 3, h, w), 0.5, device=self.device)
+        self._depth(x)
+        self._pose(x, x)
+        if self.config.objects:
+            ow, oh = self.objects_input_size
+            K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
+            self._objects(np.full((oh, ow, 3), 128, np.uint8), K)
+            self.counters["objects_invalid"] = 0
+        return time.perf_counter() - t0
+
     # ---------------------------------------------------------------------------------------- networks
 
     def _depth(self, x: torch.Tensor) -> np.ndarray:
