@@ -1,9 +1,12 @@
 """FLOPs and CPU forward latency of DepthNet, PoseNet and ObjectNet: fp32 NCHW vs bf16 channels-last.
 
 Both variants of a network run alternately in the same process (A, B, A, B, ...), so machine load hits
-them alike; the speed-up is the ratio of their medians. The matmul peak (torch.mm, fp32 and bf16, large
-square matrices) is measured in the same run, giving each network's achieved share of peak. For DepthNet
-the median relative depth difference between the two variants is reported too.
+them alike; the speed-up is the ratio of their medians. The bf16 variant is the inference setup of
+`precision`: channels-last, bf16 autocast, convolution weights stored in bf16. The matmul peak
+(torch.mm of 1024x1024 matrices, fp32 and bf16) is probed between the network runs of the same
+process, giving each network's achieved share of peak under the same load. For DepthNet the median
+relative depth difference between the two variants is reported too. Batch 1, FLOPs from
+torch.utils.flop_counter (multiply-add = 2 FLOPs).
 
     .venv/bin/python bench/bench_models.py [--threads 2] [--repeats 15] [--json out.json]
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import platform
 import statistics
 import time
@@ -36,14 +40,6 @@ def _timed(fn) -> float:
     return time.perf_counter() - t
 
 
-def matmul_peak(dtype: torch.dtype, n: int = 2048, repeats: int = 7) -> float:
-    """Median GFLOP/s of an n x n x n torch.mm (2 n^3 flops)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
-    torch.mm(a, b)
-    times = [_timed(lambda: torch.mm(a, b)) for _ in range(repeats)]
-    return 2 * n**3 / statistics.median(times) / 1e9
-
-
 def count_flops(fn) -> float:
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         fn()
@@ -60,10 +56,28 @@ def _calls(net, name: str, x: torch.Tensor):
     return lambda: net(x)
 
 
-def bench_network(config: ModelConfig, name: str, size: tuple[int, int], repeats: int) -> dict:
+class PeakProbe:
+    """Matmul throughput measured between the network runs, so that it sees the same machine load."""
+
+    def __init__(self, n: int = 1024):
+        self.n = n
+        self.mats = {dt: (torch.randn(n, n).to(dt), torch.randn(n, n).to(dt)) for dt in (torch.float32, torch.bfloat16)}
+        self.times: dict[torch.dtype, list[float]] = {dt: [] for dt in self.mats}
+        for a, b in self.mats.values():
+            torch.mm(a, b)
+
+    def probe(self) -> None:
+        for dt, (a, b) in self.mats.items():
+            self.times[dt].append(_timed(lambda a=a, b=b: torch.mm(a, b)))
+
+    def gflops(self, dtype: torch.dtype) -> float:
+        return 2 * self.n**3 / statistics.median(self.times[dtype]) / 1e9
+
+
+def bench_network(config: ModelConfig, name: str, size: tuple[int, int], repeats: int, peak: PeakProbe) -> dict:
     torch.manual_seed(0)
     ref = NETWORKS[name](config).eval()
-    fast = prepare_module(copy.deepcopy(ref), channels_last=True)
+    fast = prepare_module(copy.deepcopy(ref), channels_last=True, bf16_weights=True)
     x = torch.rand(1, 3, size[1], size[0])
     xc = prepare_input(x, True)
     gflops = count_flops(_calls(ref, name, x))
@@ -74,6 +88,7 @@ def bench_network(config: ModelConfig, name: str, size: tuple[int, int], repeats
         run_fast()
     t_ref, t_fast = [], []
     for _ in range(repeats):
+        peak.probe()
         with inference("fp32"):
             t_ref.append(_timed(run_ref))
         with inference("bf16"):
@@ -105,7 +120,8 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    peak32, peak16 = matmul_peak(torch.float32), matmul_peak(torch.bfloat16)
+    load_before = os.getloadavg()[0]
+    peak = PeakProbe()
     paper = ModelConfig.from_yaml(ROOT / "config" / "model_paper.yaml")
     lite = ModelConfig.from_yaml(ROOT / "config" / "model_lite.yaml")
     rows = []
@@ -113,14 +129,18 @@ def main() -> int:
         for size in sizes:
             cfg = ModelConfig.from_dict({**base.to_dict(), "input_size": list(size)})
             for name in args.networks:
-                row = {"config": label, **bench_network(cfg, name, size, args.repeats)}
-                row["fp32_share_of_peak"] = row["gflops"] / (row["fp32_ms"] / 1e3) / peak32
-                row["bf16_share_of_peak"] = row["gflops"] / (row["bf16_cl_ms"] / 1e3) / peak16
+                row = {"config": label, **bench_network(cfg, name, size, args.repeats, peak)}
                 rows.append(row)
                 print(json.dumps(row), flush=True)
+    peak32, peak16 = peak.gflops(torch.float32), peak.gflops(torch.bfloat16)
+    for row in rows:
+        row["fp32_share_of_peak"] = row["gflops"] / (row["fp32_ms"] / 1e3) / peak32
+        row["bf16_share_of_peak"] = row["gflops"] / (row["bf16_cl_ms"] / 1e3) / peak16
+    load_after = os.getloadavg()[0]
 
     print(f"\nCPU: {platform.processor() or platform.machine()}, torch {torch.__version__}, threads {args.threads}")
-    print(f"matmul peak (2048^3 torch.mm): fp32 {peak32:.0f} GFLOP/s, bf16 {peak16:.0f} GFLOP/s\n")
+    print(f"matmul peak ({peak.n}^3 torch.mm, median over the run): fp32 {peak32:.0f} GFLOP/s, "
+          f"bf16 {peak16:.0f} GFLOP/s; 1-minute load average {load_before:.1f} at start, {load_after:.1f} at end\n")
     print("| config | network | input | params (M) | GFLOPs | fp32 NCHW ms | bf16 CL ms | speed-up "
           "| fp32 % peak | bf16 % peak | depth rel. diff |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -130,7 +150,8 @@ def main() -> int:
               f"| {r['fp32_ms']:.1f} | {r['bf16_cl_ms']:.1f} | {r['speedup']:.2f}x "
               f"| {100 * r['fp32_share_of_peak']:.0f}% | {100 * r['bf16_share_of_peak']:.0f}% | {diff} |")
     if args.json:
-        args.json.write_text(json.dumps({"peak_fp32": peak32, "peak_bf16": peak16, "rows": rows}, indent=1))
+        meta = {"threads": args.threads, "repeats": args.repeats, "load_average": [load_before, load_after]}
+        args.json.write_text(json.dumps({**meta, "peak_fp32": peak32, "peak_bf16": peak16, "rows": rows}, indent=1))
     return 0
 
 

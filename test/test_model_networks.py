@@ -234,3 +234,37 @@ def test_nms_keeps_the_best_of_overlapping_boxes():
     assert nms(boxes, scores, 0.8).tolist() == [1, 3, 2]  # IoU(1, 0) = 9/11 > 0.8 still suppresses 0
     assert nms(boxes, scores, 0.5, max_keep=1).tolist() == [1]
     assert nms(boxes[:0], scores[:0], 0.5).tolist() == []
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 5, 7), (1, 8, 2, 2)])
+def test_reflection_padding_is_the_same_in_both_memory_formats(shape):
+    from objdepth_ros.model.depth import reflection_pad1
+
+    x = torch.randn(*shape)
+    ref = torch.nn.ReflectionPad2d(1)(x)
+    torch.testing.assert_close(reflection_pad1(x), ref, rtol=0, atol=0)
+    xc = x.contiguous(memory_format=torch.channels_last)
+    out = reflection_pad1(xc)
+    assert out.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out, ref, rtol=0, atol=0)
+
+
+def test_bf16_stored_weights_give_the_autocast_results():
+    import copy
+
+    torch.manual_seed(0)
+    models = build_models(tiny(input_size=[128, 64])).eval()
+    car = make_car(np.array([0.0, 1.0, 15.0]), (4.0, 1.5, 1.8), 0.0)
+    models.objects.anchors.fit_anchors([([car], K_IMAGE, (256, 128))])
+    fast = prepare_module(copy.deepcopy(models), channels_last=True, bf16_weights=True)
+    assert fast.depth.encoder.conv1.weight.dtype == torch.bfloat16
+    assert fast.objects.head.loc_conv.weight.dtype == torch.bfloat16
+    assert fast.depth.encoder.bn1.weight.dtype == torch.float32
+    assert fast.objects.anchors.priors.dtype == torch.float64
+    prepare_module(models, channels_last=True)
+    x = prepare_input(torch.rand(2, 3, 64, 128), True)
+    with inference("bf16"):
+        torch.testing.assert_close(fast.depth.depth(x), models.depth.depth(x), rtol=0, atol=0)
+        torch.testing.assert_close(fast.pose(x, x.flip(0)).T, models.pose(x, x.flip(0)).T, rtol=0, atol=0)
+        a, b = fast.objects(x), models.objects(x)
+        torch.testing.assert_close(a.box3d, b.box3d, rtol=0, atol=0)

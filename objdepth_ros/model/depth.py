@@ -39,17 +39,28 @@ def check_input_size(x: torch.Tensor, multiple: int, name: str, minimum: int = 3
         raise ValueError(f"{name} needs H and W of at least {minimum}, got {h}x{w}")
 
 
+def reflection_pad1(x: torch.Tensor) -> torch.Tensor:
+    """Reflection padding by one pixel on each side (as nn.ReflectionPad2d(1)).
+
+    For channels-last tensors it is built from slices and concatenations, which stay channels-last and
+    are several times faster there than the reflection-pad kernel; NCHW tensors use that kernel.
+    """
+    if not x.is_contiguous(memory_format=torch.channels_last) or x.is_contiguous():
+        return functional.pad(x, (1, 1, 1, 1), mode="reflect")
+    x = torch.cat([x[:, :, 1:2], x, x[:, :, -2:-1]], 2)
+    return torch.cat([x[:, :, :, 1:2], x, x[:, :, :, -2:-1]], 3)
+
+
 class ConvBlock(nn.Module):
     """3x3 convolution with reflection padding, then ELU (Monodepth2)."""
 
     def __init__(self, in_ch: int, out_ch: int, activate: bool = True):
         super().__init__()
-        self.pad = nn.ReflectionPad2d(1)
         self.conv = nn.Conv2d(in_ch, out_ch, 3)
         self.activate = activate
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.conv(self.pad(x))
+        x = self.conv(reflection_pad1(x))
         return functional.elu(x, inplace=True) if self.activate else x
 
 

@@ -38,6 +38,8 @@ class RowBinnedConv2d(nn.Module):
     image height at any input size. Implemented as im2col + one batched matmul over rows (no loop).
     """
 
+    bf16_inference_weights = True  # precision.prepare_module may store its weights in bf16
+
     def __init__(self, in_ch: int, out_ch: int, kernel_size: int, bins: int):
         super().__init__()
         self.bins, self.kernel_size, self.out_ch = bins, kernel_size, out_ch

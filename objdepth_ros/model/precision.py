@@ -21,9 +21,25 @@ def _check(precision: str) -> None:
         raise ValueError(f"precision must be one of {PRECISIONS}, got '{precision}'")
 
 
-def prepare_module(module: nn.Module, channels_last: bool) -> nn.Module:
-    """Convert a network's 4-D weights to channels-last (in place) when asked; returns the module."""
-    return module.to(memory_format=torch.channels_last) if channels_last else module
+def prepare_module(module: nn.Module, channels_last: bool, bf16_weights: bool = False) -> nn.Module:
+    """Convert a network in place for inference; returns the module.
+
+    `channels_last`: 4-D weights in channels-last format. `bf16_weights` (for modules that only run
+    inference under bf16 autocast: never train or checkpoint such a module): convolution weights and
+    biases are stored in bfloat16, so autocast need not cast them again at every call (about 5% of a
+    DepthNet forward on the CPU); batch norms and buffers (ObjectNet's anchors) keep their precision.
+    """
+    if channels_last:
+        module = module.to(memory_format=torch.channels_last)
+    if bf16_weights:
+        for m in module.modules():
+            if isinstance(m, nn.Conv2d) or hasattr(m, "bf16_inference_weights"):
+                for name, p in m.named_parameters(recurse=False):
+                    p.data = p.data.to(torch.bfloat16)
+                    p.requires_grad_(False)
+                    if name == "weight" and p.dim() == 4 and channels_last:
+                        p.data = p.data.contiguous(memory_format=torch.channels_last)
+    return module
 
 
 def prepare_input(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
