@@ -185,6 +185,23 @@ def _wait_counter(node, key, value, timeout=60.0):
         time.sleep(0.02)
 
 
+def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive):
+    ros, make, camera, out = system
+    make(compressed=True)
+    pub = ros.node("compressed_camera").create_publisher(
+        message_class("sensor_msgs/msg/CompressedImage"), "/camera/image_raw/compressed", RELIABLE)
+    end = time.monotonic() + 20
+    while pub.get_subscription_count() == 0 or camera.info.get_subscription_count() == 0:
+        assert time.monotonic() < end
+        time.sleep(0.02)
+    frame = drive[0]
+    header = camera.b.header(frame.stamp_ns, frame.frame_id)
+    pub.publish(camera.b.compressed_image(frame.image, header, "png"))
+    camera.info.publish(camera.b.camera_info(frame.K, *frame.size, header))
+    (depth,) = out.wait("depth", 1)
+    assert _ns(depth.header) == frame.stamp_ns and (depth.width, depth.height) == NET
+
+
 def test_unknown_encoding_is_skipped_and_the_node_keeps_running(system, drive):
     ros, make, camera, out = system
     node = make()
