@@ -16,6 +16,7 @@ Networks have random weights (speed does not depend on them); ObjectNet anchors 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import os
@@ -45,8 +46,8 @@ def median(xs):
 
 def stage_latency(models, frames, repeats: int) -> dict:
     """Median ms per stage for each variant; the variants alternate frame by frame."""
-    pipes = {name: Perception(models, PerceptionConfig(precision=p, channels_last=cl))
-             for name, (p, cl) in VARIANTS.items()}
+    pipes = {name: Perception(copy.deepcopy(models), PerceptionConfig(precision=p, channels_last=cl))
+             for name, (p, cl) in VARIANTS.items()}  # each converts its own copy in place
     for pipe in pipes.values():
         pipe.warm_up()
     times = {name: {s: [] for s in STAGES} for name in VARIANTS}

@@ -136,3 +136,18 @@ def test_object_tensors_pair_tracks_and_paint_nearer_boxes_on_top():
     assert slot[0, 0].tolist() == [1 if 4 <= c < 12 else (2 if c < 8 else 0) for c in range(16)]
     assert slot[0, 3].tolist() == slot[0, 0].tolist() and slot[0, 4].tolist() == [0] * 16
     assert object_tensors([prev, frame([]), nxt], 8, 16) is None
+
+
+def test_fine_tunes_fp32_copies_of_bf16_channels_last_inference_networks(window):
+    _, win = window
+    p = Perception(build_models(LITE), PerceptionConfig(objects=False, precision="bf16", channels_last=True))
+    assert p.models.depth.encoder.conv1.weight.dtype == torch.bfloat16
+    a = OnlineAdapter(p.models, AdapterConfig(lr=1e-3))
+    assert all(t.dtype == torch.float32 for t in a.models.depth.parameters())
+    assert a.step(win).accepted
+    p.load_weights(a.take_weights())
+    assert p.models.depth.encoder.conv1.weight.dtype == torch.bfloat16
+    frame = win[-1]
+    image = (frame.image[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    r = p.process(frame.stamp_ns, image, frame.K, "cam")
+    assert np.isfinite(r.prediction.depth).all()

@@ -159,7 +159,11 @@ def check_input(image: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Perception:
-    """The pipeline (module docstring). Not thread-safe: one caller at a time (the node's worker)."""
+    """The pipeline (module docstring). Not thread-safe: one caller at a time (the node's worker).
+
+    It owns `models`: they are moved to the device and converted in place for inference (memory format,
+    bf16 weights), so give it its own copy (`from_checkpoint` does) and never train those modules.
+    """
 
     def __init__(self, models: Models, config: PerceptionConfig | None = None) -> None:
         self.config = (config or PerceptionConfig()).validate()
@@ -175,8 +179,9 @@ class Perception:
                 "train ObjectNet first, or set perception.objects false to run depth and ego-motion only"
             )
         self.models = models.to(self.device).eval()
+        bf16 = self.precision == "bf16"  # weights stored in bf16 too: autocast need not cast them every call
         for net in (self.models.depth, self.models.pose, self.models.objects):
-            prepare_module(net, self.channels_last)
+            prepare_module(net, self.channels_last, bf16_weights=bf16)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
         self.counters = {"frames": 0, "resets_time": 0, "resets_gap": 0, "size_changes": 0, "scale_updates": 0,
                          "objects_invalid": 0}
