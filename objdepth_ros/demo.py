@@ -32,6 +32,7 @@ TRAIN_CONFIG = CONFIG_DIR / "train_synth_cpu.yaml"
 NODE_PARAMS = CONFIG_DIR / "objdepth_node.yaml"
 MODELS = ("baseline", "full")
 Runner = Callable[[list[str]], int]
+INTERRUPTED = 130  # exit status of a training run stopped by Ctrl-C (train.loop.INTERRUPTED)
 
 
 class DemoError(RuntimeError):
@@ -45,11 +46,11 @@ class DemoSettings:
     size: tuple[int, int] = (320, 96)  # rendered drives = the lite networks' input
     train_seeds: tuple[int, ...] = (11, 12, 13)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
-    train_frames: int = 100
-    test_frames: int = 50
-    objects_steps: int = 300
-    depth_steps: int = 150  # for both the full and the baseline run
-    viz_every: int = 5
+    train_frames: int = 80
+    test_frames: int = 40
+    objects_steps: int = 200
+    depth_steps: int = 80  # for both the full and the baseline run (about 4 s and 2 s a step on 2 cores)
+    viz_every: int = 4
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     train_config: str = str(TRAIN_CONFIG)  # quick mode writes its own tiny-model config instead
 
@@ -97,13 +98,12 @@ class Layout:
         w, h = s.size
         self.train = [self.data / f"train_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.train_seeds]
         self.test = [self.data / f"test_s{seed}_{w}x{h}_f{s.test_frames}" for seed in s.test_seeds]
-        self.runs = out / "runs"
-        self.objnet = self.runs / "objnet"
+        self.objnet = out / "objnet"
         self.report = out / "report"
         self.replay = out / "replay" / f"full_{self.test[0].name}"
 
     def run(self, model: str) -> Path:
-        return self.runs / model
+        return self.out / model
 
     def checkpoint(self, run: Path) -> Path:
         return run / "checkpoints" / "last.pt"
@@ -237,6 +237,8 @@ def _run_step(step: Step, run: Runner) -> None:
         code = run(step.argv)
     except SystemExit as exc:  # argparse rejected the arguments
         code = exc.code if isinstance(exc.code, int) else 2
+    if code == INTERRUPTED:
+        raise KeyboardInterrupt  # Ctrl-C inside a training step: it saved last.pt, --reuse resumes
     if code != 0:
         raise DemoError(f"step '{step.name}' failed with status {code}: {step.commands()[0]}")
 
@@ -327,7 +329,7 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
     out = Path(out)
     s = settings or (QUICK if quick else DemoSettings())
     lay = Layout(out, s)
-    if not reuse and (lay.runs.exists() or lay.data.exists()):
+    if not reuse and any(p.exists() for p in (lay.data, lay.objnet, *map(lay.run, MODELS))):
         raise DemoError(f"{out} holds an earlier demo run; pass --reuse to reuse its drives and checkpoints "
                         "(interrupted training resumes), or choose another --out")
     if not s.train_config:
