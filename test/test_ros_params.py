@@ -68,3 +68,11 @@ def test_every_parameter_is_declared_with_a_description_and_params_files_apply(t
         for p in PARAMS:
             assert node.describe_parameter(p.name).description == p.description
         node.destroy_node()
+
+
+def test_node_help_lists_every_parameter(capsys):
+    from objdepth_ros.commands.ros import node_main
+
+    assert node_main(["--help"]) == 0
+    text = capsys.readouterr().out
+    assert all(f"  {p.name} (" in text for p in PARAMS)

@@ -177,6 +177,15 @@ def node_main(argv: list[str] | None = None) -> int:
     from ..ros.session import RosSession
 
     args = sys.argv[1:] if argv is None else argv
+    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
+    if "-h" in own or "--help" in own:
+        from ..ros.params import PARAMS
+
+        print("usage: objdepth_node --ros-args [--params-file config/objdepth_node.yaml] [-p NAME:=VALUE ...]\n\n"
+              "The objdepth ROS 2 node (docs/node.md). Parameters (default: meaning):")
+        for p in PARAMS:
+            print(f"  {p.name} ({p.default!r}): {p.description}")
+        return 0
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with RosSession([sys.argv[0], *args], threads=2) as ros:
         try:
