@@ -3,9 +3,10 @@ whether bf16 trains as well as fp32 (the same batches from the same initialisati
 
     .venv/bin/python bench/bench_train.py --bag bags/table2/drive_1 --json runs/bench_train.json
 
-Variants run interleaved in one process (step i of every variant, then step i+1), so machine load hits
-them alike; the figures to compare are the ratios within one run. Peak memory is the process's peak RSS
-during a step above its RSS before the step (Linux VmHWM, reset through /proc/self/clear_refs).
+Speed: the variants run interleaved in one process (step i of every variant, then step i+1), so machine
+load hits them alike; the figures to compare are the ratios within one run. Memory: each variant runs
+alone in a child process (`--memory-child`), which reports its RSS after setup (networks, optimizer, the
+decoded bag) and its peak RSS over the training steps (`ru_maxrss`).
 `full` uses ObjectNet detections (anchors fitted to the bag's labels, untrained weights) and joint
 fine-tuning of its head, i.e. the most expensive step of the method.
 """
@@ -14,7 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,19 +36,11 @@ from objdepth_ros.train.config import TrainConfig  # noqa: E402
 from objdepth_ros.train.trainer import Trainer  # noqa: E402
 
 
-def _rss_kb(field: str) -> int:
+def _rss_mb() -> float:
     for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field):
-            return int(line.split()[1])
-    return 0
-
-
-def _reset_peak() -> bool:
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-        return True
-    except OSError:
-        return False
+        if line.startswith("VmRSS"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
 
 
 def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tmp: Path, seed: int) -> Trainer:
@@ -76,23 +71,16 @@ def speed(args, tmp: Path) -> list[dict]:
         for mode in args.modes:
             for precision in ("fp32", "bf16"):
                 tr = make_trainer(model, mode, precision, args.batch, args.bag, tmp, 0)
-                variants.append({"model": model, "mode": mode, "precision": precision, "trainer": tr,
-                                 "times": [], "peak_mb": []})
+                variants.append({"model": model, "mode": mode, "precision": precision, "trainer": tr, "times": []})
     ds = variants[0]["trainer"].dataset
-    can_peak = _reset_peak()
     for i in range(args.warmup + args.steps):
         for v in variants:
             tr = v["trainer"]
             batch = collate_windows([tr.dataset[(i * args.batch + k) % len(ds)] for k in range(args.batch)])
-            before = _rss_kb("VmRSS")
-            _reset_peak()
             t = time.perf_counter()
             tr.train_step(batch)
-            dt = time.perf_counter() - t
             if i >= args.warmup:
-                v["times"].append(dt)
-                if can_peak:
-                    v["peak_mb"].append((_rss_kb("VmHWM") - before) / 1024)
+                v["times"].append(time.perf_counter() - t)
         print(f"step {i + 1}/{args.warmup + args.steps}", flush=True)
     rows = []
     for v in variants:
@@ -100,9 +88,35 @@ def speed(args, tmp: Path) -> list[dict]:
         rows.append({
             "model": v["model"], "input_size": list(v["trainer"].model_cfg.input_size), "mode": v["mode"],
             "precision": v["precision"], "batch": args.batch, "step_s_median": med,
-            "samples_per_s": args.batch / med,
-            "peak_step_mb": max(v["peak_mb"]) if v["peak_mb"] else None,
+            "samples_per_s": args.batch / med, "step_s_all": v["times"],
         })
+    return rows
+
+
+def memory_child(args, tmp: Path) -> dict:
+    """One variant alone: RSS after setup and peak RSS over `args.steps` training steps (MB)."""
+    model, mode, precision = args.memory_child
+    tr = make_trainer(model, mode, precision, args.batch, args.bag, tmp, 0)
+    batch = collate_windows([tr.dataset[k] for k in range(args.batch)])
+    setup = _rss_mb()
+    for _ in range(max(1, args.steps)):
+        tr.train_step(batch)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"model": model, "mode": mode, "precision": precision, "batch": args.batch,
+            "rss_after_setup_mb": setup, "peak_rss_mb": peak}
+
+
+def memory(args) -> list[dict]:
+    rows = []
+    for model in args.models:
+        for mode in args.modes:
+            for precision in ("fp32", "bf16"):
+                with tempfile.NamedTemporaryFile(suffix=".json") as out:
+                    cmd = [sys.executable, __file__, "--bag", args.bag, "--batch", str(args.batch), "--steps", "2",
+                           "--threads", str(args.threads), "--json", out.name, "--memory-child", model, mode, precision]
+                    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                    rows.append(json.loads(Path(out.name).read_text())["memory_child"])
+                print(f"memory {model} {mode} {precision}: peak {rows[-1]['peak_rss_mb']:.0f} MB", flush=True)
     return rows
 
 
@@ -139,20 +153,27 @@ def main() -> int:
     ap.add_argument("--quality-model", default="model_lite.yaml")
     ap.add_argument("--quality-steps", type=int, default=0, help="0: skip the fp32/bf16 loss comparison")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--memory", action="store_true", help="also measure peak memory (one child process per variant)")
+    ap.add_argument("--memory-child", nargs=3, metavar=("MODEL", "MODE", "PRECISION"), help=argparse.SUPPRESS)
     ap.add_argument("--json", required=True)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         result = {"args": vars(args), "threads": torch.get_num_threads()}
+        if args.memory_child:
+            result["memory_child"] = memory_child(args, Path(tmp))
+            Path(args.json).write_text(json.dumps(result))
+            return 0
         if args.steps > 0:
             result["speed"] = speed(args, Path(tmp))
+        if args.memory:
+            result["memory"] = memory(args)
         if args.quality_steps > 0:
             result["quality"] = quality(args, Path(tmp))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(result, indent=1))
     for r in result.get("speed", []):
-        print(f"{r['model']:18s} {r['input_size']} {r['mode']:8s} {r['precision']}: {r['samples_per_s']:.3f} samples/s,"
-              f" peak +{r['peak_step_mb']:.0f} MB")
+        print(f"{r['model']:18s} {r['input_size']} {r['mode']:8s} {r['precision']}: {r['samples_per_s']:.3f} samples/s")
     if "quality" in result:
         q = result["quality"]
         print(f"quality: fp32 {q['fp32_first']:.4f} -> {q['fp32_last_mean']:.4f}, "

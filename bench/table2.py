@@ -64,6 +64,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=2000, help="the same step budget for every mode")
     ap.add_argument("--lr", type=float, help="override optim.lr (it drops by optim.lr_factor at 3/4)")
     ap.add_argument("--size", help="override the model's input size WxH (multiples of 32), for a smaller budget")
+    ap.add_argument("--min-depth", type=float, help="override the model's min_depth (m)")
     ap.add_argument("--objects-size", help="override objects.input_size WxH (ObjectNet's own input size)")
     ap.add_argument("--pose-output-scale", type=float,
                     help="override pose.output_scale (0.01 Monodepth2; 0.5 equals the paper's 0.02 object scaling)")
@@ -82,12 +83,14 @@ def main() -> int:
 
     cfg = yaml.safe_load(Path(args.config).read_text())
     model_path = Path(args.config).parent / cfg["model"]
-    if args.size or args.pose_output_scale or args.objects_size:
+    if args.size or args.pose_output_scale or args.objects_size or args.min_depth:
         model = yaml.safe_load(model_path.read_text())
         if args.size:
             model["input_size"] = [int(v) for v in args.size.lower().split("x")]
         if args.pose_output_scale:
             model.setdefault("pose", {})["output_scale"] = args.pose_output_scale
+        if args.min_depth:
+            model["min_depth"] = args.min_depth
         if args.objects_size:
             model.setdefault("objects", {})["input_size"] = [int(v) for v in args.objects_size.lower().split("x")]
         model_path = out / "model.yaml"

@@ -62,8 +62,9 @@ class ObjectPretrainer(TrainingLoop):
             torch.set_num_threads(config.run.threads)
         self.cfg = config
         self.model_cfg = config.model_config()
-        size = tuple(self.model_cfg.input_size)
+        size = tuple(self.model_cfg.input_size)  # the frames `objdepth train` gives ObjectNet (resized to its input)
         p = config.pretrain
+
         def stores(paths: list[str]) -> list:
             return [load_bag_store(b, size, config.data.cache_dir, config.data.max_memory_mb) for b in paths]
 

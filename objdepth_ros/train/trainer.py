@@ -106,6 +106,7 @@ class Trainer(TrainingLoop):
         self.model_cfg = config.model_config()
         data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
         self.cfg = config = replace(config, data=data_cfg)
+
         def stores(paths: list[str]) -> list:
             return [load_bag_store(b, data_cfg.size, data_cfg.cache_dir, data_cfg.max_memory_mb) for b in paths]
 
