@@ -6,5 +6,5 @@ import os
 
 import torch
 
-# Two cores: keep intra-op threads fixed so timings and results do not depend on the machine's load.
-torch.set_num_threads(int(os.environ.get("OBJDEPTH_TEST_THREADS", "2")))
+# One intra-op thread: tests that start node or DDP subprocesses would otherwise oversubscribe 2 cores.
+torch.set_num_threads(int(os.environ.get("OBJDEPTH_TEST_THREADS", "1")))
