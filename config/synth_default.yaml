@@ -88,6 +88,10 @@ textures:                              # periodic 1/f noise tiles sampled in wor
   coarse_scale_m: 0.33                 # metres per texel of the coarse layer
   fine_contrast: 0.55                  # relative amplitude of the fine layer
   coarse_contrast: 0.25                # relative amplitude of the coarse layer
+  filter_px: 0.5                       # anti-aliasing: textures are prefiltered by each ray's footprint on the
+                                       # surface, a Gaussian of this std in pixels; 0 = point sampling (aliased)
+  max_taps: 1                          # taps along the footprint's long axis: 1 = filter by the long axis
+                                       # (isotropic); up to 8 = anisotropic, sharper at grazing angles, slower
 
 objects:
   min_visible_pixels: 1                # a car is listed when at least this many of its pixels are visible

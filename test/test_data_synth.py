@@ -19,15 +19,27 @@ from objdepth_ros.data.synth import (
     synth_intrinsics,
 )
 from objdepth_ros.data.synth_config import config_to_dict
+from objdepth_ros.data.synth_render import pixel_footprint
 from objdepth_ros.data.synth_scene import EGO_SPEED, ONCOMING, SAME_DIRECTION
+from objdepth_ros.data.synth_texture import (
+    Coord,
+    Footprint,
+    NoiseTextures,
+    band,
+    disc,
+    footprint,
+    make_pyramid,
+    make_tiles,
+    pulses,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 NO_JITTER = {"pitch_deg": 0.0, "roll_deg": 0.0, "yaw_deg": 0.0, "height_m": 0.0}
 
 
-def tiny(frames=20, width=160, height=48, jitter=True, **cars) -> SynthConfig:
+def tiny(frames=20, width=160, height=48, jitter=True, textures=None, **cars) -> SynthConfig:
     data = {"frames": frames, "camera": {"width": width, "height": height},
-            "cars": {"ego_speed_probability": 1.0, **cars}}
+            "cars": {"ego_speed_probability": 1.0, **cars}, "textures": textures or {}}
     if not jitter:
         data["ego"] = {"jitter": NO_JITTER}
     return config_from_dict(data)
@@ -61,6 +73,8 @@ def test_config_errors_name_the_key(tmp_path):
         config_from_dict({"cars": {"length_m": [5.0, 3.0]}})
     with pytest.raises(ValueError, match="camera.width must be an integer"):
         config_from_dict({"camera": {"width": "wide"}})
+    with pytest.raises(ValueError, match="textures.filter_px"):
+        config_from_dict({"textures": {"filter_px": -0.5}})
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_config(tmp_path / "missing.yaml")
     partial = tmp_path / "p.yaml"
@@ -106,9 +120,12 @@ def test_generate_drive_streams_frames(tmp_path):
 
 
 def test_background_pixels_reproject_exactly_with_the_camera_motion(drive):
-    """p_t -> D K^-1 p_t -> T_t->s -> K: casting a ray through that (sub-pixel) position of frame s hits
-    the same 3D point (depth equal to 1e-9 relative) with the same colour (brightness constancy)."""
+    """p_t -> D K^-1 p_t -> T_t->s -> K: casting a ray through that (sub-pixel) position of frame s hits the same
+    3D point (depth equal to 1e-9 relative). Its colour: point-sampled textures are exactly brightness constant;
+    the default footprint-filtered ones change a little with the footprint (distance), far less than the colour
+    half a pixel away (measured: median 0.0014-0.0024, 99 % below 0.033; half a pixel off, median 0.008-0.009)."""
     world, frames = drive
+    point_sampled = SynthWorld(tiny(textures={"filter_px": 0.0}), seed=1)
     K = world.K
     rng = np.random.default_rng(0)
     matched = total = 0
@@ -119,6 +136,9 @@ def test_background_pixels_reproject_exactly_with_the_camera_motion(drive):
         v, u = bg[rng.choice(len(bg), 1500, replace=False)].T.astype(np.float64)
         at_t = world.cast(t, u, v)
         np.testing.assert_array_equal(at_t["depth"].astype(np.float32), ft.depth[v.astype(int), u.astype(int)])
+        # cast is the computation of render: same colours at the pixel centres
+        pixel = (v.astype(int), u.astype(int))
+        np.testing.assert_array_equal((at_t["rgb"] * 255.0 + 0.5).astype(np.uint8), ft.image[pixel])
         Xs = T[:3, :3] @ backproject(K, u, v, at_t["depth"]) + T[:3, 3:]
         us, vs = project(K, Xs)
         inside = (us > -0.5) & (us < 159.5) & (vs > -0.5) & (vs < 47.5) & (Xs[2] > 0.5)
@@ -132,7 +152,13 @@ def test_background_pixels_reproject_exactly_with_the_camera_motion(drive):
         # the surface point found at (us, vs) is the same 3D point: sub-pixel correspondence
         found = backproject(K, us[inside], vs[inside], at_s["depth"])
         np.testing.assert_allclose(found[:, same], Xs[:, inside][:, same], rtol=0, atol=1e-8 * z.max())
-        np.testing.assert_allclose(at_s["rgb"][same], at_t["rgb"][inside][same], atol=1e-6)
+        colour = np.abs(at_s["rgb"][same] - at_t["rgb"][inside][same]).max(-1)
+        assert np.median(colour) < 0.004 and np.percentile(colour, 99) < 0.05
+        off = world.cast(s, us[inside][same], vs[inside][same] + 0.5)  # wrong geometry: half a pixel off
+        assert np.median(np.abs(off["rgb"] - at_t["rgb"][inside][same]).max(-1)) > 0.006
+        exact_t, exact_s = point_sampled.cast(t, u, v), point_sampled.cast(s, us[inside], vs[inside])
+        np.testing.assert_array_equal(exact_s["depth"], at_s["depth"])  # filtering leaves the geometry alone
+        np.testing.assert_allclose(exact_s["rgb"][same], exact_t["rgb"][inside][same], atol=1e-6)
         matched += same.sum()
         total += len(same)
     assert matched > 3000  # measured: 99.4-99.7 % of in-view points match, all mismatches occluded
@@ -292,6 +318,122 @@ def test_textures_have_gradient_everywhere_but_the_sky():
     n, labels, stats, _ = cv2.connectedComponentsWithStats(flat.astype(np.uint8), connectivity=4)
     largest = stats[1:, cv2.CC_STAT_AREA].max() if n > 1 else 0
     assert largest <= 6
+
+
+def test_texture_filtering_changes_colours_only():
+    """Point-sampled, footprint-filtered and anisotropic textures: same depth, instances, boxes and poses, bit
+    for bit; only the image differs."""
+    worlds = [SynthWorld(tiny(frames=3, textures=tx), seed=1)
+              for tx in ({"filter_px": 0.0}, {}, {"max_taps": 8})]
+    for k in range(3):
+        frames = [w.render(k) for w in worlds]
+        for f in frames[1:]:
+            for name in ("depth", "instances", "T_odom_camera", "K"):
+                assert getattr(f, name).tobytes() == getattr(frames[0], name).tobytes()
+            assert len(f.objects) == len(frames[0].objects)
+            for oa, ob in zip(f.objects, frames[0].objects):
+                for field in dataclasses.fields(oa):
+                    np.testing.assert_array_equal(getattr(oa, field.name), getattr(ob, field.name))
+            assert f.image.tobytes() != frames[0].image.tobytes()
+
+
+def test_filtered_textures_match_a_supersampled_reference():
+    """Against the Gaussian-weighted (std 0.5 px) average of 144 point samples over +-1.5 px around 800 random
+    pixel centres whose samples all hit the same surface: RMSE 0.064 point-sampled, 0.016 filtered by the
+    footprint's long axis (default), 0.014 anisotropic (measured, seed 0, 160x48)."""
+    config = tiny(frames=4, textures={"filter_px": 0.0})
+    point = SynthWorld(config, seed=0)
+    frame = point.render(3)
+    rng = np.random.default_rng(0)
+    hits = np.argwhere(np.isfinite(frame.depth))
+    v, u = hits[rng.choice(len(hits), 800, replace=False)].T.astype(np.float64)
+    grid = (np.arange(12) + 0.5) / 12 * 3 - 1.5
+    du, dv = (a.ravel() for a in np.meshgrid(grid, grid))
+    weight = np.exp(-(du**2 + dv**2) / (2 * 0.5**2))
+    samples = point.cast(3, u[:, None] + du, v[:, None] + dv)
+    one_surface = (samples["hit"] == point.cast(3, u, v)["hit"][:, None]).all(1)
+    reference = np.einsum("s,nsc->nc", weight / weight.sum(), samples["rgb"])[one_surface]
+    rmse = {}
+    for name, tx in (("point", {"filter_px": 0.0}), ("filtered", {}), ("anisotropic", {"max_taps": 8})):
+        rgb = SynthWorld(tiny(frames=4, textures=tx), seed=0).cast(3, u, v)["rgb"][one_surface]
+        rmse[name] = np.sqrt(np.mean((rgb - reference) ** 2))
+    assert one_surface.sum() > 400
+    assert rmse["filtered"] < 0.4 * rmse["point"], rmse
+    assert rmse["anisotropic"] < 0.95 * rmse["filtered"], rmse
+
+
+def test_pyramid_levels_blur_a_cosine_by_their_gaussian():
+    """Level j of the pyramid is the tile blurred to a std of 0.5 * 2^j texels: a cosine of frequency f keeps its
+    phase and is scaled by exp(-2 pi^2 (s_j^2 - 0.5^2) f^2)."""
+    n = 64
+    i = np.arange(n)
+    phase = 2 * np.pi * (3 * i[None, :] + 5 * i[:, None]) / n
+    tile = (0.5 + 0.2 * np.cos(phase)).astype(np.float32)
+    pyramid = make_pyramid(np.stack([tile, tile]))
+    assert pyramid.shape == (2, 7, n, n)
+    f2 = (3**2 + 5**2) / n**2
+    for j in range(7):
+        gain = np.exp(-2 * np.pi**2 * ((0.5 * 2**j) ** 2 - 0.25) * f2)
+        np.testing.assert_allclose(pyramid[1, j], 0.5 + 0.2 * gain * np.cos(phase), atol=2e-6)
+
+
+def test_box_filtered_patterns_equal_brute_force_averages():
+    """band / pulses / disc with a footprint = the mean of the point-sampled pattern over the box of that width;
+    without derivatives they are the point-sampled indicators."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-2, 2, 300)
+    w = rng.uniform(0.01, 3.0, 300)
+    c = Coord(x, w / np.sqrt(12), np.zeros_like(w))  # width() = sqrt(12) * 1 px * |derivative| = w
+    box = x[:, None] + w[:, None] * (np.arange(4000)[None, :] + 0.5) / 4000 - w[:, None] / 2
+    np.testing.assert_allclose(band(c, -0.4, 0.7, 1.0), np.mean((box > -0.4) & (box < 0.7), 1), atol=1e-3)
+    frac = box - np.floor(box)
+    np.testing.assert_allclose(pulses(c, 0.3, 0.8, 1.0), np.mean((frac >= 0.3) & (frac < 0.8), 1), atol=1e-3)
+    near_edge = w < 1  # seen along a radius, the disc's edge is a step at the radius
+    dist, box_dist = 1.8 + 0.5 * x[near_edge], 1.8 + 0.5 * box[near_edge]
+    np.testing.assert_allclose(disc(dist**2, 0.5 * w[near_edge], 1.8), np.mean(box_dist < 1.8, 1), atol=1e-3)
+    point = Coord(x)
+    np.testing.assert_array_equal(band(point, -0.4, 0.7, 1.0), (x > -0.4) & (x < 0.7))
+    np.testing.assert_array_equal(pulses(point, 0.3, 0.8, 1.0), ((x - np.floor(x)) >= 0.3) & ((x - np.floor(x)) < 0.8))
+    np.testing.assert_array_equal(disc(x**2, None, 1.0), np.abs(x) < 1.0)
+
+
+def test_footprint_on_the_road_ahead_and_on_a_wall():
+    """Ray differentials, camera level at height h: the road point at depth z below the image centre has a
+    footprint of std sigma z / fx across and sigma z^2 / (fy h) along the road; a wall facing the camera at
+    depth z, sigma z / fx and sigma z / fy."""
+    fx, fy, h, sigma = 372.0, 369.0, 1.65, 0.5
+    step = (np.array([1 / fx, 0.0, 0.0]), np.array([0.0, 1 / fy, 0.0]))
+    z = np.array([5.0, 20.0, 60.0])
+    d = np.stack([np.zeros(3), h / z, np.ones(3)])  # rays to the ground y = h ahead (camera frame, y down)
+    du, dv = pixel_footprint(z, d, np.array([0.0, 1.0, 0.0]), step)
+    X = z * d
+    fp = footprint(Coord(X[0], du[0], dv[0]), Coord(X[2], du[2], dv[2]), sigma)
+    np.testing.assert_allclose(fp.minor, sigma * z / fx, rtol=1e-5)  # float32
+    np.testing.assert_allclose(fp.major, sigma * z**2 / (fy * h), rtol=1e-5)
+    np.testing.assert_allclose(np.abs(fp.eb), 1.0, atol=1e-6)  # the long axis runs along the road
+    wall = np.stack([np.array([-0.3, 0.0, 0.4]), np.array([0.1, -0.2, 0.3]), np.ones(3)])
+    du, dv = pixel_footprint(z, wall, np.array([0.0, 0.0, 1.0]), step)
+    fp = footprint(Coord(z * wall[0], du[0], dv[0]), Coord(z * wall[1], du[1], dv[1]), sigma)
+    np.testing.assert_allclose(fp.major, sigma * z / fy, rtol=1e-5)
+    np.testing.assert_allclose(fp.minor, sigma * z / fx, rtol=1e-5)
+    assert footprint(Coord(X[0]), Coord(X[2]), sigma) is None  # point sampling
+
+
+def test_noise_lookups_from_point_sample_to_tile_mean():
+    """A footprint below a texel reads the tile like a point sample; a footprint of many tiles reads its mean."""
+    tex = NoiseTextures(5, 64, filtered=True)
+    point = NoiseTextures(5, 64, filtered=False)
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(-50, 50, 500), rng.uniform(-50, 50, 500)
+    tiny_fp = Footprint(np.full(500, 1e-4, np.float32))
+    for got, want in zip(tex.sample(a, b, (0.035, 0.33), tiny_fp, 1), point.sample(a, b, (0.035, 0.33), None, 1)):
+        np.testing.assert_allclose(got, want, atol=1e-5)  # grid_sample reads a float32 grid
+    huge = Footprint(np.full(500, 1e3, np.float32), np.full(500, 1e3, np.float32), np.ones(500, np.float32),
+                     np.zeros(500, np.float32))
+    tiles = make_tiles(5, 64)
+    for taps in (1, 8):
+        for got, tile in zip(tex.sample(a, b, (0.035, 0.33), huge, taps), tiles):
+            np.testing.assert_allclose(got, tile.mean(), atol=2e-3)  # top level: std 6e-4 (0.7 % of the lowest mode)
 
 
 def test_same_seed_same_bytes_different_seed_differs():

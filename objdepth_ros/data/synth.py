@@ -21,8 +21,9 @@ import numpy as np
 from ..geometry.camera import scale_intrinsics
 from .frame import Frame, ObjectBox
 from .synth_config import SynthConfig, config_from_dict, load_config
-from .synth_render import GROUND, SKY, cast, grid_regions, make_tiles, point_regions, project_boxes, shade
+from .synth_render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
 from .synth_scene import PARKED, Boxes, Scene
+from .synth_texture import NoiseTextures
 
 __all__ = ["GROUND", "KITTI_K", "SKY", "KITTI_SIZE", "FrameTruth", "SynthConfig", "SynthWorld", "config_from_dict",
            "generate_drive", "load_config", "synth_intrinsics"]
@@ -75,7 +76,7 @@ class SynthWorld:
         self.width, self.height = cam.width, cam.height
         self.K = synth_intrinsics(cam.width, cam.height)
         tex_seed = self.seed if config.textures.seed is None else config.textures.seed
-        self.tiles = make_tiles(tex_seed, config.textures.tile_size)
+        self.textures = NoiseTextures(tex_seed, config.textures.tile_size, config.textures.filter_px > 0)
         self._u = (np.arange(self.width, dtype=np.float64) - self.K[0, 2]) / self.K[0, 0]
         self._v = (np.arange(self.height, dtype=np.float64) - self.K[1, 2]) / self.K[1, 1]
         self._T_odom_world = _rigid_inverse(self.camera_pose_world(0))
@@ -134,8 +135,9 @@ class SynthWorld:
 
     def _outputs(self, T_wc, d, t, hit, boxes, n_static, car_idx, shape):
         d_flat = tuple(a.reshape(-1) for a in d)
-        rgb = shade(T_wc[:3, 3], d_flat, t.reshape(-1), hit.reshape(-1), boxes, self.scene.road, self.tiles,
-                    self.config)
+        step = (T_wc[:3, 0] / self.K[0, 0], T_wc[:3, 1] / self.K[1, 1])  # ray change per pixel: footprints
+        rgb = shade(T_wc[:3, 3], d_flat, t.reshape(-1), hit.reshape(-1), boxes, self.scene.road, self.textures,
+                    self.config, step)
         depth = np.where(np.isfinite(t), t, np.nan)
         ids = np.zeros(n_static + len(car_idx) + 2, dtype=np.uint16)  # lookup by hit id + 2
         ids[2 + n_static:] = self.scene.cars.track_id[car_idx]

@@ -113,6 +113,8 @@ class TextureConfig:
     coarse_scale_m: float = 0.33  # metres per texel of the coarse layer
     fine_contrast: float = 0.55  # relative amplitude of the fine layer
     coarse_contrast: float = 0.25  # relative amplitude of the coarse layer
+    filter_px: float = 0.5  # std in pixels of the footprint textures are prefiltered by; 0 = point sampling
+    max_taps: int = 1  # texture taps along a footprint's long axis; > 1: anisotropic (sharper, slower)
 
 
 @dataclass
@@ -150,6 +152,8 @@ class SynthConfig:
             (self.road.lanes_per_direction >= 1, "road.lanes_per_direction must be >= 1"),
             (self.textures.tile_size >= 16 and self.textures.tile_size & (self.textures.tile_size - 1) == 0,
              "textures.tile_size must be a power of two >= 16"),
+            (self.textures.filter_px >= 0, "textures.filter_px must be >= 0 (0 = point sampling)"),
+            (self.textures.max_taps >= 1, "textures.max_taps must be >= 1"),
             (0 <= self.cars.ego_speed_probability <= 1, "cars.ego_speed_probability must be in [0, 1]"),
             (self.road.sidewalk_slab_m > 1, "road.sidewalk_slab_m must be > 1"),
         ]

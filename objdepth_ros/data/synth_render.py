@@ -14,48 +14,13 @@ import numpy as np
 
 from .synth_config import SynthConfig
 from .synth_scene import BUILDING, CAR, POLE, SIDEWALK, Boxes, RoadCurve
+from .synth_texture import Coord, NoiseTextures, band, disc, footprint, pick, pulses
 
 SKY, GROUND = -2, -1  # hit ids below 0; ids >= 0 index the boxes of the frame
 
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
 _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
                    if np.sum(_SIGNS[i] != _SIGNS[j]) == 1])  # the 12 edges of a box
-
-
-def make_tiles(seed: int, size: int) -> np.ndarray:
-    """Two periodic multi-scale noise tiles in [0, 1]: 1/f spectrum, so every scale has detail.
-
-    Returned padded by one row and column copied from the opposite edge, (2, size + 1, size + 1), so that
-    a bilinear lookup needs no wrap for its second texel.
-    """
-    rng = np.random.default_rng([int(seed), 7919])
-    f = np.fft.fftfreq(size)
-    radius = np.sqrt(f[:, None] ** 2 + f[None, :] ** 2)
-    radius[0, 0] = 1.0
-    amplitude = radius ** -0.75  # flatter than 1/f: texel-scale detail stays visible on near surfaces
-    amplitude[0, 0] = 0.0
-    amplitude[radius > 0.45] = 0.0  # no energy above ~Nyquist of the texel grid
-    tiles = []
-    for _ in range(2):
-        spectrum = np.fft.fft2(rng.standard_normal((size, size))) * amplitude
-        tile = np.real(np.fft.ifft2(spectrum))
-        tile = (tile - tile.mean()) / tile.std()
-        tiles.append(np.clip(0.5 + 0.2 * tile, 0.0, 1.0))
-    tiles = np.stack(tiles).astype(np.float32)
-    return np.concatenate([tiles, tiles[:, :1]], 1)[:, :, list(range(size)) + [0]]  # periodic padding
-
-
-def sample_tile(tile: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Bilinear, periodic lookup of a padded tile (n + 1, n + 1) at texel coordinates (a = column, b = row)."""
-    n = tile.shape[1] - 1
-    flat = tile.reshape(-1)
-    a0, b0 = np.floor(a), np.floor(b)
-    fa, fb = (a - a0).astype(np.float32), (b - b0).astype(np.float32)
-    i = (b0.astype(np.int64) & (n - 1)) * (n + 1) + (a0.astype(np.int64) & (n - 1))
-    top = flat[i] * (1 - fa) + flat[i + 1] * fa
-    i += n + 1
-    bottom = flat[i] * (1 - fa) + flat[i + 1] * fa
-    return top * (1 - fb) + bottom * fb
 
 
 def project_boxes(boxes: Boxes, T_cam_W: np.ndarray, K: np.ndarray, near: float) -> np.ndarray:
@@ -166,21 +131,21 @@ def cast(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], boxes
                 hit_id[region][closer] = i
     return t_best, hit_id, coverage
 
-
-def _layers(tiles: np.ndarray, a: np.ndarray, b: np.ndarray, cfg: SynthConfig, fine_scale: float = 1.0) -> np.ndarray:
+def _layers(tex: NoiseTextures, a: Coord, b: Coord, cfg: SynthConfig, fine_scale: float = 1.0) -> np.ndarray:
     """Multi-scale luminance modulation (mean about 1) at surface coordinates (a, b) in metres.
 
     `fine_scale` shrinks the fine layer's texels (cars are seen from closer than facades).
     """
     tx = cfg.textures
-    f = tx.fine_scale_m * fine_scale
-    fine = sample_tile(tiles[0], a / f, b / f)
-    coarse = sample_tile(tiles[1], a / tx.coarse_scale_m, b / tx.coarse_scale_m)
+    fp = footprint(a, b, tx.filter_px, tx.max_taps > 1)
+    fine, coarse = tex.sample(a.x, b.x, (tx.fine_scale_m * fine_scale, tx.coarse_scale_m), fp, tx.max_taps)
     return (1 + tx.fine_contrast * 2 * (fine - 0.5)) * (1 + tx.coarse_contrast * 2 * (coarse - 0.5))
 
 
-def _frac(x: np.ndarray) -> np.ndarray:
-    return x - np.floor(x)
+def _mix(a: np.ndarray, b: np.ndarray, coverage: np.ndarray) -> np.ndarray:
+    """a where coverage is 1, b where 0 (exactly), linear in between; colours (N, 3), coverage (N,)."""
+    w = coverage.astype(np.float32)[:, None]
+    return a * w + b * (1 - w)
 
 
 def sky_colour(d: np.ndarray, cfg: SynthConfig) -> np.ndarray:
@@ -197,85 +162,114 @@ def sun_direction(cfg: SynthConfig) -> np.ndarray:
     return np.array([np.sin(az) * np.cos(el), -np.sin(el), np.cos(az) * np.cos(el)])
 
 
-def _ground_albedo(X: np.ndarray, road: RoadCurve, tiles: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+def _ground_albedo(X: Coord, road: RoadCurve, tex: NoiseTextures, cfg: SynthConfig) -> np.ndarray:
     """Asphalt with lane markings on the carriageway, earthy verge beyond the sidewalks."""
-    r = cfg.road
-    u = X[0] - road.x(X[2])
+    r, sigma = cfg.road, cfg.textures.filter_px
+    z = X.x[2]
+    if X.du is None:
+        u = Coord(X.x[0] - road.x(z))
+    else:
+        slope = road.slope(z)
+        u = Coord(X.x[0] - road.x(z), X.du[0] - slope * X.du[2], X.dv[0] - slope * X.dv[2])
     n = r.lanes_per_direction
-    half_road = n * r.lane_width_m + r.parking_width_m
-    on_road = np.abs(u) < half_road
-    lum = _layers(tiles, X[0], X[2], cfg)
-    verge_lum = _layers(tiles, X[0] * 0.6 + 311.0, X[2] * 0.6 + 97.0, cfg)
-    albedo = np.where(on_road[:, None], np.float32([0.33, 0.33, 0.34]) * lum[:, None],
-                      np.float32([0.36, 0.42, 0.22]) * verge_lum[:, None])
-    half_w = r.marking_width_m / 2
-    solid = np.abs(u) < half_w  # centre line
-    solid |= np.abs(np.abs(u) - n * r.lane_width_m) < half_w  # edge lines along the parking strips
-    dashed = np.zeros_like(solid)
-    for i in range(1, n):
-        dashed |= np.abs(np.abs(u) - i * r.lane_width_m) < half_w
-    dashed &= _frac(X[2] / (r.dash_length_m + r.dash_gap_m)) < r.dash_length_m / (r.dash_length_m + r.dash_gap_m)
-    paint = solid | dashed
-    paint_colour = np.float32([0.85, 0.85, 0.82]) * (0.85 + 0.15 * lum[:, None])
-    return np.where(paint[:, None], paint_colour, albedo)
+    on_road = np.abs(u.x) < n * r.lane_width_m + r.parking_width_m
+    albedo = np.empty((len(z), 3), dtype=np.float32)
+    verge = np.nonzero(~on_road)[0]
+    if len(verge):
+        Xv = X[:, verge]
+        lum = _layers(tex, Xv[0] * 0.6 + 311.0, Xv[2] * 0.6 + 97.0, cfg)
+        albedo[verge] = np.float32([0.36, 0.42, 0.22]) * lum[:, None]
+    lane = np.nonzero(on_road)[0]
+    if len(lane):
+        Xr, ur = X[:, lane], u[lane]
+        lum = _layers(tex, Xr[0], Xr[2], cfg)
+        half_w, side = r.marking_width_m / 2, abs(ur)
+        paint = band(ur, -half_w, half_w, sigma)  # centre line
+        edge = n * r.lane_width_m
+        paint += band(side, edge - half_w, edge + half_w, sigma)  # edge lines along the parking strips
+        period = r.dash_length_m + r.dash_gap_m
+        dash = pulses(Xr[2] / period, 0.0, r.dash_length_m / period, sigma)
+        for i in range(1, n):
+            paint += band(side, i * r.lane_width_m - half_w, i * r.lane_width_m + half_w, sigma) * dash
+        paint_colour = np.float32([0.85, 0.85, 0.82]) * (0.85 + 0.15 * lum[:, None])
+        albedo[lane] = _mix(paint_colour, np.float32([0.33, 0.33, 0.34]) * lum[:, None], np.minimum(paint, 1.0))
+    return albedo
 
 
-def _sidewalk(X, axis, tint, tiles, cfg):
+def _sidewalk(X: Coord, axis, tint, tex, cfg):
     """Paving and kerb stones in world coordinates, so overlapping slabs give the same colour."""
+    sigma = cfg.textures.filter_px
     top = axis == 1
-    height = -X[1]
-    lum = _layers(tiles, np.where(top, X[0], X[2]) + 53.0, np.where(top, X[2], height * 3) + 17.0, cfg)
-    grout = top & ((_frac(X[0] / 0.6) < 0.05) | (_frac(X[2] / 0.6) < 0.05))
-    factor = np.where(grout, 0.6, 1.0) * np.where(top, 1.0, 1.15)
+    height = X[1] * -1.0
+    lum = _layers(tex, pick(top, X[0], X[2]) + 53.0, pick(top, X[2], height * 3) + 17.0, cfg)
+    joints = 1 - (1 - pulses(X[0] / 0.6, 0.0, 0.05, sigma)) * (1 - pulses(X[2] / 0.6, 0.0, 0.05, sigma))
+    factor = (1.0 - 0.4 * joints * top) * np.where(top, 1.0, 1.15)  # grout lines on the paving
     return tint * (lum * factor.astype(np.float32))[:, None]
 
 
-def _building(X, local, axis, half, tint, param, tiles, cfg):
+def _building(X: Coord, local: Coord, axis, half, tint, param, tex, cfg):
     """Facades with a grid of windows above the ground floor; dark roofs."""
+    sigma = cfg.textures.filter_px
     vertical = axis != 1
-    height = -X[1]
-    a = np.where(axis == 0, local[2], local[0])  # along the face
-    b = np.where(vertical, local[1], local[2])
+    height = X[1] * -1.0
+    a = pick(axis == 0, local[2], local[0])  # along the face
+    b = pick(vertical, local[1], local[2])
     off = param[:, 0]
-    lum = _layers(tiles, a + off, b + off * 0.7, cfg)[:, None]
+    lum = _layers(tex, a + off, b + off * 0.7, cfg)[:, None]
     floor_h = cfg.buildings.floor_height_m
-    col = _frac(a / param[:, 1] + param[:, 2])
-    row = _frac(height / floor_h)
     face_half = np.where(axis == 0, half[:, 2], half[:, 0])
-    window = vertical & (param[:, 3] > 0.5) & (height > floor_h) & (height < 2 * half[:, 1] - 0.6)
-    window &= (col > 0.25) & (col < 0.75) & (row > 0.3) & (row < 0.8) & (np.abs(a) < face_half - 0.5)
+    window = (vertical & (param[:, 3] > 0.5)) * band(height, floor_h, 2 * half[:, 1] - 0.6, sigma)
+    window *= pulses(a / param[:, 1] + param[:, 2], 0.25, 0.75, sigma) * pulses(height / floor_h, 0.3, 0.8, sigma)
+    window *= band(a, -(face_half - 0.5), face_half - 0.5, sigma)
     glass = np.float32([0.22, 0.27, 0.34]) * (0.3 + 0.7 * lum)
     roof = np.float32([0.3, 0.28, 0.27]) * lum
-    return np.where(window[:, None], glass, np.where(vertical[:, None], tint * lum, roof))
+    return np.where(vertical[:, None], _mix(glass, tint * lum, window), roof)
 
 
-def _pole(X, local, axis, tint, param, tiles, cfg):
-    a = np.where(axis == 0, local[2], local[0])
-    return tint * _layers(tiles, a + param[:, 0], -X[1] + param[:, 1], cfg)[:, None]
+def _pole(X: Coord, local: Coord, axis, tint, param, tex, cfg):
+    a = pick(axis == 0, local[2], local[0])
+    return tint * _layers(tex, a + param[:, 0], X[1] * -1.0 + param[:, 1], cfg)[:, None]
 
 
-def _car(local, axis, sign, half, tint, param, tiles, cfg):
+def _car(local: Coord, axis, sign, half, tint, param, tex, cfg):
     """Car paint in object coordinates (moves with the car): windows, wheels, lamps."""
+    sigma = cfg.textures.filter_px
     l, h, w = 2 * half[:, 0], 2 * half[:, 1], 2 * half[:, 2]
     x, y, z = local[0], local[1], local[2]
-    lum = _layers(tiles, np.where(axis == 0, z, x) + param[:, 0], np.where(axis == 1, z, y) + param[:, 1], cfg, 0.5)
+    lum = _layers(tex, pick(axis == 0, z, x) + param[:, 0], pick(axis == 1, z, y) + param[:, 1], cfg, 0.5)
     lum = lum[:, None]
     top_rel = (y + h / 2) / h  # 0 at the roof, 1 at the bottom
     side, ends = axis == 2, axis == 0
-    glass = (side | ends) & (top_rel > 0.06) & (top_rel < 0.38)
-    glass &= np.where(side, np.abs(x + 0.05 * l) < 0.3 * l, np.abs(z) < 0.42 * w)
+    glass = (side | ends) * band(top_rel, 0.06, 0.38, sigma)
+    glass *= np.where(side, band(x + 0.05 * l, -0.3 * l, 0.3 * l, sigma), band(z, -0.42 * w, 0.42 * w, sigma))
     wheel_r = 0.32
-    wheel = side & ((np.minimum(np.abs(x - 0.3 * l), np.abs(x + 0.3 * l)) ** 2
-                     + (y - (h / 2 - wheel_r)) ** 2) < wheel_r**2)
-    lamp = ends & (top_rel > 0.55) & (top_rel < 0.7) & (np.abs(z) > 0.28 * w) & (np.abs(z) < 0.45 * w)
+    dist2 = np.minimum(np.abs(x.x - 0.3 * l), np.abs(x.x + 0.3 * l)) ** 2 + (y.x - (h / 2 - wheel_r)) ** 2
+    edge = None if x.du is None else np.sqrt(0.5 * (x.width(sigma) ** 2 + y.width(sigma) ** 2))
+    wheel = side * disc(dist2, edge, wheel_r)
+    lamp = ends * band(top_rel, 0.55, 0.7, sigma) * band(abs(z), 0.28 * w, 0.45 * w, sigma)
     lamp_colour = np.where((sign > 0)[:, None], np.float32([0.95, 0.92, 0.75]), np.float32([0.8, 0.1, 0.08]))
-    colour = np.where(glass[:, None], np.float32([0.22, 0.26, 0.33]) * (0.2 + 0.9 * lum), tint * lum)
-    colour = np.where(wheel[:, None], np.float32([0.14, 0.14, 0.14]) * (0.3 + 0.8 * lum), colour)
-    return np.where(lamp[:, None], lamp_colour * (0.6 + 0.4 * lum), colour)
+    colour = _mix(np.float32([0.22, 0.26, 0.33]) * (0.2 + 0.9 * lum), tint * lum, glass)
+    colour = _mix(np.float32([0.14, 0.14, 0.14]) * (0.3 + 0.8 * lum), colour, wheel)
+    return _mix(lamp_colour * (0.6 + 0.4 * lum), colour, lamp)
+
+
+def pixel_footprint(t: np.ndarray, d: np.ndarray, normal: np.ndarray, pixel_step) -> tuple[np.ndarray, np.ndarray]:
+    """Change of the hit point X = o + t d (3, N) on its plane (normal (3, N) or (3,)) per pixel along u and v.
+
+    A ray moved by one pixel, d + step, meets the plane at X + t (step - (n . step) / (n . d) d).
+    """
+    n_d = np.einsum("i...,i...->...", normal, d) if normal.ndim == 2 else normal @ d
+    n_d = np.copysign(np.maximum(np.abs(n_d), 1e-12), n_d)
+    out = []
+    for step in pixel_step:
+        k = (normal.T @ step if normal.ndim == 2 else normal @ step) / n_d
+        out.append((t * (step[:, None] - k * d)).astype(np.float32))
+    return out[0], out[1]
 
 
 def _box_surface(boxes: Boxes, k: np.ndarray, X: np.ndarray, sun: np.ndarray, light):
-    """Local coordinates (3, N), face axis and sign, and Lambertian shade of points X (3, N) on boxes k."""
+    """Local coordinates (3, N), face axis and sign, Lambertian shade and world normal of points X (3, N) on
+    boxes k."""
     rel = X - np.take(boxes.centre, k, axis=0).T
     c, s = np.cos(boxes.yaw)[k], np.sin(boxes.yaw)[k]
     local = np.stack([c * rel[0] - s * rel[2], rel[1], s * rel[0] + c * rel[2]])
@@ -286,17 +280,25 @@ def _box_surface(boxes: Boxes, k: np.ndarray, X: np.ndarray, sun: np.ndarray, li
     # world normal = R_y(yaw) applied to the local face normal; only its dot with the sun matters
     n_dot_sun = np.where(axis == 0, c * sun[0] - s * sun[2], np.where(axis == 2, s * sun[0] + c * sun[2], sun[1]))
     lam = light.ambient + light.diffuse * np.maximum(0.0, sign * n_dot_sun)
-    return local, axis, sign, lam.astype(np.float32)
+    zero = np.zeros_like(c)
+    normal = np.where(axis == 0, np.stack([c, zero, -s]), np.where(axis == 2, np.stack([s, zero, c]),
+                                                                   np.stack([zero, zero + 1, zero])))
+    return local, axis, sign, lam.astype(np.float32), normal, (c, s)
 
 
 def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: np.ndarray, hit_id: np.ndarray,
-          boxes: Boxes, road: RoadCurve, tiles: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+          boxes: Boxes, road: RoadCurve, tex: NoiseTextures, cfg: SynthConfig,
+          pixel_step: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Linear RGB in [0, 1] (N, 3) of flat rays (three direction arrays (N,)) with hits (t, hit_id) from `cast`.
 
-    Points are handled component-major, (3, N), one surface kind at a time, so gathers stay small.
+    `tex`: the drive's noise tiles. `pixel_step`: the change of the world ray direction per pixel along u and v
+    (R[:, 0] / fx, R[:, 1] / fy); with it and `textures.filter_px` > 0 textures are filtered by each ray's
+    footprint, without it they are point-sampled. Points are handled component-major, (3, N), one surface
+    kind at a time, so gathers stay small.
     """
     rgb = np.empty((3, len(t)), dtype=np.float32)  # colour planes: 1-D scatters are fast, row scatters are not
     sun = sun_direction(cfg)
+    filtered = pixel_step is not None and cfg.textures.filter_px > 0
 
     def put(sel, colour):
         for c in range(3):
@@ -305,7 +307,8 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
 
     def points(sel):
         ts = t[sel]
-        return np.stack([origin[i] + ts * d[i][sel] for i in range(3)])
+        ds = np.stack([a[sel] for a in d])
+        return ts, ds, origin[:, None] + ts * ds
 
     sel = np.nonzero(hit_id == SKY)[0]
     put(sel, sky_colour(np.stack([a[sel] for a in d], 1), cfg))
@@ -313,7 +316,9 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
     sel = np.nonzero(hit_id == GROUND)[0]
     if len(sel):
         lam = light.ambient + light.diffuse * max(0.0, -sun[1])
-        put(sel, _ground_albedo(points(sel), road, tiles, cfg) * np.float32(lam))
+        ts, ds, X = points(sel)
+        Xc = Coord(X, *pixel_footprint(ts, ds, np.array([0.0, 1.0, 0.0]), pixel_step)) if filtered else Coord(X)
+        put(sel, _ground_albedo(Xc, road, tex, cfg) * np.float32(lam))
 
     on_box = np.nonzero(hit_id >= 0)[0]
     box_of = hit_id[on_box]
@@ -323,17 +328,23 @@ def shade(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], t: n
         if len(m) == 0:
             continue
         sel, k = on_box[m], box_of[m]
-        X = points(sel)
-        local, axis, sign, lam = _box_surface(boxes, k, X, sun, light)
+        ts, ds, X = points(sel)
+        local, axis, sign, lam, normal, (c, s) = _box_surface(boxes, k, X, sun, light)
+        if filtered:
+            dX = pixel_footprint(ts, ds, normal, pixel_step)
+            Xc = Coord(X, *dX)
+            local = Coord(local, *(np.stack([c * e[0] - s * e[2], e[1], s * e[0] + c * e[2]]) for e in dX))
+        else:
+            Xc, local = Coord(X), Coord(local)
         tint = np.take(boxes.tint, k, axis=0).astype(np.float32)
         param, half = np.take(boxes.param, k, axis=0), np.take(boxes.half, k, axis=0)
         if kind == SIDEWALK:
-            albedo = _sidewalk(X, axis, tint, tiles, cfg)
+            albedo = _sidewalk(Xc, axis, tint, tex, cfg)
         elif kind == BUILDING:
-            albedo = _building(X, local, axis, half, tint, param, tiles, cfg)
+            albedo = _building(Xc, local, axis, half, tint, param, tex, cfg)
         elif kind == POLE:
-            albedo = _pole(X, local, axis, tint, param, tiles, cfg)
+            albedo = _pole(Xc, local, axis, tint, param, tex, cfg)
         else:
-            albedo = _car(local, axis, sign, half, tint, param, tiles, cfg)
+            albedo = _car(local, axis, sign, half, tint, param, tex, cfg)
         put(sel, albedo * lam[:, None])
     return np.clip(rgb, 0.0, 1.0, out=rgb).T
