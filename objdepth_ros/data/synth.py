@@ -1,9 +1,9 @@
 """The synthetic driving world: procedural KITTI-like drives with exact ground truth.
 
 `generate_drive(config, seed)` streams `Frame`s (RGB, depth, instances, 3D boxes, camera pose) rendered by
-ray casting the scene of `synth_scene` with `synth_render`. `SynthWorld` gives random access to any
-frame and to the per-frame internals (exact camera and object poses, arbitrary rays) that tests and a
-KITTI-format writer reuse. Same config and seed give the same bytes.
+ray casting the scene of `synth_scene` with `synth_render` (textures anti-aliased by `synth_texture`).
+`SynthWorld` gives random access to any frame and to the per-frame internals (exact camera and object poses,
+arbitrary rays) that tests and a KITTI-format writer reuse. Same config and seed give the same bytes.
 
 Frames: `odom` is the camera optical frame of frame 0 (T_odom_camera of frame 0 is the identity). Pixel
 centres are at integer (u, v); K is KITTI's P_rect_02 scaled to the output size. Cars are listed when at

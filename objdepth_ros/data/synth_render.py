@@ -3,9 +3,12 @@
 Rays are parameterised as X = o + t d with d = R_W_cam K^-1 [u, v, 1], so the ray parameter t of a hit
 is its camera z: the depth image is t itself. The ground plane is tested for every ray; each box is
 tested only on the pixel rectangle its near-clipped projection covers, which keeps the work close to
-a few ray-box tests per pixel. Colours are functions of the surface point alone (world coordinates for
-the static world, object coordinates for cars) times a Lambertian shade of the face normal under a fixed
-sun: a surface point has the same colour in every frame (brightness constancy), no shadows, no noise.
+a few ray-box tests per pixel. Surface colours are functions of the surface point alone (world coordinates
+for the static world, object coordinates for cars) times a Lambertian shade of the face normal under a fixed
+sun: no shadows, no noise, the surface is brightness constant. A pixel shows that surface colour averaged
+over its footprint on the surface (ray differentials, `pixel_footprint`; textures and patterns prefiltered
+in `synth_texture`), so sub-pixel texture does not alias; with `textures.filter_px = 0` it shows the point
+sample at the ray's hit. Geometry (depth, hit ids) does not depend on the texture filtering.
 """
 
 from __future__ import annotations
