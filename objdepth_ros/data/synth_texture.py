@@ -86,21 +86,11 @@ class Coord:
     def _map(self, fx, fd) -> Coord:
         return Coord(fx(self.x), None if self.du is None else fd(self.du), None if self.dv is None else fd(self.dv))
 
-    def __add__(self, other) -> Coord:
-        if isinstance(other, Coord):
-            return Coord(self.x + other.x, *(None if a is None else a + b for a, b in
-                                             ((self.du, other.du), (self.dv, other.dv))))
-        return self._map(lambda x: x + other, lambda d: d)
-
-    __radd__ = __add__
-
-    def __sub__(self, other) -> Coord:
-        return self + (-other if not isinstance(other, Coord) else other * -1.0)
+    def __add__(self, offset) -> Coord:
+        return self._map(lambda x: x + offset, lambda d: d)
 
     def __mul__(self, k) -> Coord:
         return self._map(lambda x: x * k, lambda d: d * k)
-
-    __rmul__ = __mul__
 
     def __truediv__(self, k) -> Coord:
         return self._map(lambda x: x / k, lambda d: d / k)
