@@ -134,6 +134,7 @@ def cast(origin: np.ndarray, d: tuple[np.ndarray, np.ndarray, np.ndarray], boxes
                 hit_id[region][closer] = i
     return t_best, hit_id, coverage
 
+
 def _layers(tex: NoiseTextures, a: Coord, b: Coord, cfg: SynthConfig, fine_scale: float = 1.0) -> np.ndarray:
     """Multi-scale luminance modulation (mean about 1) at surface coordinates (a, b) in metres.
 
@@ -256,8 +257,10 @@ def _car(local: Coord, axis, sign, half, tint, param, tex, cfg):
     return _mix(lamp_colour * (0.6 + 0.4 * lum), colour, lamp)
 
 
-def pixel_footprint(t: np.ndarray, d: np.ndarray, normal: np.ndarray, pixel_step) -> tuple[np.ndarray, np.ndarray]:
-    """Change of the hit point X = o + t d (3, N) on its plane (normal (3, N) or (3,)) per pixel along u and v.
+def pixel_footprint(t: np.ndarray, d: np.ndarray, normal: np.ndarray,
+                    pixel_step: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Change (float32 (3, N) each) of the hit point X = o + t d, d (3, N), on its plane (normal (3, N) or (3,))
+    per pixel along u and v, `pixel_step` being the ray direction's change per pixel (R[:, 0] / fx, R[:, 1] / fy).
 
     A ray moved by one pixel, d + step, meets the plane at X + t (step - (n . step) / (n . d) d).
     """
