@@ -22,7 +22,7 @@ from objdepth_ros.evaluation.depth import (
     split_key,
 )
 
-EIGEN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti_splits" / "eigen" / "test_files.txt"
+EIGEN = Path(__file__).resolve().parents[1] / "config" / "kitti_splits" / "eigen" / "test_files.txt"
 
 
 def test_each_metric_on_a_tiny_array():
