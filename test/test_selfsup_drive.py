@@ -22,9 +22,12 @@ W, H = 320, 96
 DT = torch.float64
 
 
-def _config(frames: int = 6) -> SynthConfig:
+def _config(frames: int = 6, filter_px: float | None = None) -> SynthConfig:
+    """The default scene at W x H; `filter_px=0` turns texture anti-aliasing off (point sampling)."""
     cfg = SynthConfig(frames=frames)
     cfg.camera.width, cfg.camera.height = W, H
+    if filter_px is not None:
+        cfg.textures.filter_px = filter_px
     return cfg
 
 
@@ -73,10 +76,14 @@ def _warps(p: dict):
     return cam, obj
 
 
-def test_object_warp_reproduces_the_renderer_exactly(pairs):
-    """Where the object-aware warp sends a target pixel, the renderer sees the same surface point."""
-    for seed, p in pairs.items():
-        world = SynthWorld(_config(), seed)
+def test_object_warp_reproduces_the_renderer_exactly():
+    """Where the object-aware warp sends a target pixel, the renderer sees the same surface point.
+
+    With point-sampled textures (`filter_px=0`) a surface point has exactly one colour in every frame, so
+    the colours must agree to float precision; prefiltered textures depend on each ray's footprint."""
+    for seed in SEEDS:
+        world = SynthWorld(_config(filter_px=0.0), seed)
+        p = _pair(world, 3, 4)
         _, obj = _warps(p)
         uv = obj.uv[0].numpy()
         seen = world.cast(4, uv[0], uv[1])
@@ -92,10 +99,11 @@ def test_object_warp_reproduces_the_renderer_exactly(pairs):
 
 
 def test_object_aware_view_matches_moving_cars_like_background(pairs):
-    """Mean pe (0.85 SSIM + 0.15 L1) with exact depth and poses, seeds 0, 1, 3 (measured with the renderer of
-    this commit): background 0.193 / 0.177 / 0.185; moving-car pixels, object-aware 0.111 / 0.133 / 0.144;
-    the same pixels with the camera-only warp 0.285 / 0.320 / 0.297. The background floor is the renderer's
-    texture aliasing (one ray per pixel), not geometry (see the exact test above)."""
+    """Mean pe (0.85 SSIM + 0.15 L1) with exact depth and poses, seeds 0, 1, 3, anti-aliased textures
+    (measured): background 0.035 / 0.023 / 0.021; moving-car pixels, object-aware 0.029 / 0.023 / 0.045,
+    inside the cars (1 px from their outline, where bilinear sampling does not mix car and background)
+    0.022 / 0.009 / 0.026; the same pixels with the camera-only warp 0.204 / 0.209 / 0.268.
+    (Point-sampled textures: background 0.18, movers 0.10-0.15 vs camera-only 0.28-0.32.)"""
     for seed, p in pairs.items():
         cam, obj = _warps(p)
         pe_cam = photometric_error(cam.image, p["target"])[0, 0]
@@ -105,11 +113,14 @@ def test_object_aware_view_matches_moving_cars_like_background(pairs):
             movers |= (p["instances"][0] == i) & m
         both = obj.valid[0, 0] & cam.valid[0, 0]
         movers &= both
+        inside = torch.nn.functional.max_pool2d(-movers[None, None].double(), 3, 1, 1)[0, 0] > -0.5
+        inside = ~inside & movers  # movers whose 3x3 neighbourhood is all mover pixels
         background = (p["instances"][0] == 0) & ~p["sky"] & both
-        assert movers.sum() > 500, f"seed {seed}: drive has too few moving-car pixels to test"
-        bg, mov_obj, mov_cam = pe_obj[background].mean(), pe_obj[movers].mean(), pe_cam[movers].mean()
-        assert mov_obj < 1.1 * bg, f"seed {seed}: object-aware {mov_obj:.3f} vs background {bg:.3f}"
-        assert mov_cam > 1.6 * mov_obj, f"seed {seed}: camera-only {mov_cam:.3f} vs object-aware {mov_obj:.3f}"
+        assert inside.sum() > 300, f"seed {seed}: drive has too few moving-car pixels to test"
+        bg, mov_obj, mov_cam = pe_obj[background].mean(), pe_obj[inside].mean(), pe_cam[inside].mean()
+        assert mov_obj < 1.5 * bg, f"seed {seed}: object-aware {mov_obj:.3f} vs background {bg:.3f}"
+        assert mov_cam > 4.0 * mov_obj, f"seed {seed}: camera-only {mov_cam:.3f} vs object-aware {mov_obj:.3f}"
+        assert pe_cam[movers].mean() > 3.0 * pe_obj[movers].mean(), f"seed {seed}: whole cars"
 
 
 def test_static_test_labels_parked_static_and_moving_dynamic(pairs, previous_pairs):
