@@ -44,8 +44,8 @@ def _rss_mb() -> float:
 
 
 def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tmp: Path, seed: int) -> Trainer:
-    mcfg = ModelConfig.from_yaml(ROOT / "config" / model)
-    ckpt = tmp / f"objects_{model}.pt"
+    mcfg = ModelConfig.from_yaml(model if Path(model).is_file() else ROOT / "config" / model)
+    ckpt = tmp / f"objects_{Path(model).stem}.pt"
     if mode == "full" and not ckpt.exists():
         models = build_models(mcfg)
         from objdepth_ros.data.windows import FrameDataset, load_bag_store
@@ -60,7 +60,7 @@ def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tm
         "run": {"precision": precision, "num_workers": 0, "seed": seed},
         "objects": {"pretrained": str(ckpt) if mode == "full" else None},
     })
-    tr = Trainer(cfg, [bag], tmp / f"run_{model}_{mode}_{precision}_{time.time_ns()}", show_progress=False)
+    tr = Trainer(cfg, [bag], tmp / f"run_{Path(model).stem}_{mode}_{precision}_{time.time_ns()}", show_progress=False)
     tr.before_step()
     return tr
 
@@ -150,7 +150,7 @@ def main() -> int:
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=1)
-    ap.add_argument("--quality-model", default="model_lite.yaml")
+    ap.add_argument("--quality-model", default="model_lite.yaml", help="name in config/ or a model YAML path")
     ap.add_argument("--quality-steps", type=int, default=0, help="0: skip the fp32/bf16 loss comparison")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--memory", action="store_true", help="also measure peak memory (one child process per variant)")

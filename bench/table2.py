@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,6 +42,36 @@ def run(*args: str, threads: int, log: Path | None = None) -> None:
     p = objdepth(*args, threads=threads, log=log)
     if p.wait() != 0:
         raise SystemExit(f"failed ({p.returncode}): objdepth {' '.join(args)}" + (f"; see {log}" if log else ""))
+
+
+def pool(metrics: list[dict], pixels: list[int]) -> dict:
+    """Eigen metrics of several evaluations as one: pixel-weighted means; RMSEs pooled as root mean squares."""
+    w = np.asarray(pixels, dtype=np.float64)
+    out = {}
+    for k in METRICS:
+        v = np.asarray([m[k] for m in metrics], dtype=np.float64)
+        rms = k.startswith("rmse")
+        out[k] = float(np.sqrt(np.average(v**2, weights=w)) if rms else np.average(v, weights=w))
+    return out
+
+
+def depth_predictions(checkpoint: Path, bag: str, out: Path) -> None:
+    """DepthNet's depth for every frame of `bag`, written as a prediction bag (what `objdepth infer
+    --no-objects` writes, minus the odometry: its accumulation rejected a long drive's drifting rotation)."""
+    import torch
+
+    from objdepth_ros.data.bag import BagWriter
+    from objdepth_ros.data.frame import Prediction
+    from objdepth_ros.data.windows import load_bag_store
+    from objdepth_ros.model.checkpoint import load_checkpoint
+
+    models, _ = load_checkpoint(checkpoint)
+    store = load_bag_store(bag, tuple(models.config.input_size))
+    with torch.inference_mode(), BagWriter(out) as writer:
+        for i in range(len(store)):
+            x = torch.from_numpy(np.asarray(store.images[i], dtype=np.float32) / 255.0).permute(2, 0, 1)[None]
+            depth = models.depth.depth(x)[0, 0].numpy().astype(np.float32)
+            writer.write_prediction(Prediction(int(store.stamps[i]), "camera", depth, store.K[i]), markers=False)
 
 
 def drives(folder: Path, seeds: list[int], frames: int, threads: int) -> list[str]:
@@ -131,23 +162,27 @@ def main() -> int:
 
     rows = {}
     for m in args.modes:
-        preds = []
-        for bag in test_bags:
-            pred = out / m / f"pred_{Path(bag).name}"
+        per_drive = []
+        for bag in test_bags:  # one evaluation per drive: synthetic drives share their stamps
+            name = Path(bag).name
+            pred = out / m / f"pred_{name}"
             if not pred.exists():
-                run("infer", "--checkpoint", str(out / m / "checkpoints" / "last.pt"), "--bag", bag,
-                    "--out", str(pred), "--no-objects", "--no-colormap", threads=args.threads)
-            preds.append(str(pred))
-        js = out / m / "eval_depth.json"
-        run("eval", "depth", "--pred", *preds, "--gt", *test_bags, "--json", str(js), threads=args.threads,
-            log=out / m / "eval_depth.txt")
-        r = json.loads(js.read_text())
+                depth_predictions(out / m / "checkpoints" / "last.pt", bag, pred)
+            js = out / m / f"eval_depth_{name}.json"
+            run("eval", "depth", "--pred", str(pred), "--gt", bag, "--json", str(js), threads=args.threads,
+                log=out / m / f"eval_depth_{name}.txt")
+            per_drive.append(json.loads(js.read_text()))
+        moving = [r["moving"] for r in per_drive if r.get("moving")]
         rows[m] = {
-            "unscaled": r["unscaled"],
-            "median_scaled": r["median_scaled"],
-            "moving_abs_rel": (r["moving"] or {}).get("unscaled", {}).get("abs_rel"),
-            "moving_abs_rel_median_scaled": (r["moving"] or {}).get("median_scaled", {}).get("abs_rel"),
-            "scale": r["median_ratio"]["median"],
+            "unscaled": pool([r["unscaled"] for r in per_drive], [r["pixels"] for r in per_drive]),
+            "median_scaled": pool([r["median_scaled"] for r in per_drive], [r["pixels"] for r in per_drive]),
+            "moving_abs_rel": pool([r["unscaled"] for r in moving], [r["pixels"] for r in moving])["abs_rel"]
+            if moving else None,
+            "moving_abs_rel_median_scaled": pool([r["median_scaled"] for r in moving],
+                                                 [r["pixels"] for r in moving])["abs_rel"] if moving else None,
+            "scale": float(np.average([r["median_ratio"]["median"] for r in per_drive],
+                                      weights=[r["frames"] for r in per_drive])),
+            "scale_per_drive": [r["median_ratio"]["median"] for r in per_drive],
             "train_seconds": times.get(m),
         }
     summary = {"args": vars(args), "rows": rows, "wall_seconds": time.time() - t0}

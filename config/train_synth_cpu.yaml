@@ -6,6 +6,10 @@
 # docs/training.md gives the measured speed and the Table II results of this config.
 
 model: model_lite.yaml         # the CPU networks (320x96 input)
+model_overrides:               # the paper's 0.02 object scaling (Sec. IV-C) in another form: PoseNet's output
+  min_depth: 5.0               # x50 and a 5 m depth floor (0.1 m / 0.02), which keep Monodepth2's initial
+  pose:                        # ratio of motion to depth. With Monodepth2's 0.01 PoseNet's translation needs
+    output_scale: 0.5          # ~1e4 Adam steps to reach metric size; here a few hundred (docs/training.md)
 mode: full
 
 data:
@@ -30,7 +34,7 @@ schedule:                      # steps instead of epochs; the same 3:1 split as 
   joint_start: 1500
 
 optim:
-  lr: 1.0e-4
+  lr: 5.0e-4                   # the paper's 1e-4 is for 20 KITTI epochs; Table II here: 5e-4 -> 5e-5 in 500 steps
   lr_factor: 0.1
   batch_size: 4
   weight_decay: 0.0

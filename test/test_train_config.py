@@ -11,12 +11,16 @@ from objdepth_ros.train.config import Schedule, TrainConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name, size", [("train_kitti.yaml", (640, 192)), ("train_synth_cpu.yaml", (320, 96))])
-def test_shipped_configs_load_with_their_model(name, size):
+@pytest.mark.parametrize("name, size, lr, min_depth, pose_scale", [
+    ("train_kitti.yaml", (640, 192), 1e-4, 0.1, 0.01),  # the paper / Monodepth2
+    ("train_synth_cpu.yaml", (320, 96), 5e-4, 5.0, 0.5),  # lite, with the paper's object scaling as overrides
+])
+def test_shipped_configs_load_with_their_model(name, size, lr, min_depth, pose_scale):
     cfg = TrainConfig.from_yaml(ROOT / "config" / name)
-    assert cfg.model_config().input_size == size
+    model = cfg.model_config()
+    assert model.input_size == size and model.min_depth == min_depth and model.pose.output_scale == pose_scale
     assert cfg.mode == "full" and cfg.uses_objects and cfg.uses_scale_loss and cfg.joint
-    assert cfg.optim.lr == 1e-4 and cfg.optim.lr_factor == 0.1
+    assert cfg.optim.lr == lr and cfg.optim.lr_factor == 0.1
     assert cfg.loss.scale_weight == 0.05 and cfg.loss.photometric.ssim_weight == 0.85
     assert (cfg.augment.brightness, cfg.augment.contrast, cfg.augment.saturation, cfg.augment.hue) == (
         0.2, 0.2, 0.2, 0.1)
@@ -30,6 +34,15 @@ def test_kitti_schedule_is_the_papers_20_epochs_with_the_last_5_joint():
     assert not s.joint_at(1499) and s.joint_at(1500)
     quick = Schedule.build(cfg, steps_per_epoch=100, steps_override=40)  # --steps keeps the 3:1 split
     assert (quick.total, quick.lr_drop, quick.joint_start) == (40, 30, 30)
+
+
+def test_model_overrides_merge_into_nested_model_keys():
+    cfg = TrainConfig.from_dict({"model": "model_lite.yaml", "model_overrides": {"pose": {"output_scale": 0.2}}})
+    model = cfg.model_config()
+    assert model.pose.output_scale == 0.2 and model.pose.width == 0.5  # the rest of `pose` stays lite
+    bad = TrainConfig.from_dict({"model": "model_lite.yaml", "model_overrides": {"pose": {"scale": 1}}})
+    with pytest.raises(ValueError, match="model_overrides.*pose.scale"):
+        bad.model_config()
 
 
 def test_modes_switch_the_papers_ablation_rows():

@@ -97,6 +97,7 @@ class PretrainConfig:
 @dataclass
 class TrainConfig:
     model: Any = "model_paper.yaml"  # model config: path (relative to this file, else config/) or mapping
+    model_overrides: dict = field(default_factory=dict)  # merged into the model config (nested keys), e.g. min_depth
     mode: str = "full"  # baseline | no-scale | no-joint | full (see the module docstring)
     data: WindowConfig = field(default_factory=WindowConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -121,16 +122,26 @@ class TrainConfig:
         return self.mode == "full"
 
     def model_config(self) -> ModelConfig:
-        """The ModelConfig this run builds (path resolved against the YAML's folder, then `config/`)."""
+        """The ModelConfig this run builds (path resolved against the YAML's folder, then `config/`), with
+        `model_overrides` merged in."""
         if isinstance(self.model, dict):
-            return ModelConfig.from_dict(self.model)
-        p = Path(self.model)
-        for cand in (p, Path(self.base_dir) / p, Path(__file__).resolve().parents[2] / "config" / p.name):
-            if cand.is_file():
-                return ModelConfig.from_yaml(cand)
-        raise FileNotFoundError(
-            f"model config '{self.model}' not found (looked next to the training config and in config/)"
-        )
+            data = self.model
+        else:
+            p = Path(self.model)
+            cands = (p, Path(self.base_dir) / p, Path(__file__).resolve().parents[2] / "config" / p.name)
+            path = next((c for c in cands if c.is_file()), None)
+            if path is None:
+                raise FileNotFoundError(
+                    f"model config '{self.model}' not found (looked next to the training config and in config/)"
+                )
+            try:
+                data = yaml.safe_load(path.read_text()) or {}
+            except yaml.YAMLError as exc:
+                raise ValueError(f"model config {path} is not valid YAML: {exc}") from exc
+        try:
+            return ModelConfig.from_dict(_merge(data, self.model_overrides))
+        except ValueError as exc:
+            raise ValueError(f"model config '{self.model}' (with model_overrides): {exc}") from exc
 
     def validate(self) -> TrainConfig:
         if self.mode not in MODES:
@@ -205,6 +216,14 @@ class Schedule:
 
     def joint_at(self, step: int) -> bool:
         return step >= self.joint_start
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """`base` with `over` merged in, recursively for nested mappings."""
+    out = dict(base)
+    for k, v in (over or {}).items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def _plain(x: Any) -> Any:
