@@ -55,7 +55,7 @@ class DemoSettings:
     train_config: str = str(TRAIN_CONFIG)  # quick mode writes its own tiny-model config instead
 
 
-QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2,), train_frames=6, test_frames=5,
+QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2, 3), train_frames=6, test_frames=5,
                      objects_steps=2, depth_steps=2, viz_every=2, replay_rate=4.0, train_config="")
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
@@ -131,16 +131,34 @@ def quick_config(path: Path) -> Path:
     return path
 
 
+def test_drive_config(path: Path, index: int) -> Path:
+    """Scene config of held-out drive `index`: its own start time, 1000 s after the previous drive's.
+
+    The test drives are evaluated together and predictions pair with ground truth by stamp, so no two
+    drives may share stamps (every synthetic drive otherwise starts at the same default epoch).
+    """
+    from .data.synth_config import SynthConfig
+
+    stamp = SynthConfig().start_stamp_ns + (index + 1) * 1000 * 10**9
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(f"# written by objdepth demo: held-out drive {index} starts at its own time\n"
+                   f"start_stamp_ns: {stamp}\n")
+    os.replace(tmp, path)
+    return path
+
+
 def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     """The demo's steps in order."""
     w, h = s.size
     steps: list[Step] = []
     for kind, bags, seeds, frames in (("train", lay.train, s.train_seeds, s.train_frames),
                                       ("test", lay.test, s.test_seeds, s.test_frames)):
-        for bag, seed in zip(bags, seeds):
-            steps.append(Step(f"synthetic {kind} drive, seed {seed}",
-                              ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed),
-                               "--size", f"{w}x{h}"], [bag]))
+        for k, (bag, seed) in enumerate(zip(bags, seeds)):
+            argv = ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed), "--size", f"{w}x{h}"]
+            if kind == "test":
+                argv += ["--config", str(test_drive_config(lay.out / "config" / f"synth_{bag.name}.yaml", k))]
+            steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
     cfg = s.train_config
     data = [str(b) for b in lay.train]
     common = ["--config", cfg, "--data", *data, "--device", "cpu"]

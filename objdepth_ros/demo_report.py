@@ -175,7 +175,9 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     mode = "quick (test-suite) mode" if summary["quick"] else "full mode"
     doc.h(1, "objdepth demo report")
     w, h = settings.size
-    doc.p(f"Run in {mode} in {summary['wall_s'] / 60:.1f} min on {summary['cpu_count']} CPU cores "
+    reused = sum(st.status == "reused" for st in steps)
+    when = f", {reused} of {len(steps)} steps reused from an earlier run (their time is not included)" if reused else ""
+    doc.p(f"Run in {mode} in {summary['wall_s'] / 60:.1f} min{when} on {summary['cpu_count']} CPU cores "
           f"(load average {summary['load_average']['min']:.1f} to {summary['load_average']['max']:.1f} during the run; "
           "the machine may have been shared, so times are indicative). "
           f"Synthetic drives at {w}x{h}: {len(settings.train_seeds)} for training (seeds "

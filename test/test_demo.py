@@ -40,7 +40,8 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
         assert row[2:9] == [f"{depth['unscaled'][k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log",
                                                                       "a1", "a2", "a3")]
         scaled = _md_row(report, label, "per-image median")
-        assert scaled[2] == f"{depth['median_scaled']['abs_rel']:.3f}" and depth["frames"] == QUICK.test_frames
+        assert scaled[2] == f"{depth['median_scaled']['abs_rel']:.3f}"
+        assert depth["frames"] == len(QUICK.test_seeds) * QUICK.test_frames  # both held-out drives, own stamps
         odom = json.loads((report_dir / "eval" / model / "odom.json").read_text())
         assert f"| {label} | {odom['snippet_ate']['mean']:.4f} ± " in report
     assert "| Car | 3d |" in report and "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
