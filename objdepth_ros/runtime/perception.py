@@ -301,6 +301,8 @@ class Perception:
             T = self._correct_scale(T_raw, pairs, dt)
             self._label_motion(T, pairs, dt)
             self._T_odom = self._T_odom @ T
+            U, _, Vt = np.linalg.svd(self._T_odom[:3, :3])  # keep a proper rotation over long drives
+            self._T_odom[:3, :3] = U @ Vt
         else:
             matches = np.full(len(objects), -1)
         for i, obj in enumerate(objects):
