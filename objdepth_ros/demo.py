@@ -44,14 +44,15 @@ class DemoSettings:
     """Sizes and lengths of one demo run (the full default, or the test suite's `quick` mode)."""
 
     size: tuple[int, int] = (320, 96)  # rendered drives = the lite networks' input
-    train_seeds: tuple[int, ...] = (11, 12, 13)
+    train_seeds: tuple[int, ...] = (11, 12, 13, 14)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
-    train_frames: int = 80
-    test_frames: int = 40
-    objects_steps: int = 200
-    depth_steps: int = 80  # for both the full and the baseline run (about 4 s and 2 s a step on 2 cores)
-    viz_every: int = 4
+    train_frames: int = 100
+    test_frames: int = 50
+    objects_steps: int = 600  # about 0.12 s a step on 2 idle cores
+    depth_steps: int = 450  # each of full and baseline: about 0.9 s and 0.6 s a step on 2 idle cores
+    viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
+    device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
     train_config: str = str(TRAIN_CONFIG)  # quick mode writes its own tiny-model config instead
 
 
@@ -161,7 +162,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
             steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
     cfg = s.train_config
     data = [str(b) for b in lay.train]
-    common = ["--config", cfg, "--data", *data, "--device", "cpu"]
+    common = ["--config", cfg, "--data", *data, "--device", s.device]
     steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
                       ["train-objects", *common, "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
                       [lay.checkpoint(lay.objnet)], list(lay.train)))
@@ -177,7 +178,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
         for test in lay.test:
             out = lay.pred(model, test)
             argv = ["infer", "--checkpoint", str(lay.checkpoint(lay.run(model))), "--bag", str(test), "--out", str(out),
-                    "--params", str(NODE_PARAMS)]
+                    "--params", str(NODE_PARAMS), "--device", s.device]
             if model == "baseline":
                 argv.append("--no-objects")  # Monodepth2 has no objects (and so no scale correction)
             steps.append(Step(f"inference, {model}, {test.name}", argv, [out], [lay.checkpoint(lay.run(model)), test]))
@@ -193,7 +194,8 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
                               [lay.pred(model, t) for t in lay.test], always=True))
     ckpt = lay.checkpoint(lay.run("full"))
     shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {NODE_PARAMS} "
-             f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} &",
+             f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} "
+             f"-p device:={s.device} &",
              f"ROS_DOMAIN_ID={domain_id} objdepth play {lay.test[0]} --rate {s.replay_rate:g} "
              "--topics /camera/image_raw /camera/camera_info --wait-for /camera/image_raw /camera/camera_info",
              "kill -INT %1  # the node finalises its recording on shutdown"]
@@ -233,6 +235,9 @@ def _prepare(step: Step, reuse: bool, fresh: set[Path]) -> bool:
         if not step.outputs[0].exists():
             return True
         progress = _checkpoint_step(step.outputs[0])
+        target = int(step.argv[step.argv.index("--steps") + 1])
+        if progress is not None and progress[1] != target:
+            stale = True  # a schedule of another length: its stages do not fit this one
         if reuse and not stale and progress is not None and progress[0] >= progress[1]:
             return False
         if reuse and not stale and progress is not None:
@@ -241,7 +246,7 @@ def _prepare(step: Step, reuse: bool, fresh: set[Path]) -> bool:
             return True
         run_dir = step.outputs[0].parent.parent
         shutil.rmtree(run_dir)  # only inside the demo's own folder; the inputs changed or it is unreadable
-        step.note = "earlier run discarded (its inputs changed)"
+        step.note = "earlier run discarded (its inputs or length changed)"
         return True
     if reuse and exists and not stale:
         return False
@@ -271,7 +276,7 @@ def _domain_id() -> int:
 
 
 def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: float, queue: int, domain_id: int,
-                        timeout_s: float = 600.0) -> dict[str, Any]:
+                        device: str = "cpu", timeout_s: float = 600.0) -> dict[str, Any]:
     """Play `bag`'s camera topics live into the objdepth node (recording to `record`); returns counters.
 
     Everything runs in this process on ROS domain `domain_id`: the node as `objdepth_node` runs it, the
@@ -286,7 +291,8 @@ def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: floa
     if record.exists():
         shutil.rmtree(record) if record.is_dir() else record.unlink()
     topics = ["/camera/image_raw", "/camera/camera_info"]
-    params = {"checkpoint": str(checkpoint), "record.path": str(record), "queue_size": queue, "status_period_s": 0.0}
+    params = {"checkpoint": str(checkpoint), "record.path": str(record), "queue_size": queue, "status_period_s": 0.0,
+              "device": device}
     with RosSession(domain_id=domain_id, threads=3) as ros:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         node = PerceptionNode(context=ros.context, parameter_overrides=overrides)
@@ -368,7 +374,8 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
             _run_step(step, run)
         else:
             replay = replay_through_node(lay.checkpoint(lay.run("full")), lay.test[0], lay.replay,
-                                         rate=s.replay_rate, queue=s.test_frames + 10, domain_id=domain)
+                                         rate=s.replay_rate, queue=s.test_frames + 10, domain_id=domain,
+                                         device=s.device)
             if replay["recorded"]:
                 replay.update(compare_recordings(lay.replay, lay.pred("full", lay.test[0])))
             step.note = f"{replay['recorded']} of {replay['played_images']} frames recorded"

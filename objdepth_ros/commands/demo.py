@@ -24,6 +24,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="tiny drives, a tiny model and 2 training steps: the whole pipeline in well under a minute "
                    "(what the test suite runs); the numbers mean nothing")
+    p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 600)")
+    p.add_argument("--depth-steps", type=int, metavar="N",
+                   help="training steps of each depth model (default 450, what fits the 15 minutes; the training "
+                   "docs measure what longer schedules give)")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
 
@@ -42,10 +47,22 @@ def _runner(subparsers: argparse._SubParsersAction):
 
 
 def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> int:
-    from ..demo import DemoError, run_demo
+    from dataclasses import replace
 
+    from ..demo import QUICK, DemoError, DemoSettings, run_demo
+
+    settings = QUICK if args.quick else DemoSettings()
+    for name in ("objects_steps", "depth_steps"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            print(f"objdepth demo: --{name.replace('_', '-')} must be at least 1, got {value}", file=sys.stderr)
+            return 2
+        if value is not None:
+            settings = replace(settings, **{name: value})
+    if args.device:
+        settings = replace(settings, device=args.device)
     try:
-        report = run_demo(args.out, _runner(subparsers), quick=args.quick, reuse=args.reuse)
+        report = run_demo(args.out, _runner(subparsers), quick=args.quick, reuse=args.reuse, settings=settings)
     except (DemoError, FileNotFoundError, ValueError) as err:
         print(f"objdepth demo: {err}", file=sys.stderr)
         return 1
