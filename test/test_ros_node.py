@@ -342,10 +342,15 @@ def test_node_process_with_params_file_records_and_stops_cleanly_on_ctrl_c(check
             camera = Camera(ros.node("camera"))
             out = Listener(ros.node("listener"))
             camera.wait_matched(60.0)
+            # Across processes discovery is not symmetric in time: a periodic status message proves the node's
+            # writers have matched this process's readers; the pause lets its readers match the camera's writers.
+            assert out.wait("status", 1, timeout=60.0), "the node published no status"
+            time.sleep(1.0)
             for frame in drive[:3]:
                 camera.send(frame)
                 time.sleep(0.1)
-            assert [_ns(m.header) for m in out.wait("depth", 3)] == [f.stamp_ns for f in drive[:3]]
+            got = [_ns(m.header) for m in out.wait("depth", 3)]
+            assert got == [f.stamp_ns for f in drive[:3]], out.wait("status", 1)[-1].data
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
