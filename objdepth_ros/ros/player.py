@@ -32,6 +32,7 @@ class PlayStats:
     published: Counter = field(default_factory=Counter)  # topic -> messages
     loops: int = 0
     max_lag_s: float = 0.0  # worst delay of a message behind its scheduled wall time
+    span_s: float = 0.0  # wall time from the first to the last message published (of the last loop)
     stopped: bool = False  # True when the stop event ended playback early
 
 
@@ -163,6 +164,7 @@ class BagPlayer:
                 self._publish_clock(t_ns)
             self._publishers[conn.topic].publish(bytes(raw))
             stats.published[conn.topic] += 1
+            stats.span_s = time.monotonic() - wall0
 
     def _publish_clock(self, t_ns: int) -> None:
         self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
