@@ -4,8 +4,11 @@
    channels-last, run alternately on the same synthetic frames so machine load hits both alike.
 2. Node overhead: a camera node publishes one frame at a time (the next after the previous output came
    back), the listener takes the time from publish to the last output (~/odom); overhead = that minus the
-   pipeline's own time for the frame (measured inside the node).
-3. Sustained output rate with a 10 Hz camera for `--seconds`, and the frames dropped by the bounded queue.
+   pipeline's own time for the frame (measured inside the node); also the node's internal part (decode,
+   queue, building and publishing the outputs) apart from the DDS transport of the 640x192 image.
+3. Sustained output rate with a 10 Hz camera for `--seconds`, and the frames dropped by the bounded queue;
+   both variants with ObjectNet, and bf16 channels-last without it (depth + pose alone).
+The node's worker runs in the main thread, as `objdepth_node` runs it.
 
     .venv/bin/python bench/bench_node.py --config paper --size 640x192 --frames 6 --seconds 15 \
         --json docs/bench_node.json
@@ -70,8 +73,11 @@ def stage_latency(models, frames, repeats: int) -> dict:
     return out
 
 
-def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: int) -> dict:
-    """Node overhead (one frame in flight) and the sustained rate with a 10 Hz camera."""
+def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: int, objects: bool = True) -> dict:
+    """Node overhead (one frame in flight) and the sustained rate with a 10 Hz camera.
+
+    The node's worker runs in this main thread, as in `objdepth_node`; a driver thread plays the camera.
+    """
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -82,10 +88,13 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
     precision, cl = VARIANTS[variant]
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     b = rclpy_builder()
+    # 4 executor threads: camera, listener and node share this process (with 2, callbacks queue behind each
+    # other and add 40-170 ms to publish-to-receive; objdepth_node alone in its process uses 2)
     with RosSession(domain_id=domain, threads=4) as ros:
-        node = PerceptionNode(context=ros.context, parameter_overrides=[
+        node = PerceptionNode(context=ros.context, worker_thread=False, parameter_overrides=[
             Parameter("checkpoint", value=str(checkpoint)), Parameter("precision", value=precision),
             Parameter("memory_format", value="channels_last" if cl else "nchw"),
+            Parameter("perception.objects", value=objects),
             Parameter("status_period_s", value=0.0), Parameter("publish.colormap", value=True)])
         ros.add(node)
         cam = ros.node("bench_camera")
@@ -100,9 +109,6 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
 
         ros.node("bench_listener").create_subscription(message_class("nav_msgs/msg/Odometry"), "/objdepth/odom",
                                                         on_odom, qos)
-        while img_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0:
-            time.sleep(0.05)
-        time.sleep(0.5)
 
         def send(frame, stamp):
             header = b.header(stamp, frame.frame_id)
@@ -112,45 +118,61 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
             info_pub.publish(msgs[1])
             return t
 
-        # overhead: one frame in flight
-        sent: dict[int, float] = {}
-        for k, frame in enumerate(frames * 2):
-            stamp = frames[0].stamp_ns + k * 10**8 + 10**12
-            done.clear()
-            sent[stamp] = send(frame, stamp)
-            done.wait(60.0)
-        time.sleep(0.2)
-        stage = dict(node.stage_ms)
-        overhead, e2e, pipeline = [], [], []
-        for stamp, t in list(sent.items())[1:]:
-            if stamp in arrivals and stamp in stage:
-                e2e.append((arrivals[stamp] - t) * 1e3)
-                pipeline.append(stage[stamp]["total"])
-                overhead.append(e2e[-1] - pipeline[-1])
+        result: dict = {"variant": variant, "objects": objects}
 
-        # sustained: 10 Hz camera
-        before = dict(node.counters)
-        n_before = len(arrivals)
-        t0 = time.perf_counter()
-        k = 0
-        while time.perf_counter() - t0 < seconds:
-            frame = frames[k % len(frames)]
-            send(frame, frames[0].stamp_ns + k * 10**8 + 2 * 10**12)
-            k += 1
-            time.sleep(max(0.0, t0 + k * 0.1 - time.perf_counter()))
-        time.sleep(2.0)
-        outputs = len(arrivals) - n_before
+        def drive() -> None:
+            try:
+                while img_pub.get_subscription_count() == 0 or info_pub.get_subscription_count() == 0:
+                    time.sleep(0.05)
+                time.sleep(0.5)
+                # overhead: one frame in flight
+                sent: dict[int, float] = {}
+                for k, frame in enumerate(frames * 2):
+                    stamp = frames[0].stamp_ns + k * 10**8 + 10**12
+                    done.clear()
+                    sent[stamp] = send(frame, stamp)
+                    done.wait(60.0)
+                time.sleep(0.2)
+                stage = dict(node.stage_ms)
+                # inside the node: decode + pipeline + publish (latency_ms) minus the pipeline, per frame
+                internal = [lat - st["total"] for lat, (_, st) in zip(node.latency_ms, node.stage_ms)][1:]
+                overhead, e2e, pipeline = [], [], []
+                for stamp, t in list(sent.items())[1:]:
+                    if stamp in arrivals and stamp in stage:
+                        e2e.append((arrivals[stamp] - t) * 1e3)
+                        pipeline.append(stage[stamp]["total"])
+                        overhead.append(e2e[-1] - pipeline[-1])
+                # sustained: 10 Hz camera
+                before = dict(node.counters)
+                n_before = len(arrivals)
+                t0 = time.perf_counter()
+                k = 0
+                while time.perf_counter() - t0 < seconds:
+                    frame = frames[k % len(frames)]
+                    send(frame, frames[0].stamp_ns + k * 10**8 + 2 * 10**12)
+                    k += 1
+                    time.sleep(max(0.0, t0 + k * 0.1 - time.perf_counter()))
+                outputs = len(arrivals) - n_before
+                time.sleep(1.0)  # frames still in the pipeline at the end are not counted
+                result.update({
+                    "e2e_ms_median": median(e2e), "pipeline_ms_median": median(pipeline),
+                    "overhead_ms_median": median(overhead),
+                    "node_internal_ms_median": median(internal),
+                    "overhead_share": median(overhead) / median(pipeline) if pipeline else float("nan"),
+                    "frames_measured": len(overhead),
+                    "sustained_input_frames": k, "sustained_outputs": outputs,
+                    "sustained_output_hz": outputs / seconds,
+                    "sustained_dropped_queue": node.counters["dropped_queue"] - before["dropped_queue"],
+                })
+            finally:
+                node.stop()
+
+        driver = threading.Thread(target=drive, name="bench-camera")
+        driver.start()
+        node.run()
+        driver.join()
         node.close()
-        return {
-            "variant": variant,
-            "e2e_ms_median": median(e2e), "pipeline_ms_median": median(pipeline),
-            "overhead_ms_median": median(overhead),
-            "overhead_share": median(overhead) / median(pipeline) if pipeline else float("nan"),
-            "frames_measured": len(overhead),
-            "sustained_input_frames": k, "sustained_outputs": outputs,
-            "sustained_output_hz": outputs / seconds,
-            "sustained_dropped_queue": node.counters["dropped_queue"] - before["dropped_queue"],
-        }
+        return result
 
 
 def main() -> int:
@@ -186,6 +208,11 @@ def main() -> int:
                 print(f"node run, {variant} ...", file=sys.stderr)
                 result["node"][variant] = node_runs(ckpt, frames, variant, args.seconds, (os.getpid() + i) % 200 + 20)
                 print(json.dumps(result["node"][variant], indent=1), file=sys.stderr)
+            variant = "bf16_channels_last"
+            print(f"node run, {variant}, depth + pose only (perception.objects false) ...", file=sys.stderr)
+            result["node"][f"{variant}_no_objects"] = node_runs(ckpt, frames, variant, args.seconds,
+                                                                (os.getpid() + 7) % 200 + 20, objects=False)
+            print(json.dumps(result["node"][f"{variant}_no_objects"], indent=1), file=sys.stderr)
     result["load_average_end"] = os.getloadavg()
     text = json.dumps(result, indent=1)
     if args.json:

@@ -189,16 +189,20 @@ def node_main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with RosSession([sys.argv[0], *args], threads=2) as ros:
         try:
-            node = PerceptionNode(context=ros.context)
+            node = PerceptionNode(context=ros.context, worker_thread=False)
         except (CheckpointError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
             print(f"objdepth_node: {exc}", file=sys.stderr)
             return 2
         ros.add(node)
-        try:
-            while ros.context.ok():
-                time.sleep(0.2)
-        except KeyboardInterrupt:
+
+        def finish_frame_then_stop(signum, frame) -> None:  # Ctrl-C never cuts a frame (or its recording) in two
             node.get_logger().info("shutting down")
+            node.stop()
+
+        signal.signal(signal.SIGINT, finish_frame_then_stop)
+        signal.signal(signal.SIGTERM, finish_frame_then_stop)
+        try:
+            node.run()  # inference in the main thread (see ros.node)
         finally:
             node.close()
     return 0

@@ -1,9 +1,12 @@
 """The `objdepth` ROS 2 node: camera in, metric depth, cuboids and scale-correct odometry out.
 
 A thin shell around `runtime.Perception`. Image and CameraInfo (sensor-data QoS) are paired by stamp
-(`sync.StampPairer`) in the subscription callbacks, which only queue the pair; one worker thread decodes,
-runs the pipeline and publishes, so the executor never blocks on inference. The queue is bounded and drops
-the oldest waiting frame when the camera is faster than inference (counted), so latency never builds up.
+(`sync.StampPairer`) in the subscription callbacks, which only queue the pair; one worker decodes, runs the
+pipeline and publishes, so the executor never blocks on inference. The worker is the node's own thread, or,
+with `worker_thread=False`, whichever thread calls `run()`: the `objdepth_node` script runs it in the main
+thread, where torch's OpenMP pool runs the networks about 20 % faster than from a second thread. The queue is
+bounded and drops the oldest waiting frame when the camera is faster than inference (counted), so latency
+never builds up.
 Bad input (unknown encodings, missing or mismatched CameraInfo, time going backwards, NaN intrinsics) is
 logged with throttling and the frame skipped; the node keeps running. Outputs carry the input header.
 """
@@ -37,7 +40,7 @@ COLOUR_ENCODINGS = ("rgb8", "bgr8", "mono8")
 class PerceptionNode(Node):
     """See the module docstring; parameters in `ros.params` (config/objdepth_node.yaml)."""
 
-    def __init__(self, perception: Perception | None = None, **node_kwargs) -> None:
+    def __init__(self, perception: Perception | None = None, *, worker_thread: bool = True, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         p = self.params = declare_parameters(self)
         if p["threads"] > 0:
@@ -105,8 +108,10 @@ class PerceptionNode(Node):
                                  qos_profile_sensor_data, callback_group=group)
         if p["status_period_s"] > 0:
             self.create_timer(float(p["status_period_s"]), self._report)
-        self._worker = threading.Thread(target=self._work, name="objdepth-inference", daemon=True)
-        self._worker.start()
+        self._worker = None
+        if worker_thread:
+            self._worker = threading.Thread(target=self.run, name="objdepth-inference", daemon=True)
+            self._worker.start()
         self.get_logger().info(
             f"listening on {self.image_topic} + {p['camera_info_topic']}; "
             f"publishing under {self.get_fully_qualified_name()}"
@@ -168,7 +173,8 @@ class PerceptionNode(Node):
 
     # ------------------------------------------------------------------------------------------ worker
 
-    def _work(self) -> None:
+    def run(self) -> None:
+        """Process queued frames until `stop()` or `close()` (the worker loop; see the module docstring)."""
         while not self._stop.is_set():
             with self._cond:
                 while not self._queue and not self._stop.is_set():
@@ -270,12 +276,17 @@ class PerceptionNode(Node):
                if self.adapter else "")
         )
 
+    def stop(self) -> None:
+        """Make `run()` return after the frame in hand (safe from a signal handler: no lock is taken)."""
+        self._stop.set()
+
     def close(self) -> None:
         """Stop the worker and the fine-tuning, save the last fine-tuned weights, finalise the recording."""
         self._stop.set()
         with self._cond:
             self._cond.notify_all()
-        self._worker.join(timeout=30.0)
+        if self._worker is not None:
+            self._worker.join(timeout=30.0)
         if self.adapter is not None:
             self.adapter.stop()
             if self.adapter.steps and self.adapter.config.checkpoint_path:
