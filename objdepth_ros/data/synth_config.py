@@ -8,11 +8,14 @@ metres per second, angles in degrees where the key says `_deg`, ranges as `[low,
 from __future__ import annotations
 
 import dataclasses
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
+
+_WHAT = "synthetic world config"
 
 
 @dataclass
@@ -159,53 +162,23 @@ class SynthConfig:
         ]
         for ok, message in checks:
             if not ok:
-                raise ValueError(f"synthetic world config: {message}")
-        for section in (self.ego.jitter, self.road, self.buildings, self.poles, self.cars, self.objects):
+                raise ValueError(f"{_WHAT}: {message}")
+        defaults = SynthConfig()
+        for name in ("ego.jitter", "road", "buildings", "poles", "cars", "lighting", "objects"):
+            section, default = operator.attrgetter(name)(self), operator.attrgetter(name)(defaults)
             for f in dataclasses.fields(section):
-                value = getattr(section, f.name)
-                if isinstance(value, list) and len(value) == 2 and value[0] > value[1]:
-                    raise ValueError(f"synthetic world config: range {f.name} = {value} has low > high")
+                value, expected = getattr(section, f.name), getattr(default, f.name)
+                if not isinstance(expected, list):
+                    continue
+                if len(value) != len(expected):
+                    raise ValueError(f"{_WHAT}: {name}.{f.name} must be a list of {len(expected)} numbers, got {value}")
+                if len(value) == 2 and value[0] > value[1]:
+                    raise ValueError(f"{_WHAT}: range {name}.{f.name} = {value} has low > high")
 
 
-def _from_dict(cls: type, data: dict[str, Any], where: str) -> Any:
-    """Build dataclass `cls` from `data`, recursing into sections; unknown keys are errors."""
-    if not isinstance(data, dict):
-        raise ValueError(f"synthetic world config: '{where or 'top level'}' must be a mapping, got {data!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(
-            f"synthetic world config: unknown key(s) {', '.join(where + k for k in unknown)}; "
-            f"known keys here: {', '.join(sorted(fields))}"
-        )
-    defaults = cls()
-    kwargs = {}
-    for name, value in data.items():
-        current = getattr(defaults, name)
-        if dataclasses.is_dataclass(current):
-            kwargs[name] = _from_dict(type(current), value or {}, f"{where}{name}.")
-        elif isinstance(current, list):
-            if not isinstance(value, list) or len(value) != len(current):
-                raise ValueError(f"synthetic world config: {where}{name} must be a list of {len(current)} numbers")
-            kwargs[name] = [float(v) for v in value]
-        elif isinstance(current, bool) or current is None or isinstance(current, str):
-            kwargs[name] = value
-        elif isinstance(current, int):
-            if isinstance(value, float) and value.is_integer():
-                value = int(value)
-            if not isinstance(value, int):
-                raise ValueError(f"synthetic world config: {where}{name} must be an integer, got {value!r}")
-            kwargs[name] = value
-        else:
-            if not isinstance(value, (int, float)):
-                raise ValueError(f"synthetic world config: {where}{name} must be a number, got {value!r}")
-            kwargs[name] = float(value)
-    return cls(**kwargs)
-
-
-def config_from_dict(data: dict[str, Any]) -> SynthConfig:
+def config_from_dict(data: dict[str, Any] | None) -> SynthConfig:
     """A validated SynthConfig from a (possibly partial) nested dict; missing keys keep their defaults."""
-    config = _from_dict(SynthConfig, data or {}, "")
+    config = dataclass_from_dict(SynthConfig, data, what=_WHAT)
     config.validate()
     return config
 
@@ -214,19 +187,13 @@ def load_config(path: str | Path | None = None) -> SynthConfig:
     """Load a SynthConfig from YAML (partial files override the defaults); None gives the defaults."""
     if path is None:
         return config_from_dict({})
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"synthetic world config {path} does not exist (see config/synth_default.yaml)")
+    data = read_yaml_mapping(path, _WHAT, see="config/synth_default.yaml")
     try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"synthetic world config {path} is not valid YAML: {exc}") from exc
-    try:
-        return config_from_dict(data or {})
+        return config_from_dict(data)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from exc
 
 
 def config_to_dict(config: SynthConfig) -> dict[str, Any]:
     """Plain nested dict of a config (for saving next to a drive or comparing)."""
-    return dataclasses.asdict(config)
+    return to_plain(config)

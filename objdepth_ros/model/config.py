@@ -8,12 +8,11 @@ stored in every checkpoint, which is how a checkpoint rebuilds its networks.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 
 PRECISIONS = ("fp32", "bf16")
 ENCODERS = ("resnet18", "resnet34")
@@ -111,55 +110,16 @@ class ModelConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of built-in types (lists, not tuples), for YAML and for checkpoints."""
-        return _plain(dataclasses.asdict(self))
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> ModelConfig:
-        return _build(cls, data or {}, "").validate()
+        return dataclass_from_dict(cls, data).validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> ModelConfig:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"model config {path} does not exist")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise ValueError(f"model config {path} is not valid YAML: {exc}") from exc
-        if data is not None and not isinstance(data, dict):
-            raise ValueError(f"model config {path} must be a mapping of keys, got {type(data).__name__}")
+        data = read_yaml_mapping(path, "model config")
         try:
             return cls.from_dict(data)
         except ValueError as exc:
             raise ValueError(f"model config {path}: {exc}") from exc
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x
-
-
-def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
-    """Instantiate dataclass `cls` from `data`, recursing into nested dataclasses; tuples from lists."""
-    if not isinstance(data, dict):
-        raise ValueError(f"'{prefix.rstrip('.')}' must be a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"unknown key(s) {', '.join(prefix + k for k in unknown)}; known: {', '.join(fields)}")
-    kwargs = {}
-    defaults = cls()
-    for name, value in data.items():
-        default = getattr(defaults, name)
-        if dataclasses.is_dataclass(default):
-            kwargs[name] = _build(type(default), value, f"{prefix}{name}.")
-        elif isinstance(value, list):
-            kwargs[name] = tuple(value)
-        elif isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            kwargs[name] = float(value)
-        else:
-            kwargs[name] = value
-    return cls(**kwargs)

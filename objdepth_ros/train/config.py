@@ -16,13 +16,11 @@ Modes (the rows of the paper's Table II):
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 from ..data.windows import AugmentConfig, WindowConfig
 from ..model.config import ModelConfig
 from ..selfsup.losses import PhotometricConfig
@@ -134,10 +132,7 @@ class TrainConfig:
                 raise FileNotFoundError(
                     f"model config '{self.model}' not found (looked next to the training config and in config/)"
                 )
-            try:
-                data = yaml.safe_load(path.read_text()) or {}
-            except yaml.YAMLError as exc:
-                raise ValueError(f"model config {path} is not valid YAML: {exc}") from exc
+            data = read_yaml_mapping(path, "model config")
         try:
             return ModelConfig.from_dict(_merge(data, self.model_overrides))
         except ValueError as exc:
@@ -162,25 +157,18 @@ class TrainConfig:
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(dataclasses.asdict(self))
+        return to_plain(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None, base_dir: str | Path = ".") -> TrainConfig:
-        cfg = _build(cls, data or {}, "")
+        cfg = dataclass_from_dict(cls, data)
         cfg.base_dir = str(base_dir)
         return cfg.validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> TrainConfig:
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"training config {path} does not exist; see config/train_*.yaml")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise ValueError(f"training config {path} is not valid YAML: {exc}") from exc
-        if data is not None and not isinstance(data, dict):
-            raise ValueError(f"training config {path} must be a mapping of keys, got {type(data).__name__}")
+        data = read_yaml_mapping(path, "training config", see="config/train_*.yaml")
         try:
             return cls.from_dict(data, base_dir=path.resolve().parent)
         except (ValueError, TypeError) as exc:
@@ -225,35 +213,3 @@ def _merge(base: dict, over: dict) -> dict:
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x
-
-
-def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
-    """Dataclass `cls` from `data`, recursing into nested dataclasses; unknown keys are errors."""
-    if not isinstance(data, dict):
-        raise ValueError(f"'{prefix.rstrip('.')}' must be a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"unknown key(s) {', '.join(prefix + k for k in unknown)}; known: {', '.join(fields)}")
-    defaults = cls()
-    kwargs = {}
-    for name, value in data.items():
-        default = getattr(defaults, name)
-        if dataclasses.is_dataclass(default) and isinstance(value, dict):
-            kwargs[name] = _build(type(default), value, f"{prefix}{name}.")
-        elif dataclasses.is_dataclass(default):
-            raise ValueError(f"'{prefix}{name}' must be a mapping, got {type(value).__name__}")
-        elif isinstance(value, list):
-            kwargs[name] = tuple(value)
-        elif isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            kwargs[name] = float(value)
-        else:
-            kwargs[name] = value
-    return cls(**kwargs)
