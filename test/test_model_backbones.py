@@ -88,9 +88,10 @@ def test_multi_image_conv1_is_tiled_and_divided():
     torch.testing.assert_close(w[:, :3], state["conv1.weight"] / 2)
     torch.testing.assert_close(w[:, 3:], state["conv1.weight"] / 2)
     # the summed response to one image repeated twice equals the ImageNet filter's response
-    x = torch.rand(1, 3, 32, 32)
-    ref = torch.nn.functional.conv2d(x, state["conv1.weight"], stride=2, padding=3)
-    torch.testing.assert_close(net.conv1(torch.cat([x, x], 1)), ref, rtol=1e-5, atol=1e-5)
+    # (in float64: float32 sums of 147 products of random weights miss 1e-5 now and then)
+    x = torch.rand(1, 3, 32, 32, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    ref = torch.nn.functional.conv2d(x, state["conv1.weight"].double(), stride=2, padding=3)
+    torch.testing.assert_close(net.conv1.double()(torch.cat([x, x], 1)), ref, rtol=1e-10, atol=1e-10)
 
 
 @pytest.mark.parametrize("old_style", [False, True])
