@@ -145,7 +145,7 @@ def test_depth_and_pose_only_and_bf16_channels_last(models, drive):
 def test_bad_input_and_settings_are_rejected_clearly(models, drive):
     with pytest.raises(ValueError, match="no fitted anchors"):
         Perception(build_models(LITE), PerceptionConfig())
-    with pytest.raises(ValueError, match="unknown perception setting"):
+    with pytest.raises(ValueError, match=r"unknown key\(s\) perception\.windw"):
         PerceptionConfig.from_dict({"windw": 3})
     with pytest.raises(ValueError, match="device"):
         PerceptionConfig(device="tpu").validate()

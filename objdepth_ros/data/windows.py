@@ -35,6 +35,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 from tqdm import tqdm
 
+from ..config_io import dataclass_from_dict
 from ..geometry.camera import scale_intrinsics
 from .frame import Frame, ObjectBox
 
@@ -56,14 +57,7 @@ class WindowConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> WindowConfig:
-        d = dict(d or {})
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            known = sorted(cls.__dataclass_fields__)
-            raise ValueError(f"unknown data config key(s) {sorted(unknown)}; known: {known}")
-        if "size" in d:
-            d["size"] = tuple(int(v) for v in d["size"])
-        return cls(**d)
+        return dataclass_from_dict(cls, d, where="data")
 
 
 @dataclass
@@ -80,12 +74,7 @@ class AugmentConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> AugmentConfig:
-        d = dict(d or {})
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            known = sorted(cls.__dataclass_fields__)
-            raise ValueError(f"unknown augment config key(s) {sorted(unknown)}; known: {known}")
-        return cls(**d)
+        return dataclass_from_dict(cls, d, where="augment")
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ import copy
 import math
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..config_io import dataclass_from_dict
 from ..model.checkpoint import save_checkpoint
 from ..model.networks import Models
 from ..selfsup.losses import photometric_loss
@@ -53,12 +54,7 @@ class AdapterConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
-        data = dict(data or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown online_finetune setting(s) {unknown}; known: {sorted(known)}")
-        cfg = cls(**data)
+        cfg = dataclass_from_dict(cls, data, where="online_finetune")
         if cfg.lr <= 0 or cfg.divergence_ratio <= 1 or cfg.swap_every < 1 or cfg.checkpoint_every_s <= 0:
             raise ValueError(
                 "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..config_io import dataclass_from_dict
 from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import matrix_to_axis_angle
@@ -89,12 +90,7 @@ class PerceptionConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> PerceptionConfig:
         """From a mapping of the fields above; unknown keys are errors that list the known ones."""
-        data = dict(data or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown perception setting(s) {unknown}; known: {sorted(known)}")
-        return cls(**data).validate()
+        return dataclass_from_dict(cls, data, where="perception").validate()
 
 
 @dataclass
