@@ -146,6 +146,22 @@ def test_mcap_reader_decodes_the_bag_without_project_code(bag, frames):
     assert seen["/gt/odom"][1].pose.pose.position.z == pytest.approx(1.0)
 
 
+def test_chunks_are_zstd_compressed_unless_asked_not_to(bag, frames, tmp_path):
+    from mcap.reader import make_reader
+
+    def chunk_compressions(path):
+        with open(path, "rb") as f:
+            return {c.compression for c in make_reader(f).get_summary().chunk_indexes}
+
+    assert chunk_compressions(bag / "drive.mcap") == {"zstd"}
+    with BagWriter(tmp_path / "raw.mcap", compress=False) as writer:
+        for frame in frames:
+            writer.write_frame(frame)
+    assert chunk_compressions(tmp_path / "raw.mcap") == {""}
+    assert (tmp_path / "raw.mcap").stat().st_size > (bag / "drive.mcap").stat().st_size
+    assert [f.stamp_ns for f in read_frames(tmp_path / "raw.mcap")] == [f.stamp_ns for f in frames]
+
+
 def test_predictions_round_trip_with_tf(tmp_path):
     depth = np.full((6, 10), 7.5, np.float32)
     depth[0, 0] = np.nan

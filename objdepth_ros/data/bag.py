@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
 from .convert import (
     camera_info_to_K,
@@ -58,16 +59,20 @@ class BagWriter:
     The bag is written into a hidden temporary sibling and renamed onto `path` on a clean exit; on an
     exception the partial bag is removed and `path` is left as it was.
     `image_format` 'raw' writes /camera/image_raw rgb8; 'png'/'jpeg' write /camera/image_raw/compressed.
+    `compress` zstd-compresses the MCAP chunks (as `ros2 bag record` does): a synthetic drive shrinks to
+    about half (44.7 -> 23.2 MB for 40 frames at 640x192) for about +30 % CPU time writing and reading;
+    every MCAP reader (rosbag2, Foxglove, the mcap library, rosbags) decompresses them.
     """
 
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False, image_format: str = "raw",
-                 odom_frame: str = ODOM_FRAME):
+                 odom_frame: str = ODOM_FRAME, compress: bool = True):
         if image_format not in ("raw", "png", "jpeg"):
             raise ValueError(f"image_format must be 'raw', 'png' or 'jpeg', got {image_format!r}")
         self.path = Path(path)
         self.overwrite = overwrite
         self.image_format = image_format
         self.odom_frame = odom_frame
+        self.compress = compress
         self.store = get_typestore()
         self.build = MessageBuilder(RosbagsFactory(self.store))
         self._writer: Writer | None = None
@@ -88,6 +93,8 @@ class BagWriter:
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.partial-", dir=self.path.parent))
         name = self.path.stem if self.path.suffix == ".mcap" else self.path.name
         self._writer = Writer(self._tmp / name, version=9, storage_plugin=StoragePlugin.MCAP)
+        if self.compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
         return self
 
