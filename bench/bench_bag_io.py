@@ -56,12 +56,14 @@ def main() -> None:
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     frames = make_frames(args.frames, width, height)
-    formats = ("raw", "png", "jpeg")
+    variants = {"raw": {"image_format": "raw"}, "png": {"image_format": "png"}, "jpeg": {"image_format": "jpeg"},
+                "raw-nozstd": {"image_format": "raw", "compress": False}}  # the last without chunk compression
+    formats = tuple(variants)
     write_s = dict.fromkeys(formats, 0.0)
     read_s = dict.fromkeys(formats, 0.0)
     with tempfile.TemporaryDirectory() as tmp:
         paths = {fmt: Path(tmp) / fmt for fmt in formats}
-        writers = {fmt: BagWriter(paths[fmt], image_format=fmt).__enter__() for fmt in formats}
+        writers = {fmt: BagWriter(paths[fmt], **variants[fmt]).__enter__() for fmt in formats}
         for frame in frames:  # interleaved: one frame to each format in turn
             for fmt in formats:
                 start = time.perf_counter()
@@ -81,10 +83,10 @@ def main() -> None:
         inspect_s = time.perf_counter() - start
         assert report.ok, report.violations
         print(f"{args.frames} frames at {width}x{height}, {os.cpu_count()} CPUs")
-        print(f"{'format':<6} {'write fps':>10} {'read fps':>10} {'MB/frame':>9}")
+        print(f"{'format':<10} {'write fps':>10} {'read fps':>10} {'MB/frame':>9}")
         for fmt in formats:
             mb = size_of(paths[fmt]) / args.frames / 1e6
-            print(f"{fmt:<6} {args.frames / write_s[fmt]:>10.1f} {args.frames / read_s[fmt]:>10.1f} {mb:>9.3f}")
+            print(f"{fmt:<10} {args.frames / write_s[fmt]:>10.1f} {args.frames / read_s[fmt]:>10.1f} {mb:>9.3f}")
         print(f"inspect_bag (raw): {args.frames / inspect_s:.1f} frames/s")
 
         peaks = {}

@@ -59,9 +59,9 @@ class BagWriter:
     The bag is written into a hidden temporary sibling and renamed onto `path` on a clean exit; on an
     exception the partial bag is removed and `path` is left as it was.
     `image_format` 'raw' writes /camera/image_raw rgb8; 'png'/'jpeg' write /camera/image_raw/compressed.
-    `compress` zstd-compresses the MCAP chunks (as `ros2 bag record` does): a synthetic drive shrinks to
-    about half (44.7 -> 23.2 MB for 40 frames at 640x192) for about +30 % CPU time writing and reading;
-    every MCAP reader (rosbag2, Foxglove, the mcap library, rosbags) decompresses them.
+    `compress` zstd-compresses the MCAP chunks (as `ros2 bag record` does): a synthetic 640x192 frame takes
+    0.62 instead of 1.11 MB for a third more CPU time writing (docs/bag-schema.md); every MCAP reader
+    (rosbag2, Foxglove, the mcap library, rosbags) decompresses them.
     """
 
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False, image_format: str = "raw",
