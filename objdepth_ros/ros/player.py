@@ -101,10 +101,13 @@ class BagPlayer:
     def message_count(self) -> int:
         return sum(c.msgcount for c in self._connections)
 
-    def wait_for_subscribers(self, timeout_s: float, topics: list[str] | None = None) -> bool:
-        """Wait until each of `topics` (default: any played topic) has a matched subscriber.
+    def wait_for_subscribers(self, timeout_s: float, topics: list[str] | None = None, settle_s: float = 0.5) -> bool:
+        """Wait until each of `topics` (default: any played topic) has a matched subscriber, then `settle_s`.
 
-        Returns False when `timeout_s` passed first; playback may start anyway.
+        Discovery is not symmetric in time: this side may see the subscriber before the subscriber's side
+        has matched this publisher, and a best-effort subscriber (e.g. sensor-data QoS) drops what arrives
+        before that; the settle time lets the first messages through. Returns False when `timeout_s`
+        passed first; playback may start anyway.
         """
         if topics:
             unknown = [t for t in topics if t not in self._publishers]
@@ -115,6 +118,7 @@ class BagPlayer:
             counts = {t: p.get_subscription_count() for t, p in self._publishers.items()}
             ok = all(counts[t] > 0 for t in topics) if topics else any(counts.values())
             if ok:
+                time.sleep(settle_s)
                 return True
             if time.monotonic() >= deadline:
                 return False
