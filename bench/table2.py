@@ -56,8 +56,8 @@ def pool(metrics: list[dict], pixels: list[int]) -> dict:
 
 
 def depth_predictions(checkpoint: Path, bag: str, out: Path) -> None:
-    """DepthNet's depth for every frame of `bag`, written as a prediction bag (what `objdepth infer
-    --no-objects` writes, minus the odometry: its accumulation rejected a long drive's drifting rotation)."""
+    """DepthNet's depth for every frame of `bag`, written as a prediction bag: the depth part of what
+    `objdepth infer --no-objects` writes, without running PoseNet (depth is all Table II scores)."""
     import torch
 
     from objdepth_ros.data.bag import BagWriter

@@ -1,4 +1,5 @@
-"""YAML <-> dataclass configs: the one loader behind ModelConfig, TrainConfig and SynthConfig.
+"""YAML <-> dataclass configs: the one loader behind every config (model, training, data windows,
+augmentation, synthetic world, runtime perception, online fine-tuning).
 
 A config is a tree of dataclasses whose defaults define every key. A YAML mapping overrides any subset of
 the keys; an unknown key is an error naming its dotted path and the keys allowed there, so a typo never

@@ -282,7 +282,7 @@ class PerceptionNode(Node):
 
     def close(self) -> None:
         """Stop the worker and the fine-tuning, save the last fine-tuned weights, finalise the recording."""
-        self._stop.set()
+        self.stop()
         with self._cond:
             self._cond.notify_all()
         if self._worker is not None:
