@@ -3,7 +3,7 @@
 
 input_size: [640, 192]      # (width, height) of DepthNet/PoseNet input; multiples of 32
 min_depth: 0.1              # metres: depth at disparity 1 (depth = 1 / (a * disp + b))
-max_depth: 80.0             # metres: depth at disparity 0
+max_depth: 100.0            # metres: depth at disparity 0 (Monodepth2; evaluation caps at 80)
 precision: fp32             # inference arithmetic: fp32 | bf16 (autocast)
 channels_last: false        # channels-last (NHWC) memory format for the convolutions
 
@@ -16,7 +16,8 @@ pose:                       # PoseNet (Monodepth2 separate ResNet on 2 stacked f
   encoder: resnet18         # resnet18 | resnet34
   width: 1.0                # encoder channel multiplier
   decoder_channels: 256     # squeeze and 3x3 convolution channels
-  output_scale: 0.01        # the 6-vector (axis-angle, translation) is multiplied by this
+  rotation_scale: 0.01      # the axis-angle output is multiplied by this (Monodepth2)
+  translation_scale: 0.01   # the translation output is multiplied by this (Monodepth2)
 
 objects:                    # ObjectNet (M3D-RPN)
   input_size: null          # (width, height) of its input, multiples of 32; null = input_size

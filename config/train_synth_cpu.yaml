@@ -6,10 +6,6 @@
 # docs/training.md gives the measured speed and the Table II results of this config.
 
 model: model_lite.yaml         # the CPU networks (320x96 input)
-model_overrides:               # the paper's 0.02 object scaling (Sec. IV-C) in another form: PoseNet's output
-  min_depth: 5.0               # x50 and a 5 m depth floor (0.1 m / 0.02), which keep Monodepth2's initial
-  pose:                        # ratio of motion to depth. With Monodepth2's 0.01 PoseNet's translation needs
-    output_scale: 0.5          # ~1e4 Adam steps to reach metric size; here a few hundred (docs/training.md)
 mode: full
 
 data:
@@ -40,7 +36,7 @@ optim:
   weight_decay: 0.0
 
 run:
-  precision: bf16              # measured faster than fp32 at equal loss here (docs/training.md)
+  precision: auto              # bf16 only where the CPU computes it natively and faster (docs/training.md)
   num_workers: 0               # 2 cores: loading in the main process
   seed: 0
   threads: 2
@@ -66,6 +62,7 @@ objects:
   pretrained: null
   min_mask_fraction: 0.2
   max_objects: 16
+  scale: 0.02                  # the paper's object scaling (Sec. IV-C), in the object modes only
 
 pretrain:                      # from scratch on a CPU: AdamW converges in far fewer steps than SGD
   steps: 2000

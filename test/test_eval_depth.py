@@ -21,6 +21,7 @@ from objdepth_ros.evaluation.depth import (
     same_drive,
     split_key,
 )
+from objdepth_ros.evaluation.report import depth_table
 
 EIGEN = Path(__file__).resolve().parents[1] / "config" / "kitti_splits" / "eigen" / "test_files.txt"
 
@@ -162,3 +163,19 @@ def test_split_lists_and_frame_identity(tmp_path):
     bad.write_text("2011_09_26/2011_09_26_drive_0002_sync 69 l\n2011_09_26_drive_0002_sync x l\n")
     with pytest.raises(ValueError, match="bad.txt:2"):
         read_split(bad)
+
+
+def test_spread_flags_a_constant_prediction_next_to_the_ground_truths():
+    """A collapsed network (one depth everywhere) scores plausible median-scaled numbers; the spread shows it."""
+    rows = np.linspace(5.0, 50.0, 8, dtype=np.float32)[:, None]
+    gt = np.repeat(rows, 10, 1)
+    constant, good = DepthEvaluator(crop=False), DepthEvaluator(crop=False)
+    constant.add(np.full((8, 10), 5.0, np.float32), gt)
+    good.add(gt * 1.1, gt)
+    c, g = constant.result()["spread"], good.result()["spread"]
+    np.testing.assert_allclose(c["gt_log_std"], np.log(gt).std(), rtol=1e-6)
+    assert c["pred_log_std"] < 1e-12 and c["constant"]
+    np.testing.assert_allclose(g["pred_log_std"], g["gt_log_std"], rtol=1e-5)
+    assert not g["constant"]
+    assert "CONSTANT PREDICTION" in depth_table(constant.result())
+    assert "CONSTANT PREDICTION" not in depth_table(good.result())

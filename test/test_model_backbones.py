@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -170,3 +172,23 @@ def test_models_load_imagenet_files_into_all_three_encoders(tmp_path):
     torch.testing.assert_close(models.pose.encoder.conv1.weight[:, 3:], resnet["conv1.weight"] / 2)
     own = models.objects.backbone.state_dict()["features.denseblock4.denselayer16.conv2.weight"]
     assert torch.equal(own, densenet["features.denseblock4.denselayer16.conv.2.weight"])
+
+
+def test_imagenet_files_are_routed_by_their_keys_and_a_wrong_architecture_is_one_line(tmp_path):
+    from objdepth_ros.model.config import ModelConfig
+    from objdepth_ros.model.networks import build_models
+
+    torch.save(_random_state(torchvision_resnet_keys((2, 2, 2, 2)), seed=1), tmp_path / "r18.pth")
+    torch.save(_random_state(torchvision_densenet121_keys(), seed=2), tmp_path / "d121.pth")
+    paper = build_models(ModelConfig.from_dict({"input_size": [128, 64], "objects": {"head_channels": 8, "bins": 2}}))
+    reports = paper.load_imagenet_files([tmp_path / "d121.pth", tmp_path / "r18.pth"])  # any order
+    assert sorted(reports) == ["depth", "objects", "pose"] and all(r.ok for r in reports.values())
+    lite = build_models(ModelConfig.from_yaml(Path(__file__).parents[1] / "config" / "model_lite.yaml"))
+    with pytest.raises(PretrainedLoadError) as err:
+        lite.load_imagenet_files([tmp_path / "r18.pth"])
+    msg = str(err.value)
+    assert "\n" not in msg and "r18.pth do not fit ResNet" in msg and "shape mismatches (" in msg
+    assert "conv1.weight: file (64, 3, 7, 7) vs network (32, 3, 7, 7)" in msg and "more)" in msg
+    torch.save({"fc.weight": torch.zeros(2, 2)}, tmp_path / "other.pth")
+    with pytest.raises(PretrainedLoadError, match="neither a torchvision ResNet nor a DenseNet"):
+        paper.load_imagenet_files([tmp_path / "other.pth"])

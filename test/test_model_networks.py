@@ -268,3 +268,43 @@ def test_bf16_stored_weights_give_the_autocast_results():
         torch.testing.assert_close(fast.pose(x, x.flip(0)).T, models.pose(x, x.flip(0)).T, rtol=0, atol=0)
         a, b = fast.objects(x), models.objects(x)
         torch.testing.assert_close(a.box3d, b.box3d, rtol=0, atol=0)
+
+
+def test_bf16_autocast_keeps_disparity_heads_and_pose_geometry_in_float32():
+    """In bf16, sigmoid(z) rounds to exactly 1 (zero gradient) once z passes about 6, pinning a pixel at
+    min_depth for good; the disparity heads therefore run in float32, where a logit of 8 still learns."""
+    z = torch.tensor(8.0, dtype=torch.bfloat16, requires_grad=True)
+    torch.sigmoid(z).backward()
+    assert z.grad.item() == 0.0  # the failure the float32 head avoids
+    torch.manual_seed(0)
+    net = DepthNet(tiny())
+    head = net.decoder.disp[0].conv
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(8.0)  # every full-resolution logit is 8
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        disp = net(torch.rand(1, 3, 64, 64))[0]
+    assert disp.dtype == torch.float32 and 0.999 < disp.min() < 1.0
+    disp.sum().backward()
+    assert head.bias.grad.item() > 0  # sigmoid'(8) = 3.4e-4 per pixel, not 0
+    pose = PoseNet(tiny())
+    a, b = torch.rand(2, 3, 64, 96), torch.rand(2, 3, 64, 96)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        T = pose.target_to_source(a, b, source_is_later=False)
+        out = pose(b, a)
+    assert T.dtype == out.T.dtype == torch.float32
+    torch.testing.assert_close(T @ out.T, torch.eye(4).expand(2, 4, 4), atol=1e-6, rtol=0)
+
+
+def test_pose_rotation_and_translation_have_their_own_output_scales():
+    torch.manual_seed(0)
+    ref = PoseNet(tiny()).eval()
+    scaled = PoseNet(tiny(pose={"rotation_scale": 0.01, "translation_scale": 0.5})).eval()
+    scaled.load_state_dict(ref.state_dict())
+    a, b = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        r, s = ref(a, b), scaled(a, b)
+    torch.testing.assert_close(s.axis_angle, r.axis_angle)  # rotation untouched
+    torch.testing.assert_close(s.translation, 50 * r.translation)
+    old = ModelConfig.from_dict({"pose": {"output_scale": 0.5}})  # checkpoints from before the split
+    assert (old.pose.rotation_scale, old.pose.translation_scale) == (0.5, 0.5)

@@ -8,7 +8,15 @@ import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
 from objdepth_ros.geometry.se3 import make_transform, transform_from_parameters
-from objdepth_ros.selfsup.motion import SCALE_LOSS_WEIGHT, motion_magnitude, object_motion, scale_loss, static_test
+from objdepth_ros.selfsup.motion import (
+    SCALE_LOSS_WEIGHT,
+    StaticTestConfig,
+    masked_median,
+    motion_magnitude,
+    object_motion,
+    scale_loss,
+    static_test,
+)
 
 DT = torch.float64
 
@@ -86,3 +94,49 @@ def test_static_test_on_exact_shift_scene():
     assert res.error_camera[0, 0].item() == pytest.approx(res.error_object[0, 0].item(), abs=1e-12)
     assert res.error_object[0, 1] < 1e-12 and res.error_camera[0, 1] > 0.3  # exact texture: 0 vs ~0.46
     assert res.pixels[0].tolist() == [80, 80]
+
+
+def test_static_test_rejects_a_parked_car_whose_detected_pose_change_is_wrong():
+    """The exact-shift scene, with car 1 parked but detected 1 m off in the source frame: its own warp
+    (3 px instead of 1) explains its pixels badly. The paper's 'errors close enough' test rejects it; a
+    one-sided test (e_cam <= ratio e_obj + margin) would pass it and feed its wrong translation to the
+    scale loss."""
+    H, W = 12, 40
+    torch.manual_seed(0)
+    world = torch.rand(1, 3, H, W + 4, dtype=DT)
+    source = world[..., :W]
+    target = world[..., 1 : W + 1].clone()
+    depth = torch.full((1, 1, H, W), 10.0, dtype=DT)
+    K = torch.tensor([[[10.0, 0, W / 2], [0, 10.0, H / 2], [0, 0, 1]]], dtype=DT)
+    T = _translation(1.0)[None]
+    L_t = object_pose(torch.tensor([[[-1.0, 0, 10], [1.0, 0, 10]]], dtype=DT), torch.zeros(1, 2, dtype=DT))
+    L_s = torch.stack([_translation(2.0) @ T[0] @ L_t[0, 0], T[0] @ L_t[0, 1]])[None]  # car 1 detected wrong
+    slot = torch.zeros(1, H, W, dtype=torch.long)
+    slot[0, 4:12, 5:15] = 1
+    slot[0, 4:12, 21:31] = 2
+    res = static_test(target, source, depth, K, T, L_t, L_s, torch.ones(1, 2, dtype=torch.bool), slot)
+    assert res.error_camera[0, 0] < 1e-12 and res.error_object[0, 0] > 0.1
+    assert res.static.tolist() == [[False, True]]
+    capped = static_test(target, source, depth, K, T, L_t, L_s, torch.ones(1, 2, dtype=torch.bool), slot,
+                         StaticTestConfig(ratio=1e9, margin=1.0, max_object_error=0.05))
+    assert capped.static.tolist() == [[False, True]]  # the absolute cap alone rejects it too
+
+
+def test_scale_target_is_the_median_of_the_static_objects_robust_to_a_slow_mover():
+    """Three parked cars and one slow mover (0.3 m/frame) that the static test let through: the median
+    target is the camera translation exactly; the paper's mean is pulled by 0.3 / 4 on one axis."""
+    g, T, L_t = _poses(3)
+    L_t = object_pose(torch.randn(2, 4, 3, generator=g, dtype=DT) * 5, torch.randn(2, 4, generator=g, dtype=DT))
+    L_s = T[:, None] @ L_t
+    L_s[:, 3] = _translation(0.3) @ L_s[:, 3]  # the slow mover
+    static = torch.ones(2, 4, dtype=torch.bool)
+    assert scale_loss(T, L_t, L_s, static).item() == pytest.approx(0.0, abs=1e-12)
+    assert scale_loss(T, L_t, L_s, static, robust=False).item() == pytest.approx(SCALE_LOSS_WEIGHT * 0.3 / 4,
+                                                                                   rel=1e-9)
+
+
+def test_masked_median_even_odd_and_empty():
+    v = torch.tensor([[[1.0], [5.0], [3.0], [100.0]], [[2.0], [4.0], [0.0], [0.0]]], dtype=DT)
+    mask = torch.tensor([[True, True, True, False], [True, True, False, False]])
+    np.testing.assert_allclose(masked_median(v, mask).numpy(), [[3.0], [3.0]])
+    assert masked_median(v, torch.zeros(2, 4, dtype=torch.bool)).abs().sum() == 0

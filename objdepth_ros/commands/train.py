@@ -22,7 +22,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR exactly from checkpoints/last.pt")
     p.add_argument("--steps", type=int, help="override the schedule's length in steps (stages scale with it)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    p.add_argument("--precision", choices=("fp32", "bf16"), help="override run.precision")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"),
+                   help="override run.precision (auto: bf16 only where the hardware computes it natively, faster)")
+    p.add_argument("--imagenet-weights", nargs="+", metavar="PTH",
+                   help="torchvision ImageNet files (resnet18/34, densenet121) to initialise the encoders")
     p.add_argument("--workers", type=int, help="override run.num_workers (DataLoader processes)")
     p.add_argument("--threads", type=int, help="override run.threads (torch intra-op threads)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
@@ -55,6 +58,9 @@ def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
         cfg = replace(cfg, objects=replace(cfg.objects, pretrained=args.objects_checkpoint))
     if getattr(args, "objects_source", None):
         cfg = replace(cfg, objects=replace(cfg.objects, source=args.objects_source))
+    if getattr(args, "imagenet_weights", None):
+        paths = [str(Path(w).resolve()) for w in args.imagenet_weights]
+        cfg = replace(cfg, model_overrides={**cfg.model_overrides, "imagenet_weights": paths})
     return cfg
 
 
@@ -102,12 +108,15 @@ def _check_same(given: TrainConfig, saved: TrainConfig, path: Path) -> None:
 
 
 def _run(args: argparse.Namespace, fn) -> int:
+    from ..model.backbones import PretrainedLoadError
+
     try:
         cfg = _config(args)
         kwargs = {"val_bags": args.val, "resume": args.resume, "steps": args.steps, "device": args.device,
                   "show_progress": not args.no_progress}
         return fn(cfg, args.data, args.out, **kwargs)
-    except (ValueError, FileNotFoundError, FileExistsError, CheckpointError, FloatingPointError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError, CheckpointError, FloatingPointError,
+            PretrainedLoadError) as exc:
         print(f"objdepth {args.command}: error: {exc}", file=sys.stderr)
         return 1
 

@@ -8,8 +8,9 @@ intrinsics, instance masks, ground-truth boxes and depth, augmented as in the pa
   mirrored to match (see `flip_intrinsics`, `flip_box`, `mirror_pose` for the conventions);
 - colour jitter (brightness, contrast, saturation +-0.2, hue +-0.1; Monodepth2 applies it with p 0.5),
   the same parameters for all frames of a window. Networks see `color_aug`, losses use `color`.
-- ObjectNet never sees a flipped image: `object_net_inputs` un-flips `color_aug` and gives the unflipped
-  intrinsics; its detections are mirrored with `mirror_pose` / `flip_boxes2d` to match the flipped view.
+- ObjectNet never sees a flipped or colour-jittered image (it was pretrained on neither):
+  `object_net_inputs` un-flips `color` and gives the unflipped intrinsics; its detections are mirrored
+  with `mirror_pose` / `flip_boxes2d` to match the flipped view.
 
 Augmentation is deterministic: item `v` draws from `numpy.random.default_rng([seed, v])`, and the sampler
 encodes the epoch in `v` (`v = epoch * len(windows) + window`), so results do not depend on workers,
@@ -579,8 +580,8 @@ def collate_windows(items: list[dict]) -> dict:
 
 
 def object_net_inputs(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """ObjectNet's view of a batch: `color_aug` un-flipped (B, 3, 3, H, W) and the unflipped K (B, 3, 3)."""
-    images = batch["color_aug"]
+    """ObjectNet's view of a batch: `color` (not jittered) un-flipped (B, 3, 3, H, W) and the unflipped K."""
+    images = batch["color"]
     flipped = batch["flipped"].view(-1, 1, 1, 1, 1)
     return torch.where(flipped, images.flip(-1), images), batch["K_unflipped"]
 

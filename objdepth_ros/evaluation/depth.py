@@ -6,7 +6,10 @@ Per image: the predicted depth is turned into disparity (1 / depth), resized to 
 [min_depth, max_depth] after optional per-image median scaling (`median(gt) / median(pred)`); the seven
 metrics are computed per image and averaged over images. Beyond the published protocol the same metrics are
 reported on moving-object pixels, on static pixels and per ground-truth distance bin, and without any
-scaling, since metric scale is what this project claims to recover.
+scaling, since metric scale is what this project claims to recover; and the spread of the prediction
+(per-image std of log depth, next to the ground truth's), because a collapsed network that predicts one
+depth everywhere still scores plausible-looking median-scaled numbers (about 0.55 abs rel on KITTI-like
+drives): `spread.constant` flags it.
 
 Frames of a KITTI split list ("date/drive_sync frame side") are identified by the bag's name (the drive
 folder name, e.g. `2011_09_26_drive_0002_sync`, with or without `.mcap`) and the frame's 0-based position
@@ -24,6 +27,7 @@ import numpy as np
 
 from ..data.frame import ObjectBox
 
+CONSTANT_LOG_STD = 0.05  # a prediction whose log depth varies less than this per image is "constant"
 MIN_DEPTH = 1e-3
 MAX_DEPTH = 80.0
 # Garg/Eigen crop as fractions of (height, height, width, width): rows [top, bottom), cols [left, right).
@@ -187,6 +191,7 @@ class DepthEvaluator:
         self._pixels: list[np.ndarray] = []
         self.invalid_prediction_pixels = 0
         self.motion_known = 0
+        self.log_std: list[tuple[float, float]] = []  # per image: std of log depth, (prediction, ground truth)
 
     @property
     def frames(self) -> int:
@@ -219,6 +224,7 @@ class DepthEvaluator:
         g, p = gt.ravel()[idx].astype(np.float64), pred.ravel()[idx].astype(np.float64)
         ratio = median_ratio(g, p)
         self.ratios.append(ratio)
+        self.log_std.append((float(np.log(p).std()), float(np.log(g).std())))
         # group label per pixel: motion class (0 moving, 1 static, 2 unknown) x distance bin (last = outside)
         n_bins = len(self.bins) - 1
         bin_idx = np.searchsorted(self.bins, g, side="right") - 1
@@ -271,6 +277,7 @@ class DepthEvaluator:
         ratios = np.asarray(self.ratios)
         med = float(np.median(ratios))
         overall = block(0)
+        pred_std, gt_std = np.mean(self.log_std, axis=0)
         known = self.motion_known > 0
         return {
             "frames": self.frames,
@@ -281,6 +288,8 @@ class DepthEvaluator:
             "unscaled": overall["unscaled"],
             "median_scaled": overall["median_scaled"],
             "median_ratio": {"median": med, "std": float(np.std(ratios / med)), "mean": float(ratios.mean())},
+            "spread": {"pred_log_std": float(pred_std), "gt_log_std": float(gt_std),
+                       "constant": bool(pred_std < CONSTANT_LOG_STD)},
             "moving": block(1) if known else None,
             "static": block(2) if known else None,
             "motion_frames": self.motion_known,

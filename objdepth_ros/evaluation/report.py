@@ -94,6 +94,11 @@ def depth_table(result: dict) -> str:
             lines.append(row(f"{b['min']:g}-{b['max']:g} m (unscaled)", b["unscaled"], b["pixels"]))
     r = result["median_ratio"]
     lines.append(f"Scaling ratios | med: {r['median']:0.3f} | std: {r['std']:0.3f}")
+    spread = result.get("spread")
+    if spread:
+        lines.append(f"Spread (std of log depth per image) | prediction: {spread['pred_log_std']:0.3f} | "
+                     f"ground truth: {spread['gt_log_std']:0.3f}"
+                     + (" | CONSTANT PREDICTION: the depth network has collapsed" if spread["constant"] else ""))
     if result.get("invalid_prediction_pixels"):
         lines.append(f"warning: {result['invalid_prediction_pixels']} evaluated ground-truth pixels had no valid "
                      "prediction (NaN or <= 0) and were left out")

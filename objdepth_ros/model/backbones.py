@@ -204,6 +204,16 @@ class LoadReport:
     def ok(self) -> bool:
         return not (self.missing or self.unexpected or self.mismatched)
 
+    def problems(self, first: int = 3) -> str:
+        """One line: the counts of missing, unexpected and mis-shaped keys, each with its first `first` keys."""
+        parts = []
+        for name, keys in (("missing keys", self.missing), ("unexpected keys", self.unexpected),
+                           ("shape mismatches", self.mismatched)):
+            if keys:
+                more = f" (+{len(keys) - first} more)" if len(keys) > first else ""
+                parts.append(f"{name} ({len(keys)}): {', '.join(keys[:first])}{more}")
+        return "; ".join(parts)
+
     def summary(self) -> str:
         lines = [f"loaded {len(self.loaded)} tensors"]
         if self.tiled:
@@ -218,7 +228,7 @@ class LoadReport:
         return "\n".join(lines)
 
 
-def _read_state_dict(source: str | Path | Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+def read_state_dict(source: str | Path | Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     if isinstance(source, Mapping):
         return dict(source)
     path = Path(source)
@@ -248,7 +258,7 @@ def load_pretrained(
     `strict` any missing, unexpected or mis-shaped key raises `PretrainedLoadError` naming them all (and
     nothing is loaded); otherwise the fitting tensors are loaded and the report lists the rest.
     """
-    state = _read_state_dict(source)
+    state = read_state_dict(source)
     state = {(_OLD_DENSENET_KEY.sub(r"\1\2", k)): v for k, v in state.items()}
     state = {k.removeprefix("module."): v for k, v in state.items()}
     own = model.state_dict()
@@ -273,9 +283,10 @@ def load_pretrained(
         to_load[key] = value.to(target.dtype)
     report.missing = [k for k in own if k not in state and not k.endswith("num_batches_tracked")]
     if strict and not report.ok:
+        where = f" {source}" if isinstance(source, (str, Path)) else ""
         raise PretrainedLoadError(
-            f"pretrained weights do not fit {type(model).__name__} ({getattr(model, 'arch', '')}):\n"
-            f"{report.summary()}\nuse a torchvision file of the same architecture at width 1.0"
+            f"pretrained weights{where} do not fit {type(model).__name__} ({getattr(model, 'arch', '')}): "
+            f"{report.problems()}; use a torchvision file of the same architecture at width 1.0"
         )
     model.load_state_dict(to_load, strict=False)
     report.loaded = sorted(to_load)

@@ -14,7 +14,8 @@ from typing import Any
 
 from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16")  # the arithmetic a network runs in
+PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a config may say; auto: see model.precision.resolve_precision
 ENCODERS = ("resnet18", "resnet34")
 
 
@@ -34,7 +35,8 @@ class PoseConfig:
     encoder: str = "resnet18"  # resnet18 | resnet34
     width: float = 1.0  # channel multiplier of the encoder
     decoder_channels: int = 256  # channels of the squeeze and the two 3x3 convolutions
-    output_scale: float = 0.01  # the raw 6-vector is multiplied by this (small initial motions)
+    rotation_scale: float = 0.01  # the raw axis-angle is multiplied by this (Monodepth2: 0.01)
+    translation_scale: float = 0.01  # the raw translation is multiplied by this (Monodepth2: 0.01)
 
 
 @dataclass
@@ -72,9 +74,11 @@ class ModelConfig:
 
     input_size: tuple[int, int] = (640, 192)  # (width, height) of DepthNet/PoseNet input, multiples of 32
     min_depth: float = 0.1  # metres: depth at disparity 1
-    max_depth: float = 80.0  # metres: depth at disparity 0
-    precision: str = "fp32"  # inference arithmetic: fp32 | bf16 (autocast)
+    max_depth: float = 100.0  # metres: depth at disparity 0 (Monodepth2; evaluation caps at 80)
+    precision: str = "fp32"  # inference arithmetic: auto | fp32 | bf16 (autocast; auto: bf16 where native and faster)
     channels_last: bool = False  # run convolutions in channels-last (NHWC) memory format
+    imagenet_weights: tuple[str, ...] = ()  # torchvision ImageNet files loaded into the encoders before training
+    # (resnet18/34 -> DepthNet and PoseNet, densenet121 -> ObjectNet; routed by their keys; width 1.0 only)
     depth: DepthConfig = field(default_factory=DepthConfig)
     pose: PoseConfig = field(default_factory=PoseConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
@@ -90,8 +94,8 @@ class ModelConfig:
                 raise ValueError(f"{name} must be positive multiples of 32 (width, height), got {(w, h)}")
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got '{self.precision}'")
+        if self.precision not in PRECISION_CHOICES:
+            raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got '{self.precision}'")
         for name, enc in (("depth.encoder", self.depth.encoder), ("pose.encoder", self.pose.encoder)):
             if enc not in ENCODERS:
                 raise ValueError(f"{name} must be one of {ENCODERS}, got '{enc}'")
@@ -104,6 +108,8 @@ class ModelConfig:
             raise ValueError("need objects.anchor_count >= 1 and 0 < anchor_min_height <= anchor_max_height")
         if not o.anchor_ratios or min(o.anchor_ratios) <= 0:
             raise ValueError(f"objects.anchor_ratios must be positive, got {list(o.anchor_ratios)}")
+        if self.pose.rotation_scale <= 0 or self.pose.translation_scale <= 0:
+            raise ValueError("pose.rotation_scale and pose.translation_scale must be positive")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
         return self
@@ -114,7 +120,7 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> ModelConfig:
-        return dataclass_from_dict(cls, data).validate()
+        return dataclass_from_dict(cls, _upgrade(data)).validate()
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> ModelConfig:
@@ -123,3 +129,16 @@ class ModelConfig:
             return cls.from_dict(data)
         except ValueError as exc:
             raise ValueError(f"model config {path}: {exc}") from exc
+
+
+def _upgrade(data: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Checkpoints written before the split of `pose.output_scale` (one factor on rotation and translation)
+    load with that factor on both, which is what they were trained with."""
+    pose = (data or {}).get("pose")
+    if isinstance(pose, dict) and "output_scale" in pose:
+        pose = dict(pose)
+        scale = pose.pop("output_scale")
+        pose.setdefault("rotation_scale", scale)
+        pose.setdefault("translation_scale", scale)
+        data = {**data, "pose": pose}
+    return data

@@ -1,8 +1,9 @@
 """DepthNet: Monodepth2's ResNet encoder and multi-scale disparity decoder, and disparity -> metric depth.
 
 Input: RGB float images in [0, 1], (N, 3, H, W), H and W multiples of 32 and at least 64. The encoder normalisation
-(x - 0.45) / 0.225 (Monodepth2) is part of the network. Output: sigmoid disparities at 4 scales,
-`disps[s]` of shape (N, 1, H / 2^s, W / 2^s), s = 0 full resolution.
+(x - 0.45) / 0.225 (Monodepth2) is part of the network. Output: float32 sigmoid disparities at 4
+scales, `disps[s]` of shape (N, 1, H / 2^s, W / 2^s), s = 0 full resolution; the disparity convolutions and
+the sigmoid run in float32 under bf16 autocast too.
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ from torch.nn import functional
 
 from .backbones import ResNet
 from .config import ModelConfig
+from .precision import float32, keep_float32
 
 MONODEPTH_MEAN, MONODEPTH_STD = 0.45, 0.225
 NUM_SCALES = 4
 
 
-def disp_to_depth(disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 80.0) -> torch.Tensor:
+def disp_to_depth(disp: torch.Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> torch.Tensor:
     """Metric depth 1 / (a * disp + b) from sigmoid disparity: disp 0 -> max_depth, disp 1 -> min_depth.
 
     Computed in at least float32, so a bf16 network output does not lose more precision here.
@@ -76,7 +78,7 @@ class DepthDecoder(nn.Module):
             self.up0.append(ConvBlock(in0, channels[i]))
             in1 = channels[i] + (encoder_channels[i - 1] if i > 0 else 0)
             self.up1.append(ConvBlock(in1, channels[i]))
-        self.disp = nn.ModuleList(ConvBlock(channels[s], 1, activate=False) for s in range(NUM_SCALES))
+        self.disp = nn.ModuleList(keep_float32(ConvBlock(channels[s], 1, activate=False)) for s in range(NUM_SCALES))
 
     def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
         x = features[-1]
@@ -87,7 +89,8 @@ class DepthDecoder(nn.Module):
                 x = torch.cat([x, features[i - 1]], 1)
             x = self.up1[i](x)
             if i < NUM_SCALES:
-                disps[i] = torch.sigmoid(self.disp[i](x))
+                with float32(x):  # bf16 rounds sigmoid(z > ~6) to exactly 1 with zero gradient: a stuck pixel
+                    disps[i] = torch.sigmoid(self.disp[i](x.float()))
         return disps
 
 

@@ -19,6 +19,7 @@ from ..geometry.se3 import invert_transform, transform_from_parameters
 from .backbones import ResNet
 from .config import ModelConfig
 from .depth import MONODEPTH_MEAN, MONODEPTH_STD, check_input_size
+from .precision import float32, keep_float32
 
 
 @dataclass
@@ -32,21 +33,27 @@ class PoseOutput:
 
 
 class PoseDecoder(nn.Module):
-    """1x1 squeeze + ReLU, two 3x3 convs + ReLU, 1x1 to 6, mean over H and W, times `output_scale`."""
+    """1x1 squeeze + ReLU, two 3x3 convs + ReLU, 1x1 to 6, mean over H and W; the axis-angle times
+    `rotation_scale`, the translation times `translation_scale` (Monodepth2: 0.01 on both).
 
-    def __init__(self, in_ch: int, channels: int = 256, output_scale: float = 0.01):
+    The last 1x1 convolution and everything after it run in float32 even under bf16 autocast: the pose
+    becomes a rotation matrix and is inverted, where bf16's 8-bit mantissa would cost about 0.4 % of the
+    translation (more than a slow car's motion between frames)."""
+
+    def __init__(self, in_ch: int, channels: int = 256, rotation_scale: float = 0.01, translation_scale: float = 0.01):
         super().__init__()
         self.squeeze = nn.Conv2d(in_ch, channels, 1)
         self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
         self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.out = nn.Conv2d(channels, 6, 1)
-        self.output_scale = output_scale
+        self.out = keep_float32(nn.Conv2d(channels, 6, 1))
+        self.register_buffer("scale", torch.tensor([rotation_scale] * 3 + [translation_scale] * 3), persistent=False)
 
     def forward(self, feature: torch.Tensor) -> torch.Tensor:
         x = functional.relu(self.squeeze(feature))
         x = functional.relu(self.conv1(x))
         x = functional.relu(self.conv2(x))
-        return self.output_scale * self.out(x).float().mean((2, 3))
+        with float32(x):
+            return self.scale * self.out(x.float()).mean((2, 3))
 
 
 class PoseNet(nn.Module):
@@ -56,7 +63,8 @@ class PoseNet(nn.Module):
         super().__init__()
         config = config or ModelConfig()
         self.encoder = ResNet(config.pose.encoder, config.pose.width, num_input_images=2)
-        self.decoder = PoseDecoder(self.encoder.channels[-1], config.pose.decoder_channels, config.pose.output_scale)
+        p = config.pose
+        self.decoder = PoseDecoder(self.encoder.channels[-1], p.decoder_channels, p.rotation_scale, p.translation_scale)
 
     def forward(self, earlier: torch.Tensor, later: torch.Tensor) -> PoseOutput:
         if earlier.shape != later.shape:
@@ -65,10 +73,13 @@ class PoseNet(nn.Module):
         x = (torch.cat([earlier, later], 1) - MONODEPTH_MEAN) / MONODEPTH_STD
         out = self.decoder(self.encoder(x)[-1])
         axis_angle, translation = out[:, :3], out[:, 3:]
-        return PoseOutput(axis_angle, translation, transform_from_parameters(axis_angle, translation))
+        with float32(out):
+            return PoseOutput(axis_angle, translation, transform_from_parameters(axis_angle, translation))
 
     def target_to_source(self, target: torch.Tensor, source: torch.Tensor, source_is_later: bool) -> torch.Tensor:
         """T_t->s (N, 4, 4), mapping target camera coordinates to source camera coordinates."""
         if source_is_later:
             return self(target, source).T
-        return invert_transform(self(source, target).T)
+        T = self(source, target).T
+        with float32(T):
+            return invert_transform(T)

@@ -5,16 +5,21 @@ V maps an object point's coordinates to the coordinates, in the object's frame a
 where that point is at the target time: the object's own motion from s to t expressed in its source
 frame. V = I for a static object (then L_s L_t^-1 = T_t->s), whatever the camera does.
 
-Static test: an object is static when the camera motion explains its pixels about as well as its own pose
-change does: e_cam <= ratio * e_obj + margin, with e_cam / e_obj the mean photometric error of the
-object's target pixels warped with T_t->s / with L_s L_t^-1. The test is deliberately one-sided: a
-parked car whose detected pose change is noisy (e_obj > e_cam) is still static; only an object whose
-pixels the camera motion cannot explain (e_cam clearly above e_obj) moves. Defaults `ratio` 1.25 and
-`margin` 0.01 (pe units, see `losses.photometric_error`); objects with fewer than `min_pixels` valid
-pixels are left undecided (not static).
+Static test (the paper: "if the two errors are close enough, the object is then determined as static"):
+an object is static when the camera motion and its own pose change explain its pixels about equally well,
+in both directions, e_cam <= ratio * e_obj + margin and e_obj <= ratio * e_cam + margin, and its own warp
+explains them at all, e_obj <= max_object_error. e_cam / e_obj are the mean photometric errors of the
+object's target pixels warped with T_t->s / with L_s L_t^-1. A one-sided test (only the first
+inequality) passes every object whose detected pose change is wrong (large e_obj), and feeds that wrong
+translation to the scale loss; the second inequality and the cap reject it. Defaults `ratio` 1.25,
+`margin` 0.01, `max_object_error` 0.2 (pe units, see `losses.photometric_error`; a well-explained car
+scores 0.02-0.08); objects with fewer than `min_pixels` valid pixels are left undecided (not static).
+Slow movers can still pass (their two errors are close); the scale target is therefore the median over
+the static objects, not their mean, so one of them cannot move it far.
 
-Scale loss: |tran(T_t->s) - mean over static i of tran(L_s^i L_t^i^-1)|_1 (sum over x, y, z), averaged
-over the (sample, source) pairs that have a static object, times beta = 0.05; exactly 0 without one.
+Scale loss: |tran(T_t->s) - median over static i of tran(L_s^i L_t^i^-1)|_1 (sum over x, y, z; the
+median per axis, the paper's mean with `robust=False`), averaged over the (sample, source) pairs that
+have a static object, times beta = 0.05; exactly 0 without one.
 The object translations are detached by default, so the metric scale flows from the detector into the
 camera motion and never the other way round.
 """
@@ -44,10 +49,12 @@ def motion_magnitude(V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 @dataclass
 class StaticTestConfig:
-    """Thresholds of the static test: static iff e_cam <= ratio * e_obj + margin (see the module docstring)."""
+    """Thresholds of the static test: static iff the two errors are within `ratio` (+ `margin`) of each other
+    and e_obj <= `max_object_error` (see the module docstring)."""
 
     ratio: float = 1.25
     margin: float = 0.01
+    max_object_error: float = 0.2
     min_pixels: int = 20
     ssim_weight: float = 0.85
 
@@ -113,7 +120,8 @@ def static_test(
         e_cam, e_obj, pixels = object_errors(
             target, source, depth, K, T, L_t, L_s, object_valid, slot_map, cfg.ssim_weight
         )
-    static = object_valid.bool() & (pixels >= cfg.min_pixels) & (e_cam <= cfg.ratio * e_obj + cfg.margin)
+    close = (e_cam <= cfg.ratio * e_obj + cfg.margin) & (e_obj <= cfg.ratio * e_cam + cfg.margin)
+    static = object_valid.bool() & (pixels >= cfg.min_pixels) & close & (e_obj <= cfg.max_object_error)
     return StaticTestResult(static=static, error_camera=e_cam, error_object=e_obj, pixels=pixels)
 
 
@@ -124,8 +132,12 @@ def scale_loss(
     static: torch.Tensor,
     weight: float = SCALE_LOSS_WEIGHT,
     detach_objects: bool = True,
+    robust: bool = True,
 ) -> torch.Tensor:
-    """beta * |tran(T_t->s) - mean_i tran(L_s^i L_t^i^-1)|_1 over static objects (scalar; 0 without any).
+    """beta * |tran(T_t->s) - med_i tran(L_s^i L_t^i^-1)|_1 over static objects (scalar; 0 without any).
+
+    `robust`: the per-axis median over the static objects (an even count takes the mean of the middle
+    two); False: their mean, as the paper writes it.
 
     T (..., 4, 4), L_t and L_s (..., N, 4, 4), static (..., N) bool, with the same leading dimensions,
     e.g. (B, S) for S sources (L_t then expanded over S).
@@ -140,7 +152,19 @@ def scale_loss(
         t_obj = t_obj.detach()
     w = static.to(t_obj.dtype)
     count = w.sum(-1)
-    mean_obj = (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
-    err = (T[..., :3, 3] - mean_obj).abs().sum(-1)
+    target = masked_median(t_obj, static) if robust else (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
+    err = (T[..., :3, 3] - target).abs().sum(-1)
     has = (count > 0).to(err.dtype)
     return weight * (err * has).sum() / has.sum().clamp(min=1)
+
+
+def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Median over dim -2 of `values` (..., N, C) where `mask` (..., N) is True; the mean of the middle two
+    for an even count; 0 where the mask is empty."""
+    count = mask.sum(-1)  # (...)
+    big = torch.finfo(values.dtype).max
+    ordered = torch.where(mask[..., None], values, torch.full_like(values, big)).sort(-2).values
+    lo = ((count - 1).clamp(min=0) // 2)[..., None, None].expand(*values.shape[:-2], 1, values.shape[-1])
+    hi = (count // 2).clamp(max=values.shape[-2] - 1)[..., None, None].expand_as(lo)
+    mid = 0.5 * (ordered.gather(-2, lo) + ordered.gather(-2, hi))[..., 0, :]
+    return torch.where((count > 0)[..., None], mid, torch.zeros_like(mid))

@@ -16,13 +16,13 @@ Modes (the rows of the paper's Table II):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 from ..data.windows import AugmentConfig, WindowConfig
-from ..model.config import ModelConfig
+from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..selfsup.losses import PhotometricConfig
 from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
 
@@ -51,7 +51,8 @@ class OptimConfig:
 
 @dataclass
 class RunConfig:
-    precision: str = "fp32"  # fp32 | bf16: autocast of the network forwards (losses stay float32)
+    precision: str = "auto"  # auto | fp32 | bf16: autocast of the network forwards (losses stay float32);
+    # auto: bf16 only where the hardware computes it natively and a probe finds it faster (model.precision)
     num_workers: int = 4  # DataLoader worker processes per rank
     seed: int = 0  # sampling, augmentation and initialisation
     threads: int = 0  # torch intra-op threads per process; 0 = torch's default
@@ -77,6 +78,7 @@ class ObjectsTrainConfig:
     pretrained: str | None = None  # checkpoint from `objdepth train-objects` whose ObjectNet is loaded
     min_mask_fraction: float = 0.2  # a detection owns the instance covering >= this share of its 2D box
     max_objects: int = 16  # object slots per frame (highest scores first)
+    scale: float = 0.02  # the paper's object scaling (Sec. IV-C), object modes only; see TrainConfig.model_config
 
 
 @dataclass
@@ -120,8 +122,27 @@ class TrainConfig:
         return self.mode == "full"
 
     def model_config(self) -> ModelConfig:
-        """The ModelConfig this run builds (path resolved against the YAML's folder, then `config/`), with
-        `model_overrides` merged in."""
+        """The ModelConfig this run builds: `base_model_config()`, in the object modes with the paper's object
+        scaling.
+
+        The paper (Sec. IV-C): "To ease the numerical convergence of the network, we scale the detected
+        objects with 0.02, which constrains the right scale to be 50." Scaling the object translations by
+        s = `objects.scale` while the networks keep Monodepth2's units (depth in [0.1, 100], translation
+        0.01 x the raw output) is the same as keeping the objects metric and dividing the networks' depth
+        range and translation output scale by s (rotations untouched): every warp is then identical and
+        the networks output metric depth and motion directly (test/test_train_config.py checks the warps).
+        The scale loss, measured in metres here, is multiplied by s to stay the paper's loss in its units.
+        """
+        model = self.base_model_config()
+        s = self.objects.scale
+        if not self.uses_objects or s == 1.0:
+            return model
+        pose = replace(model.pose, translation_scale=model.pose.translation_scale / s)
+        return replace(model, min_depth=model.min_depth / s, max_depth=model.max_depth / s, pose=pose).validate()
+
+    def base_model_config(self) -> ModelConfig:
+        """The ModelConfig named by `model` (path resolved against the YAML's folder, then `config/`), with
+        `model_overrides` merged in: what the run folder's config.yaml stores."""
         if isinstance(self.model, dict):
             data = self.model
         else:
@@ -146,8 +167,12 @@ class TrainConfig:
             raise ValueError(f"schedule.unit must be one of {UNITS}, got '{s.unit}'")
         if s.length <= 0 or not 0 <= s.lr_drop <= s.length or not 0 <= s.joint_start <= s.length:
             raise ValueError(f"need 0 < schedule.length and lr_drop, joint_start in [0, length]; got {s}")
-        if self.run.precision not in ("fp32", "bf16"):
-            raise ValueError(f"run.precision must be fp32 or bf16, got '{self.run.precision}'")
+        if self.run.precision not in PRECISION_CHOICES:
+            raise ValueError(f"run.precision must be one of {PRECISION_CHOICES}, got '{self.run.precision}'")
+        if not 0 < self.objects.scale <= 1:
+            raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
+        if self.mode == "baseline":
+            _check_baseline_overrides(self.model_overrides)
         if self.objects.source not in OBJECT_SOURCES:
             raise ValueError(f"objects.source must be one of {OBJECT_SOURCES}, got '{self.objects.source}'")
         if self.pretrain.optimizer not in ("sgd", "adamw"):
@@ -213,3 +238,19 @@ def _merge(base: dict, over: dict) -> dict:
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
+
+
+OBJECT_SCALING_KEYS = ("min_depth", "max_depth", "pose.translation_scale", "pose.rotation_scale", "pose.output_scale")
+
+
+def _check_baseline_overrides(overrides: dict) -> None:
+    """`baseline` is plain Monodepth2: a depth floor or pose scaling in model_overrides is object-derived."""
+    for key in OBJECT_SCALING_KEYS:
+        node: Any = overrides or {}
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is not None:
+            raise ValueError(
+                f"mode 'baseline' trains with Monodepth2's depth range and pose scales, but model_overrides.{key} "
+                f"is set ({node}); remove it (object modes get the paper's scaling from objects.scale)"
+            )

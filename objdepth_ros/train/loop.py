@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from ..data.windows import StepSampler
 from ..model.networks import Models
+from ..model.precision import resolve_precision
 from . import distributed as dist_utils
 from .run import RunFolder, StopFlag, load_weights, rng_state, set_rng_state
 
@@ -87,6 +88,25 @@ class TrainingLoop(ABC):
         """Called before the optimizer state is loaded (e.g. to rebuild stage-dependent param groups)."""
 
     # -- shared -----------------------------------------------------------------------------------------
+
+    def warn(self, message: str) -> None:
+        """A line on the console (above the progress bar) from the main process."""
+        if self.dist.is_main:
+            tqdm.write(f"objdepth {self.name}: {message}")
+
+    def load_imagenet(self, models: Models, paths: tuple[str, ...]) -> None:
+        """Initialise the encoders from torchvision ImageNet files (`model.imagenet_weights`), new runs only;
+        prints what each network took."""
+        if not paths or self.resume:
+            return
+        for net, report in models.load_imagenet_files(paths).items():
+            self.warn(f"ImageNet weights -> {net}: " + report.summary().replace("\n", "; "))
+
+    def choose_precision(self, configured: str) -> str:
+        """fp32 or bf16 for the network forwards; `auto` is resolved here and the choice is logged."""
+        choice = resolve_precision(configured, self.device)
+        self.warn(f"precision {choice.precision} ({choice.reason})")
+        return choice.precision
 
     def to_device(self, batch: dict) -> dict:
         return {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}

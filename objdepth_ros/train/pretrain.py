@@ -79,7 +79,9 @@ class ObjectPretrainer(TrainingLoop):
             raise ValueError(f"--steps must be >= 1, got {self.total_steps}")
         self.log_every, self.image_every, self.num_workers = r.log_every, r.image_every, r.num_workers
         self.checkpoint_every, self.val_every = r.checkpoint_every, r.val_every
-        self.models = build_models(self.model_cfg).to(self.device)
+        self.models = build_models(self.model_cfg)
+        self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
+        self.models.to(self.device)
         self.net = self.models.objects
         if not resume:  # on resume the fitted anchors come back with the weights
             self.net.anchors.fit_anchors(self.dataset.samples())
@@ -89,9 +91,10 @@ class ObjectPretrainer(TrainingLoop):
         else:
             self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
         self.wrapped = None
+        self.precision = self.choose_precision(config.run.precision)
 
     def config_dict(self) -> dict[str, Any]:
-        return {**self.cfg.to_dict(), "model": self.model_cfg.to_dict()}
+        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     def before_step(self) -> None:
         if self.wrapped is None:
@@ -122,7 +125,7 @@ class ObjectPretrainer(TrainingLoop):
         for g in self.optimizer.param_groups:
             g["lr"] = lr
         self.net.train()
-        with autocast(self.cfg.run.precision, self.device):
+        with autocast(self.precision, self.device):
             out = self.wrapped(self._inputs(batch["image"]))
         loss, parts = objects_loss(self.net, out, self._labels(batch))
         if not torch.isfinite(loss):

@@ -3,17 +3,22 @@
 One step on a batch of windows (t-1, t, t+1):
 
 1. DepthNet on the augmented target, PoseNet on (augmented) target/source pairs -> T_t->s (both sources).
-2. Object modes: ObjectNet on the *unflipped* augmented frames, decoded with the unflipped K and mirrored
-   to the flipped view where the window was flipped (or ground-truth boxes, `objects.source: gt`);
+2. Object modes: ObjectNet on the *unflipped*, un-jittered frames (as it was pretrained), decoded with the
+   unflipped K and mirrored to the flipped view where the window was flipped (or ground-truth boxes,
+   `objects.source: gt`);
    association, instance masks and padding in `train.objects`.
 3. `photometric_loss` on the un-augmented frames; in scale-loss modes the static test per source and
-   `scale_loss` (beta 0.05); total = photometric + scale.
+   `scale_loss` (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); total =
+   photometric + scale.
 4. Adam step; lr from the schedule (1e-4, then 1e-5). In mode `full` the ObjectNet head joins the
    optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode).
 
-Logged per step: the losses, lr, objects per frame, and the scale med(D*)/med(D) over the batch (paper
-Fig. 5) when the bags have depth ground truth. The networks' forwards run under bf16 autocast when
-`run.precision` is bf16; the losses always run in float32.
+Logged per step: the losses, lr, objects per frame, the scale med(D*)/med(D) over the batch (paper
+Fig. 5) when the bags have depth ground truth, and the prediction's spread (`depth/log_std`, the std of
+log depth, and `depth/saturated`, the share of disparities within 1e-3 of 0 or 1): a depth network that
+collapses to a constant is reported on the console (`collapse_warning`). The networks' forwards run under
+bf16 autocast when `run.precision` resolves to bf16; the disparity heads, pose construction and losses
+always run in float32.
 """
 
 from __future__ import annotations
@@ -49,6 +54,32 @@ from .loop import TrainingLoop
 from .objects import FrameObjects, build_object_inputs
 from .run import load_weights
 from .visual import sample_panel
+
+COLLAPSE_LOG_STD = 0.05  # a batch whose log depth varies less than this is (nearly) one constant depth
+COLLAPSE_SATURATED = 0.5  # ... or one whose disparities sit at the sigmoid's ends for more than this share
+
+
+def depth_spread(disp: torch.Tensor, depth: torch.Tensor) -> dict[str, float]:
+    """`depth/log_std` (std of log depth over the batch) and `depth/saturated` (share of disparities within
+    1e-3 of 0 or 1): the two signs of a collapsed depth network, which median-scaled metrics hide."""
+    d = disp.detach().float()
+    return {
+        "depth/log_std": float(torch.log(depth.detach().float()).std()),
+        "depth/saturated": float(((d < 1e-3) | (d > 1 - 1e-3)).float().mean()),
+    }
+
+
+def collapse_warning(logs: dict[str, float], step: int, total: int) -> str | None:
+    """A console warning when the prediction is nearly constant, after the first 5 % of training (every
+    network starts nearly constant)."""
+    if step < max(50, total // 20):
+        return None
+    std, sat = logs.get("depth/log_std", 1.0), logs.get("depth/saturated", 0.0)
+    if std < COLLAPSE_LOG_STD or sat > COLLAPSE_SATURATED:
+        return (f"step {step}: the depth prediction is nearly constant (std of log depth {std:.3f}, "
+                f"{100 * sat:.0f} % of disparities saturated): the depth network has collapsed; "
+                "see docs/training.md 'Collapse'")
+    return None
 
 
 def median_scale(depth: torch.Tensor, gt: torch.Tensor, max_depth: float = 80.0) -> float:
@@ -127,18 +158,21 @@ class Trainer(TrainingLoop):
         self.steps_per_epoch = max(1, len(self.dataset) // self.batch_size)
         self.schedule = Schedule.build(config, self.steps_per_epoch, steps)
         self.total_steps = self.schedule.total
-        self.models = build_models(self.model_cfg).to(self.device)
+        self.models = build_models(self.model_cfg)
+        self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
+        self.models.to(self.device)
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
         self.joint = False
         self.optimizer = self._make_optimizer(joint=False)
-        self.nets = StepNetworks(self.models, self.use_objectnet, config.run.precision)
+        self.precision = self.choose_precision(config.run.precision)
+        self.nets = StepNetworks(self.models, self.use_objectnet, self.precision)
         self.wrapped: nn.Module = self.nets
         self._wrapped_once = False
 
     def config_dict(self) -> dict[str, Any]:
-        return {**self.cfg.to_dict(), "model": self.model_cfg.to_dict()}
+        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     # -- setup ------------------------------------------------------------------------------------------
 
@@ -251,6 +285,7 @@ class Trainer(TrainingLoop):
             photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, objs.valid, objs.slot_map,
                                      config=pcfg)
         total = photo.total
+        logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
         if objs is not None and cfg.uses_scale_loss:
@@ -261,13 +296,13 @@ class Trainer(TrainingLoop):
             ]
             static = torch.stack(statics, 1)
             L_t = objs.L_t[:, None].expand_as(objs.L_s)
-            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight)
+            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight * cfg.objects.scale)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
             logs["objects/static"] = float(static.float().sum() / max(1, static.shape[0] * 2))
         logs["loss/total"] = float(total.detach())
         if "depth" in batch:
-            logs["scale/median_ratio"] = median_scale(depths[0], batch["depth"], self.model_cfg.max_depth)
+            logs["scale/median_ratio"] = median_scale(depths[0], batch["depth"])
         if "T_gt" in batch:
             t_pred = torch.linalg.vector_norm(T[..., :3, 3].detach(), dim=-1)
             t_gt = torch.linalg.vector_norm(batch["T_gt"][..., :3, 3], dim=-1)
@@ -292,6 +327,10 @@ class Trainer(TrainingLoop):
         self.optimizer.step()
         logs["lr"] = lr
         self._last_visuals = visuals
+        if self.step % self.log_every == 0 and self.dist.is_main:
+            warning = collapse_warning(logs, self.step, self.total_steps)
+            if warning:
+                self.warn(warning)
         return logs
 
     # -- validation -------------------------------------------------------------------------------------
