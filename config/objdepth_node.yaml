@@ -7,7 +7,7 @@ objdepth:
   ros__parameters:
     checkpoint: ""                          # model checkpoint file (objdepth train output); required
     device: "cpu"                           # cpu | cuda | auto (cuda when available)
-    precision: ""                           # fp32 | bf16; empty = the checkpoint's setting
+    precision: "auto"                       # auto | fp32 | bf16 (auto: bf16 only where native and faster); empty = the checkpoint's
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
     threads: 0                              # torch intra-op threads for inference; 0 = torch's default
     warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up
@@ -15,6 +15,7 @@ objdepth:
     compressed: false                       # subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)
     camera_info_topic: "/camera/camera_info"  # CameraInfo topic of the image (P, else K, is used)
     queue_size: 2                           # frames waiting for inference; when full the oldest is dropped (and counted)
+    input_reliability: "best_effort"        # best_effort (sensor data) | reliable (lossless bag replay)
     odom_frame: "odom"                      # fixed frame of ~/odom and of the recorded /tf
     camera_frame: ""                        # child frame of ~/odom; empty = the image header's frame_id
     output_reliability: "reliable"          # QoS of the outputs: reliable | best_effort

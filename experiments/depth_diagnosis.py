@@ -43,7 +43,7 @@ def evaluate(models, test: WindowDataset, frames: int) -> dict[str, float]:
     models.eval()
     idx = np.linspace(0, len(test) - 1, min(frames, len(test))).round().astype(int)
     abs_rel, abs_rel_ms, log_std, sat, ratio, a1 = [], [], [], [], [], []
-    t_ratio = []
+    t_ratio, t_cos, r_ratio = [], [], []
     for i in idx:
         item = test[int(i)]
         color = item["color"][None]
@@ -62,8 +62,12 @@ def evaluate(models, test: WindowDataset, frames: int) -> dict[str, float]:
         d = disp.numpy()
         sat.append(float(np.mean((d < 1e-3) | (d > 1 - 1e-3))))
         T = models.pose(color[:, 1], color[:, 2]).T[0].numpy()  # t -> t+1: maps t to t+1 coordinates
-        t_gt = np.linalg.norm(item["T_gt"][1, :3, 3].numpy())
-        t_ratio.append(t_gt / max(1e-9, float(np.linalg.norm(T[:3, 3]))))
+        T_gt = item["T_gt"][1].numpy()
+        t_gt, t_pred = T_gt[:3, 3], T[:3, 3]
+        t_ratio.append(np.linalg.norm(t_gt) / max(1e-9, float(np.linalg.norm(t_pred))))
+        t_cos.append(float(t_gt @ t_pred / max(1e-12, np.linalg.norm(t_gt) * np.linalg.norm(t_pred))))
+        angle = [np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)) for R in (T_gt[:3, :3], T[:3, :3])]
+        r_ratio.append(angle[1] / max(1e-9, angle[0]))
     models.train()
     return {
         "abs_rel": float(np.mean(abs_rel)),
@@ -73,6 +77,8 @@ def evaluate(models, test: WindowDataset, frames: int) -> dict[str, float]:
         "log_depth_std": float(np.mean(log_std)),
         "saturated": float(np.mean(sat)),
         "translation_ratio": float(np.median(t_ratio)),
+        "translation_cos": float(np.median(t_cos)),  # direction of PoseNet's translation against the truth
+        "rotation_ratio": float(np.median(r_ratio)),  # PoseNet's rotation angle / the true one
     }
 
 

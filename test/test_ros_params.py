@@ -27,7 +27,8 @@ def test_the_yaml_template_lists_every_parameter_with_its_default():
 
 def test_sentinels_mean_the_checkpoints_values_and_settings_map_through():
     cfg = perception_config({})
-    assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.input_size) == (None, None, None, None)
+    assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.input_size) == ("auto", None, None, None)
+    assert perception_config({"precision": ""}).precision is None  # empty: the checkpoint's
     cfg = perception_config({"precision": "bf16", "memory_format": "channels_last", "perception.score_threshold": 0.3,
                              "perception.input_size": [320, 96], "perception.window": 4, "device": "auto"})
     assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.input_size, cfg.window, cfg.device) == (

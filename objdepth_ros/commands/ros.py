@@ -62,7 +62,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     i.add_argument("--params", type=Path, help="node params YAML (config/objdepth_node.yaml) for the perception "
                    "settings, so the run matches the node's")
     i.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the params' device")
-    i.add_argument("--precision", choices=("fp32", "bf16"), help="overrides the checkpoint's precision")
+    i.add_argument("--precision", choices=("auto", "fp32", "bf16"),
+                   help="network arithmetic (default auto: bf16 only where the hardware computes it natively)")
     i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
     i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth/colormap")
     i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
@@ -162,6 +163,8 @@ def _infer(args: argparse.Namespace) -> int:
         if args.no_objects:
             values["perception.objects"] = False
         perception = Perception.from_checkpoint(args.checkpoint, perception_config(values))
+        c = perception.precision_choice
+        print(f"objdepth infer: precision {c.precision} ({c.reason})", file=sys.stderr)
         n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite)
     except (CheckpointError, BagSchemaError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
         print(f"objdepth infer: {exc}", file=sys.stderr)

@@ -14,7 +14,7 @@ from torch.nn import functional
 
 from .backbones import ResNet
 from .config import ModelConfig
-from .precision import float32, keep_float32
+from .precision import float32, keep_float32, upcast
 
 MONODEPTH_MEAN, MONODEPTH_STD = 0.45, 0.225
 NUM_SCALES = 4
@@ -27,8 +27,7 @@ def disp_to_depth(disp: torch.Tensor, min_depth: float = 0.1, max_depth: float =
     """
     b = 1.0 / max_depth
     a = 1.0 / min_depth - b
-    d = disp.float() if disp.dtype in (torch.float16, torch.bfloat16) else disp
-    return 1.0 / (a * d + b)
+    return 1.0 / (a * upcast(disp) + b)
 
 
 def check_input_size(x: torch.Tensor, multiple: int, name: str, minimum: int = 32) -> None:
@@ -90,7 +89,7 @@ class DepthDecoder(nn.Module):
             x = self.up1[i](x)
             if i < NUM_SCALES:
                 with float32(x):  # bf16 rounds sigmoid(z > ~6) to exactly 1 with zero gradient: a stuck pixel
-                    disps[i] = torch.sigmoid(self.disp[i](x.float()))
+                    disps[i] = torch.sigmoid(self.disp[i](upcast(x)))
         return disps
 
 

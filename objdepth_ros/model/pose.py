@@ -19,7 +19,7 @@ from ..geometry.se3 import invert_transform, transform_from_parameters
 from .backbones import ResNet
 from .config import ModelConfig
 from .depth import MONODEPTH_MEAN, MONODEPTH_STD, check_input_size
-from .precision import float32, keep_float32
+from .precision import float32, keep_float32, upcast
 
 
 @dataclass
@@ -53,7 +53,7 @@ class PoseDecoder(nn.Module):
         x = functional.relu(self.conv1(x))
         x = functional.relu(self.conv2(x))
         with float32(x):
-            return self.scale * self.out(x.float()).mean((2, 3))
+            return self.scale * self.out(upcast(x)).mean((2, 3))
 
 
 class PoseNet(nn.Module):

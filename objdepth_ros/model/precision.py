@@ -140,6 +140,11 @@ def inference(config: ModelConfig | str, device: torch.device | str = "cpu") -> 
         yield
 
 
+def upcast(x: torch.Tensor) -> torch.Tensor:
+    """`x` in float32 when it is a half-precision tensor (bf16, fp16); float32/float64 unchanged."""
+    return x.float() if x.dtype in (torch.bfloat16, torch.float16) else x
+
+
 FLOAT32_HEAD = "float32_head"  # attribute of the layers that always compute in float32 (see `float32`)
 
 

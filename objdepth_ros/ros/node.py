@@ -50,6 +50,8 @@ class PerceptionNode(Node):
                 raise ValueError("parameter 'checkpoint' is empty: give the model file, e.g. -p checkpoint:=model.pt")
             perception = Perception.from_checkpoint(p["checkpoint"], perception_config(p))
         self.perception = perception
+        c = perception.precision_choice
+        self.get_logger().info(f"precision {c.precision} ({c.reason})")
         if p["warmup"]:
             self.get_logger().info(f"networks warmed up in {perception.warm_up():.1f} s")
         self.build = rclpy_builder()
@@ -99,13 +101,19 @@ class PerceptionNode(Node):
             self.recorder = BagWriter(p["record.path"], odom_frame=p["odom_frame"])
             self.recorder.__enter__()
 
+        in_reliability = p["input_reliability"]
+        if in_reliability not in ("reliable", "best_effort"):
+            raise ValueError(f"parameter input_reliability must be best_effort or reliable, got {in_reliability!r}")
+        in_qos = qos_profile_sensor_data
+        if in_reliability == "reliable":
+            in_qos = QoSProfile(depth=max(self._queue_size, 10), reliability=ReliabilityPolicy.RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
         image_type = "sensor_msgs/msg/CompressedImage" if p["compressed"] else "sensor_msgs/msg/Image"
         self.image_topic = p["image_topic"] + ("/compressed" if p["compressed"] else "")
-        self.create_subscription(message_class(image_type), self.image_topic, self._on_image, qos_profile_sensor_data,
+        self.create_subscription(message_class(image_type), self.image_topic, self._on_image, in_qos,
                                  callback_group=group)
         self.create_subscription(message_class("sensor_msgs/msg/CameraInfo"), p["camera_info_topic"], self._on_info,
-                                 qos_profile_sensor_data, callback_group=group)
+                                 in_qos, callback_group=group)
         if p["status_period_s"] > 0:
             self.create_timer(float(p["status_period_s"]), self._report)
         self._worker = None

@@ -32,7 +32,8 @@ _A = AdapterConfig()
 PARAMS: tuple[Param, ...] = (
     Param("checkpoint", "", "model checkpoint file (objdepth train output); required"),
     Param("device", "cpu", "cpu | cuda | auto (cuda when available)"),
-    Param("precision", "", "fp32 | bf16; empty = the checkpoint's setting"),
+    Param("precision", "auto", "auto | fp32 | bf16; auto: bf16 only where the CPU/GPU computes it natively and faster;"
+          " empty = the checkpoint's setting"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
     Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
@@ -42,6 +43,9 @@ PARAMS: tuple[Param, ...] = (
     Param("sync.slop_ms", 5.0, "pair an image with the nearest CameraInfo at most this far in stamp (ms)"),
     Param("sync.max_waiting", 10, "images kept while waiting for their CameraInfo (oldest dropped)"),
     Param("queue_size", 2, "frames waiting for inference; when full the oldest is dropped (and counted)"),
+    Param("input_reliability", "best_effort",
+          "QoS of the input subscriptions: best_effort (sensor data, a camera's usual QoS) | reliable (lossless "
+          "replay of a bag: every frame arrives, history depth max(queue_size, 10))"),
     Param("odom_frame", "odom", "fixed frame of ~/odom and of the recorded /tf"),
     Param("camera_frame", "", "child frame of ~/odom; empty = the image header's frame_id"),
     Param("publish.colormap", True, "publish ~/depth/colormap (rgb8, near = warm)"),

@@ -37,8 +37,9 @@ from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import matrix_to_axis_angle
 from ..model.checkpoint import load_checkpoint
+from ..model.config import PRECISION_CHOICES
 from ..model.networks import Models
-from ..model.precision import inference, prepare_input, prepare_module
+from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
 
@@ -50,7 +51,7 @@ class PerceptionConfig:
     """Runtime settings (node parameters `perception.*`); network settings come from the checkpoint."""
 
     device: str = "cpu"  # cpu | cuda | auto (cuda when available)
-    precision: str | None = None  # fp32 | bf16; None = the checkpoint's
+    precision: str | None = "auto"  # auto | fp32 | bf16; None = the checkpoint's (auto: bf16 where native, faster)
     channels_last: bool | None = None  # None = the checkpoint's
     objects: bool = True  # run ObjectNet (False: depth and ego-motion only)
     score_threshold: float | None = None  # ObjectNet score threshold; None = the checkpoint's
@@ -68,8 +69,8 @@ class PerceptionConfig:
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
             raise ValueError(f"perception.device must be one of {DEVICES}, got {self.device!r}")
-        if self.precision not in (None, "fp32", "bf16"):
-            raise ValueError(f"perception.precision must be fp32 or bf16, got {self.precision!r}")
+        if self.precision not in (None, *PRECISION_CHOICES):
+            raise ValueError(f"perception.precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
         if self.window < 2:
             raise ValueError(f"perception.window must be >= 2 frames, got {self.window}")
         for name in ("scale_filter", "speed_filter"):
@@ -165,7 +166,8 @@ class Perception:
         self.config = (config or PerceptionConfig()).validate()
         self.device = resolve_device(self.config.device)
         mc = models.config
-        self.precision = self.config.precision or mc.precision
+        self.precision_choice = resolve_precision(self.config.precision or mc.precision, self.device)
+        self.precision = self.precision_choice.precision
         self.channels_last = mc.channels_last if self.config.channels_last is None else self.config.channels_last
         self.input_size = tuple(self.config.input_size or mc.input_size)
         self.objects_input_size = tuple(mc.objects_input_size)

@@ -82,6 +82,27 @@ def collapse_warning(logs: dict[str, float], step: int, total: int) -> str | Non
     return None
 
 
+def depth_errors(depth: torch.Tensor, gt: torch.Tensor) -> dict[str, float]:
+    """Mean per-image abs rel (unscaled and median-scaled) and d < 1.25 (median-scaled) at the network size,
+    depth in (1e-3, 80) m, no crop: the learning curve of `objdepth train --val` on bags with depth."""
+    from ..evaluation.depth import compute_errors
+
+    rows = []
+    for d, g in zip(depth.detach().float().cpu().numpy()[:, 0], gt.cpu().numpy()):
+        m = np.isfinite(g) & (g > 1e-3) & (g < 80.0)
+        if m.sum() < 10:
+            continue
+        gm, dm = g[m], d[m]
+        scaled = np.clip(dm * np.median(gm) / np.median(dm), 1e-3, 80.0)
+        rows.append((compute_errors(gm, np.clip(dm, 1e-3, 80.0))["abs_rel"], *(
+            compute_errors(gm, scaled)[k] for k in ("abs_rel", "a1"))))
+    if not rows:
+        return {}
+    mean = np.mean(rows, axis=0)
+    return {"depth/abs_rel": float(mean[0]), "depth/abs_rel_median_scaled": float(mean[1]),
+            "depth/a1_median_scaled": float(mean[2])}
+
+
 def median_scale(depth: torch.Tensor, gt: torch.Tensor, max_depth: float = 80.0) -> float:
     """med(D*) / med(D) over every valid ground-truth pixel of the batch (paper Fig. 5); NaN without any."""
     d = depth.detach().float().reshape(gt.shape)
@@ -346,7 +367,9 @@ class Trainer(TrainingLoop):
         count = 0
         for start in range(0, len(idx), bs):
             batch = self.to_device(collate_windows([self.val[i] for i in idx[start : start + bs]]))
-            _, logs, _ = self.compute(batch, train=False)
+            _, logs, visuals = self.compute(batch, train=False)
+            if "depth" in batch:
+                logs.update(depth_errors(self.models.depth.to_depth(visuals["disp"]), batch["depth"]))
             for k, v in logs.items():
                 if math.isfinite(v):
                     sums[k] = sums.get(k, 0.0) + v
