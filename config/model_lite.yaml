@@ -16,6 +16,7 @@ pose:
   encoder: resnet18
   width: 0.5
   decoder_channels: 128
+  forward_init: 0.05        # start moving forward (Monodepth2: 0); without it PoseNet locks onto a lateral shift
 
 objects:
   input_size: null          # = input_size (320x96): feature map 20x6

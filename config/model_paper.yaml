@@ -18,6 +18,7 @@ pose:                       # PoseNet (Monodepth2 separate ResNet on 2 stacked f
   decoder_channels: 256     # squeeze and 3x3 convolution channels
   rotation_scale: 0.01      # the axis-angle output is multiplied by this (Monodepth2)
   translation_scale: 0.01   # the translation output is multiplied by this (Monodepth2)
+  forward_init: 0.05        # start moving forward, 1/20 of the initial depth per frame (Monodepth2: 0; docs/training.md)
 
 objects:                    # ObjectNet (M3D-RPN)
   input_size: null          # (width, height) of its input, multiples of 32; null = input_size

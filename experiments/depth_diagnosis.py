@@ -115,6 +115,8 @@ def main() -> int:
     ap.add_argument("--max-depth", type=float, default=100.0)
     ap.add_argument("--rot-scale", type=float, default=0.01, help="PoseNet rotation output scale")
     ap.add_argument("--trans-scale", type=float, default=0.01, help="PoseNet translation output scale")
+    ap.add_argument("--forward-init", type=float, default=0.0,
+                    help="pose.forward_init: initial forward translation as a fraction of the initial depth")
     ap.add_argument("--pose", choices=("posenet", "gt"), default="posenet",
                     help="gt: warp with the ground-truth camera motion (a diagnostic)")
     ap.add_argument("--no-automask", action="store_true")
@@ -132,7 +134,8 @@ def main() -> int:
     size = parse_size(args.size)
     base = ModelConfig.from_yaml(args.model).to_dict()
     base.update(input_size=list(size), min_depth=args.min_depth, max_depth=args.max_depth)
-    base["pose"].update(output_scale=args.trans_scale, rotation_scale=args.rot_scale)
+    base["pose"].update(translation_scale=args.trans_scale, rotation_scale=args.rot_scale,
+                        forward_init=args.forward_init)
     cfg = ModelConfig.from_dict(base)
     models = build_models(cfg)
     wcfg = WindowConfig(size=size)

@@ -37,6 +37,8 @@ class PoseConfig:
     decoder_channels: int = 256  # channels of the squeeze and the two 3x3 convolutions
     rotation_scale: float = 0.01  # the raw axis-angle is multiplied by this (Monodepth2: 0.01)
     translation_scale: float = 0.01  # the raw translation is multiplied by this (Monodepth2: 0.01)
+    forward_init: float = 0.0  # initial forward translation per frame, as a fraction of DepthNet's initial
+    # depth (0: Monodepth2's ~zero start; 0.05 = 1 m per frame at 20 m, for forward-facing vehicle cameras)
 
 
 @dataclass
@@ -110,6 +112,9 @@ class ModelConfig:
             raise ValueError(f"objects.anchor_ratios must be positive, got {list(o.anchor_ratios)}")
         if self.pose.rotation_scale <= 0 or self.pose.translation_scale <= 0:
             raise ValueError("pose.rotation_scale and pose.translation_scale must be positive")
+        if not 0 <= self.pose.forward_init < 1:
+            raise ValueError(f"pose.forward_init must be in [0, 1) (a fraction of the initial depth), got "
+                             f"{self.pose.forward_init}")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
         return self

@@ -5,6 +5,13 @@ Frame order (as Monodepth2): the network always sees the two frames in temporal 
 (`p_later = T p_earlier`). `target_to_source(target, source, source_is_later)` orders the inputs that way
 and inverts when the source is the earlier frame, so it returns `T_t->s` (DESIGN.md section 3: maps
 target camera coordinates to source camera coordinates) for either neighbour with one output direction.
+
+`pose.forward_init` starts the translation forward along the optical axis instead of at about zero
+(Monodepth2). From scratch, Monodepth2's PoseNet settles within ~200 steps on a lateral shift that
+explains the mean horizontal flow of an asymmetric street (the near side flows faster), and DepthNet then
+locks onto the structure that shift implies (a far hole in the image centre): measured in
+docs/training.md ("Why self-supervised depth got worse with training"). A camera that looks along its
+motion (any forward-facing vehicle camera, KITTI's included) starts right with it.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ from torch.nn import functional
 from ..geometry.se3 import invert_transform, transform_from_parameters
 from .backbones import ResNet
 from .config import ModelConfig
-from .depth import MONODEPTH_MEAN, MONODEPTH_STD, check_input_size
+from .depth import MONODEPTH_MEAN, MONODEPTH_STD, check_input_size, disp_to_depth
 from .precision import float32, keep_float32, upcast
 
 
@@ -65,6 +72,12 @@ class PoseNet(nn.Module):
         self.encoder = ResNet(config.pose.encoder, config.pose.width, num_input_images=2)
         p = config.pose
         self.decoder = PoseDecoder(self.encoder.channels[-1], p.decoder_channels, p.rotation_scale, p.translation_scale)
+        if p.forward_init:
+            # start moving forward (z decreases for a static point: T's t_z < 0) by forward_init x the depth
+            # DepthNet starts at (disparity 0.5), so the first warps are a plausible forward motion
+            start_depth = float(disp_to_depth(torch.tensor(0.5), config.min_depth, config.max_depth))
+            with torch.no_grad():
+                self.decoder.out.bias[5] = -p.forward_init * start_depth / p.translation_scale
 
     def forward(self, earlier: torch.Tensor, later: torch.Tensor) -> PoseOutput:
         if earlier.shape != later.shape:
