@@ -95,7 +95,8 @@ def node_runs(checkpoint: Path, frames, variant: str, seconds: float, domain: in
             Parameter("checkpoint", value=str(checkpoint)), Parameter("precision", value=precision),
             Parameter("memory_format", value="channels_last" if cl else "nchw"),
             Parameter("perception.objects", value=objects),
-            Parameter("status_period_s", value=0.0), Parameter("publish.colormap", value=True)])
+            Parameter("status_period_s", value=0.0), Parameter("publish.colormap", value=True)],
+            cli_args=["--ros-args", "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info"])
         ros.add(node)
         cam = ros.node("bench_camera")
         img_pub = cam.create_publisher(message_class("sensor_msgs/msg/Image"), "/camera/image_raw", qos)

@@ -1,8 +1,11 @@
-# Parameters of the objdepth node (objdepth_node / ros2 run objdepth_ros objdepth_node).
-# Load with: objdepth_node --ros-args --params-file config/objdepth_node.yaml -p checkpoint:=model.pt
+# Parameters of the objdepth node (objdepth_node / ros2 run objdepth_ros objdepth_node / launch/objdepth.launch.py).
+# Load with: objdepth_node --ros-args --params-file config/objdepth_node.yaml -p checkpoint:=model.pt \
+#                -r image:=/camera/image_raw -r camera_info:=/camera/camera_info
 # Every parameter, its default and its meaning is defined in objdepth_ros/ros/params.py; this file lists
-# them all with their defaults (a test keeps the two equal). The node name is objdepth, so ~/depth is
-# /objdepth/depth; rename it with --ros-args -r __node:=NAME (then use NAME: below or /**:).
+# them all with their defaults (a test keeps the two equal). The node name is objdepth, so ~/depth/image is
+# /objdepth/depth/image; rename it with --ros-args -r __node:=NAME (then use NAME: below or /**:).
+# Live parameters (ros2 param set /objdepth NAME VALUE): perception.score_threshold, perception.scale_correction,
+# publish.*, points.stride, log_throttle_s; every other one is read-only once the node runs.
 objdepth:
   ros__parameters:
     checkpoint: ""                          # model checkpoint file (objdepth train output); required
@@ -11,38 +14,47 @@ objdepth:
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
     threads: 0                              # torch intra-op threads for inference; 0 = torch's default
     warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up
-    image_topic: "/camera/image_raw"        # input image topic (sensor_msgs/Image rgb8, bgr8 or mono8)
-    compressed: false                       # subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)
-    camera_info_topic: "/camera/camera_info"  # CameraInfo topic of the image (P, else K, is used)
+    image_transport: "raw"                  # raw: input 'image' (Image rgb8/bgr8/mono8) | compressed: '<image>/compressed'
+    image_topic: ""                         # DEPRECATED: remap instead (-r image:=/camera/image_raw)
+    compressed: false                       # DEPRECATED: image_transport: compressed
+    camera_info_topic: ""                   # DEPRECATED: remap instead (-r camera_info:=/camera/camera_info)
     queue_size: 2                           # frames waiting for inference; when full the oldest is dropped (and counted)
     input_reliability: "best_effort"        # best_effort (sensor data) | reliable (lossless bag replay)
-    odom_frame: "odom"                      # fixed frame of ~/odom and of the recorded /tf
-    camera_frame: ""                        # child frame of ~/odom; empty = the image header's frame_id
+    odom_frame: "odom"                      # fixed frame of ~/odom and /tf (REP 105): base_frame at the first frame
+    base_frame: "base_link"                 # robot body frame (x forward, y left, z up); ~/odom is its pose; "" = the camera's
+    camera_frame: ""                        # camera (optical) frame of the mount; empty = the image header's frame_id
     output_reliability: "reliable"          # QoS of the outputs: reliable | best_effort
     output_depth: 5                         # QoS history depth of the outputs
-    log_throttle_s: 5.0                     # repeated warnings about bad input are logged at most this often (s)
+    log_throttle_s: 5.0                     # each kind of repeated warning is logged at most this often (s) (live)
     status_period_s: 5.0                    # period of the counters on ~/status (JSON) and in the log (s); 0 = off
     sync:
       slop_ms: 5.0                          # pair an image with the nearest CameraInfo at most this far in stamp (ms)
       max_waiting: 10                       # images kept while waiting for their CameraInfo (oldest dropped)
-    publish:
-      colormap: true                        # publish ~/depth/colormap (rgb8, near = warm)
+    camera_mount:                           # base_frame -> camera frame
+      source: "parameters"                  # parameters | tf (looked up on /tf, /tf_static; needs tf2_msgs)
+      xyz: [1.08, -0.26, 1.65]              # camera position in base_frame (m); default: KITTI's camera on its car
+      rpy: [-1.5707963267948966, 0.0, -1.5707963267948966]  # roll pitch yaw (rad): optical frame looking along x
+      publish: true                         # publish the parameter mount on /tf_static (where tf2_msgs imports)
+    publish:                                # all live
+      colormap: true                        # publish ~/depth_colormap (rgb8, near = warm)
       markers: true                         # publish ~/objects/markers (MarkerArray cuboids and labels)
-      odom: true                            # publish ~/odom (nav_msgs/Odometry, scale-corrected)
+      objects: true                         # publish ~/objects (Detection3DArray, where vision_msgs imports)
+      odom: true                            # publish ~/odom (nav_msgs/Odometry of base_frame in odom, scale-corrected)
+      tf: true                              # publish odom -> base_frame on /tf (where tf2_msgs imports)
       points: false                         # publish ~/points (PointCloud2 xyz + rgb from the depth)
     points:
       stride: 4                             # use every n-th depth pixel in each direction for ~/points
     record:
-      path: ""                              # record the outputs (+ /tf, Detection3DArray) to this MCAP bag; empty = off
+      path: ""                              # record the outputs (+ /tf, /tf_static, Detection3DArray) to this MCAP bag; empty = off
     perception:
       objects: true                         # run ObjectNet (false: depth and ego-motion only)
-      score_threshold: -1.0                 # ObjectNet score threshold; -1 = the checkpoint's
+      score_threshold: -1.0                 # ObjectNet score threshold in [0, 1]; -1 = the checkpoint's (live)
       input_size: [0, 0]                    # DepthNet/PoseNet input (w, h), multiples of 32; [0, 0] = checkpoint's
       window: 3                             # frames in the sliding window
       max_gap_s: 1.0                        # a longer gap between frames resets the window and tracks (s)
       min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
       static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
-      scale_correction: true                # rescale PoseNet translation from static objects
+      scale_correction: true                # rescale depth and PoseNet translation from static objects (live)
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)

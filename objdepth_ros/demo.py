@@ -195,7 +195,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     ckpt = lay.checkpoint(lay.run("full"))
     shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {NODE_PARAMS} "
              f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} "
-             f"-p device:={s.device} &",
+             f"-p device:={s.device} -r image:=/camera/image_raw -r camera_info:=/camera/camera_info &",
              f"ROS_DOMAIN_ID={domain_id} objdepth play {lay.test[0]} --rate {s.replay_rate:g} "
              "--topics /camera/image_raw /camera/camera_info --wait-for /camera/image_raw /camera/camera_info",
              "kill -INT %1  # the node finalises its recording on shutdown"]
@@ -295,7 +295,8 @@ def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: floa
               "device": device}
     with RosSession(domain_id=domain_id, threads=3) as ros:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
-        node = PerceptionNode(context=ros.context, parameter_overrides=overrides)
+        node = PerceptionNode(context=ros.context, parameter_overrides=overrides, cli_args=[
+            "--ros-args", "-r", f"image:={topics[0]}", "-r", f"camera_info:={topics[1]}"])
         ros.add(node)
         player = BagPlayer(ros.node("objdepth_player"), bag, rate=rate, topics=topics)
         try:

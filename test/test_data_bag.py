@@ -180,14 +180,44 @@ def test_predictions_round_trip_with_tf(tmp_path):
         np.testing.assert_array_equal(got.K, K / 2)
         _assert_objects_equal(got.objects, want.objects)
         assert (got.T_odom_camera is None) == (want.T_odom_camera is None)
-    np.testing.assert_array_equal(back[2].T_odom_camera, T)
+    np.testing.assert_allclose(back[2].T_odom_camera, T, atol=1e-12)  # back from the base frame's odometry
     with AnyReader([tmp_path / "out.mcap"]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-        tf = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/tf"]
-    assert counts == {"/objdepth/depth": 3, "/objdepth/depth/camera_info": 3, "/objdepth/depth/colormap": 3,
-                      "/objdepth/objects": 3, "/objdepth/objects/markers": 3, "/objdepth/odom": 2, "/tf": 2}
-    assert (tf[0].transforms[0].header.frame_id, tf[0].transforms[0].child_frame_id) == ("odom", "cam")
-    assert inspect_bag(tmp_path / "out.mcap").predictions == 3
+        msgs = {}
+        for c, _, raw in reader.messages():
+            msgs.setdefault(c.topic, []).append(reader.deserialize(raw, c.msgtype))
+    assert counts == {"/objdepth/depth/image": 3, "/objdepth/depth/camera_info": 3, "/objdepth/depth_colormap": 3,
+                      "/objdepth/objects": 3, "/objdepth/objects/markers": 3, "/objdepth/odom": 2, "/tf": 2,
+                      "/tf_static": 1}
+    tf, odom, mount = msgs["/tf"][1].transforms[0], msgs["/objdepth/odom"][1], msgs["/tf_static"][0].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_link")
+    assert (odom.header.frame_id, odom.child_frame_id) == ("odom", "base_link")
+    assert (mount.header.frame_id, mount.child_frame_id) == ("base_link", "cam")
+    # REP 103: the camera's 2 m along its optical z are 2 m along the base's x (forward)
+    p = odom.pose.pose.position
+    np.testing.assert_allclose([p.x, p.y, p.z], [2.0, 0.0, 0.0], atol=1e-12)
+    report = inspect_bag(tmp_path / "out.mcap")
+    assert report.predictions == 3 and report.ok, report.violations
+
+
+def test_predictions_of_the_old_names_and_camera_odometry_still_read(tmp_path):
+    depth = np.full((6, 10), 7.5, np.float32)
+    T = np.eye(4)
+    T[2, 3] = 2.0
+    preds = [Prediction(100 + i, "cam", depth, K / 2, [], T) for i in range(2)]
+    old = {"depth": "/objdepth/depth", "colormap": "/objdepth/depth/colormap"}
+    with BagWriter(tmp_path / "old.mcap", base_frame="") as writer:  # camera odometry, no /tf_static
+        for p in preds:
+            header = writer.build.header(p.stamp_ns, "cam")
+            writer.write(old["depth"], "sensor_msgs/msg/Image", writer.build.image(depth, "32FC1", header), p.stamp_ns)
+            writer.write("/objdepth/depth/camera_info", "sensor_msgs/msg/CameraInfo",
+                         writer.build.camera_info(p.K, 10, 6, header), p.stamp_ns)
+            writer.write("/objdepth/odom", "nav_msgs/msg/Odometry",
+                         writer.build.odometry(T, writer.build.header(p.stamp_ns, "odom"), "cam"), p.stamp_ns)
+    back = list(read_predictions(tmp_path / "old.mcap"))
+    assert [p.stamp_ns for p in back] == [100, 101]
+    np.testing.assert_array_equal(back[1].T_odom_camera, T)
+    assert inspect_bag(tmp_path / "old.mcap").predictions == 2
 
 
 def test_compressed_png_images_are_lossless(tmp_path, frames):

@@ -37,6 +37,7 @@ from objdepth_ros.ros.session import RosSession
 DOMAIN = (os.getpid() + 2) % 200 + 20
 NET = (64, 64)
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+REMAPS = ["--ros-args", "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info"]
 Image = message_class("sensor_msgs/msg/Image")
 CameraInfo = message_class("sensor_msgs/msg/CameraInfo")
 
@@ -58,8 +59,8 @@ def checkpoint(tmp_path_factory, drive):
 class Listener:
     """Subscribes (reliable) to the node's outputs and keeps every message."""
 
-    TOPICS = {"depth": "sensor_msgs/msg/Image", "depth/camera_info": "sensor_msgs/msg/CameraInfo",
-              "depth/colormap": "sensor_msgs/msg/Image", "objects/markers": "visualization_msgs/msg/MarkerArray",
+    TOPICS = {"depth/image": "sensor_msgs/msg/Image", "depth/camera_info": "sensor_msgs/msg/CameraInfo",
+              "depth_colormap": "sensor_msgs/msg/Image", "objects/markers": "visualization_msgs/msg/MarkerArray",
               "odom": "nav_msgs/msg/Odometry", "points": "sensor_msgs/msg/PointCloud2", "status": "std_msgs/msg/String",
               "finetune/status": "std_msgs/msg/String"}
 
@@ -124,8 +125,9 @@ def system(checkpoint):
     """(session, node factory, camera, listener); nodes are closed at the end."""
     nodes = []
     with RosSession(domain_id=DOMAIN, threads=4) as ros:
-        def make(**extra):
-            node = PerceptionNode(context=ros.context, parameter_overrides=_overrides(checkpoint, **extra))
+        def make(remaps=REMAPS, **extra):
+            node = PerceptionNode(context=ros.context, parameter_overrides=_overrides(checkpoint, **extra),
+                                  cli_args=remaps)
             nodes.append(node)
             return ros.add(node)
 
@@ -143,8 +145,8 @@ def test_frames_in_give_depth_info_markers_and_odometry_with_the_input_header(sy
     for frame in drive[:4]:
         camera.send(frame)
         time.sleep(0.05)
-    depth = out.wait("depth", 4)
-    for key in ("depth/camera_info", "depth/colormap", "objects/markers", "odom", "points"):
+    depth = out.wait("depth/image", 4)
+    for key in ("depth/camera_info", "depth_colormap", "objects/markers", "odom", "points"):
         out.wait(key, 4)
     stamps = [f.stamp_ns for f in drive[:4]]
     assert [_ns(m.header) for m in depth] == stamps
@@ -157,7 +159,7 @@ def test_frames_in_give_depth_info_markers_and_odometry_with_the_input_header(sy
     K_net = scale_intrinsics(drive[0].K, NET[0] / 320, NET[1] / 96)
     np.testing.assert_allclose(np.reshape(infos[0].k, (3, 3)), K_net, rtol=1e-9)
     assert (infos[0].width, infos[0].height) == NET
-    cmap = out.got["depth/colormap"]
+    cmap = out.got["depth_colormap"]
     assert all(m.encoding == "rgb8" and (m.width, m.height) == NET for m in cmap)
     assert [_ns(m.header) for m in cmap] == stamps
     markers = out.got["objects/markers"]
@@ -167,8 +169,10 @@ def test_frames_in_give_depth_info_markers_and_odometry_with_the_input_header(sy
     assert all(mk.type == 5 and len(mk.points) == 24 for m in markers for mk in m.markers[1::2])
     odom = out.got["odom"]
     assert [_ns(m.header) for m in odom] == stamps
-    assert all(m.header.frame_id == "odom" and m.child_frame_id == "camera" for m in odom)
-    assert odom[0].pose.pose.position.z == 0.0 and odom[0].pose.pose.orientation.w == 1.0
+    assert all(m.header.frame_id == "odom" and m.child_frame_id == "base_link" for m in odom)  # REP 105
+    p0 = odom[0].pose.pose
+    np.testing.assert_allclose([p0.position.x, p0.position.y, p0.position.z, p0.orientation.w], [0, 0, 0, 1],
+                               atol=1e-12)
     points = out.got["points"]
     assert points[0].width == (NET[0] // 4) * (NET[1] // 4)
     assert [f.name for f in points[0].fields] == ["x", "y", "z", "rgb"]
@@ -185,9 +189,13 @@ def _wait_counter(node, key, value, timeout=60.0):
         time.sleep(0.02)
 
 
-def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive):
+@pytest.mark.parametrize("how", ["image_transport", "deprecated"])
+def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive, how):
     ros, make, camera, out = system
-    make(compressed=True)
+    if how == "image_transport":
+        make(image_transport="compressed")
+    else:  # the parameters before image_transport and remapping still work (with a deprecation warning)
+        make(remaps=None, compressed=True, image_topic="/camera/image_raw", camera_info_topic="/camera/camera_info")
     pub = ros.node("compressed_camera").create_publisher(
         message_class("sensor_msgs/msg/CompressedImage"), "/camera/image_raw/compressed", RELIABLE)
     end = time.monotonic() + 20
@@ -198,7 +206,7 @@ def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive):
     header = camera.b.header(frame.stamp_ns, frame.frame_id)
     pub.publish(camera.b.compressed_image(frame.image, header, "png"))
     camera.info.publish(camera.b.camera_info(frame.K, *frame.size, header))
-    (depth,) = out.wait("depth", 1)
+    (depth,) = out.wait("depth/image", 1)
     assert _ns(depth.header) == frame.stamp_ns and (depth.width, depth.height) == NET
 
 
@@ -209,7 +217,7 @@ def test_unknown_encoding_is_skipped_and_the_node_keeps_running(system, drive):
     camera.send(drive[0], encoding="32FC1", image=drive[0].depth)
     _wait_counter(node, "bad_input", 1)
     camera.send(drive[1])
-    assert _ns(out.wait("depth", 1)[0].header) == drive[1].stamp_ns
+    assert _ns(out.wait("depth/image", 1)[0].header) == drive[1].stamp_ns
     _wait_counter(node, "processed", 1)
     assert node.counters["processed"] == 1 and node.counters["bad_input"] == 1
 
@@ -225,9 +233,9 @@ def test_missing_camera_info_is_counted_then_pairing_resumes(system, drive):
     while node.pairer.counters.images_unpaired < 2 and time.monotonic() < end:
         time.sleep(0.02)
     assert node.pairer.counters.images_unpaired == 2 and node.pairer.waiting_images == 2
-    assert out.got["depth"] == []
+    assert out.got["depth/image"] == []
     camera.send(drive[4])
-    assert _ns(out.wait("depth", 1)[0].header) == drive[4].stamp_ns
+    assert _ns(out.wait("depth/image", 1)[0].header) == drive[4].stamp_ns
 
 
 def test_mismatched_camera_info_and_resolution_changes_rescale_the_intrinsics(system, drive):
@@ -270,8 +278,8 @@ def test_nan_intrinsics_are_rejected_without_harm(system, drive):
     camera.send(drive[0], edit_info=nan_cx)
     _wait_counter(node, "bad_input", 1)
     camera.send(drive[1])
-    assert _ns(out.wait("depth", 1)[0].header) == drive[1].stamp_ns
-    d = np.frombuffer(bytes(out.got["depth"][0].data), np.float32)
+    assert _ns(out.wait("depth/image", 1)[0].header) == drive[1].stamp_ns
+    d = np.frombuffer(bytes(out.got["depth/image"][0].data), np.float32)
     assert np.isfinite(d).all()
 
 
@@ -286,17 +294,17 @@ def test_a_burst_is_bounded_by_the_queue_and_drops_the_oldest(system, drive):
     end = time.monotonic() + 60
     max_queue = 0
     # keep-last queues everywhere drop the oldest, so the newest frame always comes out
-    while not out.got["depth"] or _ns(out.got["depth"][-1].header) != stamps[-1]:
+    while not out.got["depth/image"] or _ns(out.got["depth/image"][-1].header) != stamps[-1]:
         max_queue = max(max_queue, len(node._queue))
         assert time.monotonic() < end, node.status()
         time.sleep(0.005)
-    _wait_counter(node, "processed", len(out.got["depth"]))
+    _wait_counter(node, "processed", len(out.got["depth/image"]))
     s = node.status()
     assert max_queue <= 2 and s["queue"] == 0
     paired = s["pairing"]["paired_exact"] + s["pairing"]["paired_slop"]  # slop: an image whose info DDS dropped
     assert s["dropped_queue"] > 0 and s["processed"] + s["dropped_queue"] == paired
     assert s["processed"] < s["images"] <= sent
-    got = [_ns(m.header) for m in out.got["depth"]]
+    got = [_ns(m.header) for m in out.got["depth/image"]]
     assert got == sorted(got) and set(got) <= set(stamps)
 
 
@@ -310,7 +318,7 @@ def test_online_finetuning_steps_swaps_weights_and_writes_a_loadable_checkpoint(
     for frame in drive:
         camera.send(frame)
         time.sleep(0.1)
-    out.wait("depth", len(drive))
+    out.wait("depth/image", len(drive))
     end = time.monotonic() + 120
     while (node.adapter.steps < 2 or not ft.exists()) and time.monotonic() < end:
         time.sleep(0.05)
@@ -318,7 +326,7 @@ def test_online_finetuning_steps_swaps_weights_and_writes_a_loadable_checkpoint(
     for frame in drive[:2]:  # later frames pick the new weights up
         camera.send(frame, stamp=frame.stamp_ns + 10**9)
         time.sleep(0.1)
-    out.wait("depth", len(drive) + 2)
+    out.wait("depth/image", len(drive) + 2)
     after = node.perception.models.depth.state_dict()
     assert any(not torch.equal(before[k], after[k]) for k in before)
     models, meta = load_checkpoint(ft)
@@ -335,7 +343,7 @@ def test_node_process_with_params_file_records_and_stops_cleanly_on_ctrl_c(check
     params.write_text(text.replace("status_period_s: 5.0", "status_period_s: 0.5"))
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
     cmd = [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "--params-file", str(params),
-           "-p", "perception.score_threshold:=0.5"]
+           "-p", "perception.score_threshold:=0.5", *REMAPS[1:]]
     proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:
         with RosSession(domain_id=DOMAIN) as ros:
@@ -349,7 +357,7 @@ def test_node_process_with_params_file_records_and_stops_cleanly_on_ctrl_c(check
             for frame in drive[:3]:
                 camera.send(frame)
                 time.sleep(0.1)
-            got = [_ns(m.header) for m in out.wait("depth", 3)]
+            got = [_ns(m.header) for m in out.wait("depth/image", 3)]
             assert got == [f.stamp_ns for f in drive[:3]], out.wait("status", 1)[-1].data
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)

@@ -65,9 +65,10 @@ def test_every_parameter_is_declared_with_a_description_and_params_files_apply(t
         node = Node("objdepth", context=ros.context)
         values = declare_parameters(node)
         assert values["queue_size"] == 9 and values["perception.static_speed"] == 2.5
-        assert values["image_topic"] == "/camera/image_raw"
+        assert values["image_transport"] == "raw" and values["image_topic"] == ""  # inputs are remapped names
         for p in PARAMS:
-            assert node.describe_parameter(p.name).description == p.description
+            d = node.describe_parameter(p.name)
+            assert d.description == p.description and d.read_only == (not p.live)
         node.destroy_node()
 
 

@@ -1,7 +1,8 @@
-"""`objdepth play`, `objdepth record`, `objdepth infer` and the `objdepth_node` entry point.
+"""`objdepth play`, `objdepth record`, `objdepth infer`, `objdepth share` and the `objdepth_node` entry point.
 
-play/record move bags to live topics and back; infer runs the node's pipeline offline over a bag (no ROS).
-rclpy is imported only when a ROS command runs, so the rest of `objdepth` works without the ROS wheels.
+play/record move bags to live topics and back; infer runs the node's pipeline offline over a bag (no ROS);
+share prints where the installed config and launch files are. rclpy is imported only when a ROS command
+runs, so the rest of `objdepth` works without the ROS wheels.
 """
 
 from __future__ import annotations
@@ -53,8 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "infer",
         help="run the node's pipeline offline over a bag and write its predictions",
         description="Run depth, ego-motion and cuboids over every frame of a bag (no ROS needed) and write the "
-        "predictions with the node's topic names (/objdepth/depth, /objdepth/depth/camera_info, "
-        "/objdepth/objects, /objdepth/objects/markers, /objdepth/odom, /tf), as a node recording would.",
+        "predictions with the node's topic names (/objdepth/depth/image, /objdepth/depth/camera_info, "
+        "/objdepth/depth_colormap, /objdepth/objects, /objdepth/objects/markers, /objdepth/odom, /tf, /tf_static), "
+        "as a node recording would; odometry of base_frame in odom with the params' camera_mount.",
     )
     i.add_argument("--checkpoint", type=Path, required=True, help="model checkpoint (objdepth train)")
     i.add_argument("--bag", type=Path, required=True, help="input bag of the schema (camera image + camera_info)")
@@ -65,9 +67,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     i.add_argument("--precision", choices=("auto", "fp32", "bf16"),
                    help="network arithmetic (default auto: bf16 only where the hardware computes it natively)")
     i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
-    i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth/colormap")
+    i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth_colormap")
     i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     i.set_defaults(func=_infer)
+
+    s = subparsers.add_parser(
+        "share",
+        help="print where the installed config and launch files are",
+        description="Print the package's share folder (config/, launch/, package.xml), found through "
+        "ament_index_python or the install prefix, or the path of one file in it, e.g. "
+        "`objdepth_node --ros-args --params-file $(objdepth share config/objdepth_node.yaml)`.",
+    )
+    s.add_argument("file", nargs="?", help="a file under the share folder, e.g. config/objdepth_node.yaml")
+    s.set_defaults(func=_share)
 
 
 def _raise_interrupt(signum, frame) -> None:
@@ -147,10 +159,22 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _share(args: argparse.Namespace) -> int:
+    from ..resources import ResourceError, share_dir, share_file
+
+    try:
+        print(share_file(args.file) if args.file else share_dir())
+    except ResourceError as exc:
+        print(f"objdepth share: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _infer(args: argparse.Namespace) -> int:
     from ..data.bag import BagSchemaError
+    from ..geometry.frames import MountError
     from ..model.checkpoint import CheckpointError
-    from ..ros.params import perception_config, read_params_file
+    from ..ros.params import camera_mount, defaults, perception_config, read_params_file
     from ..runtime.offline import infer_bag
     from ..runtime.perception import Perception
 
@@ -165,8 +189,12 @@ def _infer(args: argparse.Namespace) -> int:
         perception = Perception.from_checkpoint(args.checkpoint, perception_config(values))
         c = perception.precision_choice
         print(f"objdepth infer: precision {c.precision} ({c.reason})", file=sys.stderr)
-        n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite)
-    except (CheckpointError, BagSchemaError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
+        frames = {**defaults(), **values}
+        n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite,
+                      odom_frame=frames["odom_frame"], base_frame=frames["base_frame"],
+                      T_base_camera=camera_mount(values))
+    except (CheckpointError, BagSchemaError, MountError, FileNotFoundError, FileExistsError, ValueError,
+            RuntimeError) as exc:
         print(f"objdepth infer: {exc}", file=sys.stderr)
         return 1
     print(f"objdepth infer: wrote {n} predictions to {args.out}", file=sys.stderr)
@@ -184,10 +212,12 @@ def node_main(argv: list[str] | None = None) -> int:
     if "-h" in own or "--help" in own:
         from ..ros.params import PARAMS
 
-        print("usage: objdepth_node --ros-args [--params-file config/objdepth_node.yaml] [-p NAME:=VALUE ...]\n\n"
-              "The objdepth ROS 2 node (docs/node.md). Parameters (default: meaning):")
+        print("usage: objdepth_node --ros-args [--params-file config/objdepth_node.yaml] [-p NAME:=VALUE ...]\n"
+              "                     [-r image:=/camera/image_raw] [-r camera_info:=/camera/camera_info]\n\n"
+              "The objdepth ROS 2 node (docs/node.md). Inputs: 'image' and 'camera_info' (relative names: remap "
+              "them with -r).\nParameters (default: meaning; [live] ones change with ros2 param set):")
         for p in PARAMS:
-            print(f"  {p.name} ({p.default!r}): {p.description}")
+            print(f"  {p.name} ({p.default!r}){' [live]' if p.live else ''}: {p.description}")
         return 0
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with RosSession([sys.argv[0], *args], threads=2) as ros:

@@ -22,6 +22,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
+from ..geometry.frames import KITTI_MOUNT_RPY, KITTI_MOUNT_XYZ, base_odometry, camera_odometry, mount_transform
 from .convert import (
     camera_info_to_K,
     compressed_to_array,
@@ -33,8 +34,11 @@ from .convert import (
 from .frame import Frame, Prediction
 from .messages import MessageBuilder, RosbagsFactory
 from .schema import (
+    BASE_FRAME,
     COMPRESSED_IMAGE,
     GT_TOPICS,
+    LEGACY_PREDICTION_TOPICS,
+    MOUNT_TOPIC,
     ODOM_FRAME,
     PREDICTION_TOPICS,
     BagSchemaError,
@@ -62,10 +66,14 @@ class BagWriter:
     `compress` zstd-compresses the MCAP chunks (as `ros2 bag record` does): a synthetic 640x192 frame takes
     0.62 instead of 1.11 MB for a third more CPU time writing (docs/bag-schema.md); every MCAP reader
     (rosbag2, Foxglove, the mcap library, rosbags) decompresses them.
+    Predictions carry odometry of `base_frame` in `odom_frame` (REP 105), with the camera mount
+    `T_base_camera` (default: KITTI's camera on its car, `geometry.frames`) on /tf_static; `base_frame` ""
+    writes the camera's own odometry instead (odom -> camera frame, as bags before the base frame did).
     """
 
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False, image_format: str = "raw",
-                 odom_frame: str = ODOM_FRAME, compress: bool = True):
+                 odom_frame: str = ODOM_FRAME, compress: bool = True, base_frame: str = BASE_FRAME,
+                 T_base_camera: np.ndarray | None = None):
         if image_format not in ("raw", "png", "jpeg"):
             raise ValueError(f"image_format must be 'raw', 'png' or 'jpeg', got {image_format!r}")
         self.path = Path(path)
@@ -73,6 +81,10 @@ class BagWriter:
         self.image_format = image_format
         self.odom_frame = odom_frame
         self.compress = compress
+        self.base_frame = str(base_frame)
+        self.T_base_camera = (mount_transform(KITTI_MOUNT_XYZ, KITTI_MOUNT_RPY) if T_base_camera is None
+                              else np.asarray(T_base_camera, dtype=np.float64))
+        self._mount_written: tuple[str, str, bytes] | None = None
         self.store = get_typestore()
         self.build = MessageBuilder(RosbagsFactory(self.store))
         self._writer: Writer | None = None
@@ -169,9 +181,17 @@ class BagWriter:
             odom = self.build.odometry(frame.T_odom_camera, self.build.header(stamp, self.odom_frame), frame.frame_id)
             self._put(gt_topic("odom"), odom, stamp)
 
+    def set_mount(self, T_base_camera: np.ndarray, base_frame: str | None = None) -> None:
+        """Use another camera mount from the next prediction on (written to /tf_static again)."""
+        self.T_base_camera = np.asarray(T_base_camera, dtype=np.float64)
+        if base_frame is not None:
+            self.base_frame = str(base_frame)
+
     def write_prediction(self, pred: Prediction, colormap: np.ndarray | None = None, *, markers: bool = True,
                          speeds: dict[int, float] | None = None) -> None:
-        """Write the prediction topics of `pred` (+ /tf odom -> camera when it has odometry).
+        """Write the prediction topics of `pred`: depth, its CameraInfo, colormap, objects, markers and, when it
+        has odometry, the base frame's odometry and /tf odom -> base frame (+ /tf_static base -> camera when
+        the mount is new).
 
         `colormap` is an optional (h, w, 3) uint8 RGB rendering of the depth; `speeds` (track id -> m/s)
         goes into the marker labels.
@@ -191,11 +211,17 @@ class BagWriter:
         if markers:
             self._put(prediction_topic("markers"), self.build.marker_array(pred.objects, header, speeds=speeds), stamp)
         if pred.T_odom_camera is not None:
+            child, T = pred.frame_id, pred.T_odom_camera
+            if self.base_frame and self.base_frame != pred.frame_id:
+                key = (self.base_frame, pred.frame_id, self.T_base_camera.tobytes())
+                if key != self._mount_written:
+                    self._put(MOUNT_TOPIC, self.build.tf_message(self.T_base_camera, self.base_frame, pred.frame_id,
+                                                                 stamp), stamp)
+                    self._mount_written = key
+                child, T = self.base_frame, base_odometry(pred.T_odom_camera, self.T_base_camera)
             odom_header = self.build.header(stamp, self.odom_frame)
-            self._put(prediction_topic("odom"), self.build.odometry(pred.T_odom_camera, odom_header, pred.frame_id),
-                      stamp)
-            self._put(prediction_topic("tf"),
-                      self.build.tf_message(pred.T_odom_camera, self.odom_frame, pred.frame_id, stamp), stamp)
+            self._put(prediction_topic("odom"), self.build.odometry(T, odom_header, child), stamp)
+            self._put(prediction_topic("tf"), self.build.tf_message(T, self.odom_frame, child, stamp), stamp)
 
 
 # ----------------------------------------------------------------------------------------------- reading
@@ -385,24 +411,56 @@ def read_frames(path: str | os.PathLike, *, require: Sequence[str] = ("image", "
         bag.close()
 
 
+def _read_mounts(bag: _Bag) -> dict[str, tuple[str, np.ndarray]]:
+    """camera frame -> (base frame, T_base_camera) from the bag's /tf_static (newest wins)."""
+    mounts: dict[str, tuple[str, np.ndarray]] = {}
+    if bag.topics.get(MOUNT_TOPIC.topic) != MOUNT_TOPIC.msgtype:
+        return mounts
+    for _, _, msg in bag.messages([MOUNT_TOPIC.topic]):
+        for t in msg.transforms:
+            mounts[str(t.child_frame_id)] = (str(t.header.frame_id), pose_to_matrix(t.transform))
+    return mounts
+
+
+def _prediction_odometry(msg: Any, frame_id: str, mounts: dict[str, tuple[str, np.ndarray]], stamp: int) -> np.ndarray:
+    """T_odom_camera (odom = the camera at the first frame) of a recorded Odometry of the camera or the base."""
+    pose = _odometry_pose(msg)
+    child = str(msg.child_frame_id)
+    if child == frame_id:
+        return pose
+    mount = mounts.get(frame_id)
+    if mount is None or mount[0] != child:
+        raise BagSchemaError(f"stamp {stamp} ns: child_frame_id {child!r} is neither the camera frame {frame_id!r} "
+                             f"nor the parent of a {MOUNT_TOPIC.topic} transform to it", prediction_topic("odom").topic)
+    return camera_odometry(pose, mount[1])
+
+
 def read_predictions(path: str | os.PathLike) -> Iterator[Prediction]:
-    """Stream the `Prediction`s of a bag written by `BagWriter.write_prediction` or a node recording."""
+    """Stream the `Prediction`s of a bag written by `BagWriter.write_prediction` or a node recording.
+
+    Odometry of a base frame is turned back into the camera's (`geometry.frames.camera_odometry`) with the
+    mount the bag holds on /tf_static, so `T_odom_camera` means the same in every bag, old or new.
+    """
     bag = _Bag(path)
     try:
-        specs = [s for s in PREDICTION_TOPICS if s.part in ("depth", "camera_info", "objects", "odom")]
+        mounts = _read_mounts(bag)
+        specs = [s for s in PREDICTION_TOPICS + LEGACY_PREDICTION_TOPICS
+                 if s.part in ("depth", "camera_info", "objects", "odom")]
         chosen = _select_topics(bag, specs, ("depth", "camera_info"), _raise)
         for stamp, group in _frame_groups(bag.messages(list(chosen)), chosen, ("depth", "camera_info"), _raise):
             depth_spec, depth_msg = group["depth"]
             depth = _convert(depth_spec, stamp, image_to_array, depth_msg)
             frame_id = str(depth_msg.header.frame_id)
-            check_frame_group(stamp, group, frame_id, (depth.shape[1], depth.shape[0]), _raise)
+            bases = frozenset(m[0] for c, m in mounts.items() if c == frame_id)
+            check_frame_group(stamp, group, frame_id, (depth.shape[1], depth.shape[0]), _raise, bases)
             yield Prediction(
                 stamp_ns=stamp,
                 frame_id=frame_id,
                 depth=depth,
                 K=_decode(group, "camera_info", stamp, camera_info_to_K),
                 objects=_decode(group, "objects", stamp, objects_from_detection3d_array) or [],
-                T_odom_camera=_decode(group, "odom", stamp, _odometry_pose),
+                T_odom_camera=_decode(group, "odom", stamp,
+                                      lambda m, f=frame_id, t=stamp: _prediction_odometry(m, f, mounts, t)),
             )
     finally:
         bag.close()
@@ -411,7 +469,8 @@ def read_predictions(path: str | os.PathLike) -> Iterator[Prediction]:
 # -------------------------------------------------------------------------------------------- inspection
 
 MAX_VIOLATIONS = 20
-SCHEMA_TOPICS = frozenset(s.topic for s in GT_TOPICS + PREDICTION_TOPICS)
+SCHEMA_TOPICS = frozenset(s.topic for s in GT_TOPICS + PREDICTION_TOPICS + LEGACY_PREDICTION_TOPICS
+                           + (MOUNT_TOPIC,))
 
 
 @dataclass
@@ -446,8 +505,10 @@ class BagReport:
 
 
 def _scan(bag: _Bag, report: BagReport, specs: Sequence[TopicSpec], anchors: tuple[str, str],
-          violation: Callable[[BagSchemaError], None], stats: Callable[[str, int], None] | None) -> list[int]:
+          violation: Callable[[BagSchemaError], None], stats: Callable[[str, int], None] | None,
+          mounts: dict[str, tuple[str, np.ndarray]] | None = None) -> list[int]:
     """Check every frame group of one schema (ground truth or predictions); returns objects per frame."""
+    mounts = mounts or {}
     chosen = _select_topics(bag, specs, anchors, violation)
     object_counts: list[int] = []
     for stamp, group in _frame_groups(bag.messages(list(chosen), stats), chosen, anchors, violation):
@@ -465,7 +526,9 @@ def _scan(bag: _Bag, report: BagReport, specs: Sequence[TopicSpec], anchors: tup
         except ValueError as err:
             violation(BagSchemaError(f"stamp {stamp} ns: {err}", spec.topic))
             continue
-        check_frame_group(stamp, group, str(anchor.header.frame_id), size, violation)
+        frame_id = str(anchor.header.frame_id)
+        bases = frozenset(m[0] for c, m in mounts.items() if c == frame_id)
+        check_frame_group(stamp, group, frame_id, size, violation, bases)
         if anchors[0] == "depth":
             report.predictions += 1
             continue
@@ -481,7 +544,8 @@ def inspect_bag(path: str | os.PathLike) -> BagReport:
     """Scan a whole bag (streaming) and report its contents and schema violations; never raises on them.
 
     A bag is checked as ground truth when it has an image topic or no prediction depth topic, and as a
-    recording of predictions when it has /objdepth/depth (both when it has both).
+    recording of predictions when it has /objdepth/depth/image (or the older /objdepth/depth; both when it
+    has both).
     """
     report = BagReport(path=Path(path))
 
@@ -502,7 +566,7 @@ def inspect_bag(path: str | os.PathLike) -> BagReport:
         span = times.setdefault(topic, [log_ns, log_ns, 0])
         span[0], span[1], span[2] = min(span[0], log_ns), max(span[1], log_ns), span[2] + 1
 
-    has_pred = prediction_topic("depth").topic in bag.topics
+    has_pred = any(s.topic in bag.topics for s in PREDICTION_TOPICS + LEGACY_PREDICTION_TOPICS if s.part == "depth")
     has_gt = any(s.topic in bag.topics for s in GT_TOPICS if s.part == "image") or not has_pred
     try:
         if has_gt:
@@ -510,7 +574,8 @@ def inspect_bag(path: str | os.PathLike) -> BagReport:
             if counts:
                 report.objects_per_frame = (min(counts), float(np.mean(counts)), max(counts))
         if has_pred:
-            _scan(bag, report, PREDICTION_TOPICS, ("depth", "camera_info"), violation, None if has_gt else stats)
+            _scan(bag, report, PREDICTION_TOPICS + LEGACY_PREDICTION_TOPICS, ("depth", "camera_info"), violation,
+                  None if has_gt else stats, _read_mounts(bag))
     except BagSchemaError as err:  # truncated or corrupt part way: report what was read
         violation(err)
     finally:

@@ -9,19 +9,27 @@ Ground-truth topics (what `Frame` carries; synthetic drives and converted KITTI)
     /gt/objects                   vision_msgs/msg/Detection3DArray (encoding below)
     /gt/odom                      nav_msgs/msg/Odometry, T_odom_camera
 
-Prediction topics (what `Prediction` carries; `objdepth infer` and node recordings):
+Prediction topics (what `Prediction` carries; `objdepth infer` and node recordings; the live node's names
+in the root namespace, so a recording and the live topics are named alike):
 
-    /objdepth/depth               sensor_msgs/msg/Image 32FC1 metres at the network resolution
-    /objdepth/depth/camera_info   sensor_msgs/msg/CameraInfo scaled to the depth resolution
-    /objdepth/depth/colormap      sensor_msgs/msg/Image rgb8 (optional)
+    /objdepth/depth/image         sensor_msgs/msg/Image 32FC1 metres at the network resolution
+    /objdepth/depth/camera_info   sensor_msgs/msg/CameraInfo scaled to the depth resolution (sibling of the
+                                  image, as image_transport and depth_image_proc expect)
+    /objdepth/depth_colormap      sensor_msgs/msg/Image rgb8 (optional)
     /objdepth/objects             vision_msgs/msg/Detection3DArray
     /objdepth/objects/markers     visualization_msgs/msg/MarkerArray (optional, for RViz/Foxglove)
-    /objdepth/odom                nav_msgs/msg/Odometry
-    /tf                           tf2_msgs/msg/TFMessage odom -> camera (so viewers can place everything)
+    /objdepth/odom                nav_msgs/msg/Odometry: base frame in odom (REP 105, REP 103 axes)
+    /tf                           tf2_msgs/msg/TFMessage odom -> base frame, per frame
+    /tf_static                    tf2_msgs/msg/TFMessage base frame -> camera frame (the mount), once
+
+Bags written before the rename name two of them `/objdepth/depth` and `/objdepth/depth/colormap`, and
+their odometry and /tf go straight to the camera frame (no /tf_static); the readers take both
+(`LEGACY_PREDICTION_TOPICS`).
 
 Headers: every message of one frame has the same stamp, and every message about the camera image has the
 camera's frame_id. Odometry and /tf are the exception REP 105 requires: header.frame_id is the fixed
-frame `odom` (pose expressed there), child_frame_id the camera frame.
+frame `odom` (pose expressed there), child_frame_id the base frame, which /tf_static joins to the camera
+frame (or, in older bags, the camera frame itself).
 
 Detection3D encoding (one per object, all in the camera optical frame):
 
@@ -59,6 +67,7 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 
 ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
 
 
 @dataclass(frozen=True)
@@ -85,16 +94,26 @@ GT_TOPICS: tuple[TopicSpec, ...] = (
 )
 
 PREDICTION_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec("/objdepth/depth", IMAGE, "depth", True, ("32FC1",), "predicted metric depth"),
+    TopicSpec("/objdepth/depth/image", IMAGE, "depth", True, ("32FC1",), "predicted metric depth"),
     TopicSpec("/objdepth/depth/camera_info", CAMERA_INFO, "camera_info", True, (), "K at the depth resolution"),
-    TopicSpec("/objdepth/depth/colormap", IMAGE, "colormap", False, ("rgb8",), "colourised depth"),
+    TopicSpec("/objdepth/depth_colormap", IMAGE, "colormap", False, ("rgb8",), "colourised depth"),
     TopicSpec("/objdepth/objects", DETECTION3D_ARRAY, "objects", False, (), "detected 3D boxes"),
     TopicSpec("/objdepth/objects/markers", MARKER_ARRAY, "markers", False, (), "cuboid markers"),
-    TopicSpec("/objdepth/odom", ODOMETRY, "odom", False, (), "scale-corrected ego-motion"),
-    TopicSpec("/tf", TF_MESSAGE, "tf", False, (), "odom -> camera"),
+    TopicSpec("/objdepth/odom", ODOMETRY, "odom", False, (), "scale-corrected ego-motion of the base frame"),
+    TopicSpec("/tf", TF_MESSAGE, "tf", False, (), "odom -> base frame"),
 )
 
-TOPICS_BY_NAME: dict[str, TopicSpec] = {spec.topic: spec for spec in GT_TOPICS + PREDICTION_TOPICS}
+# Read (never written): the names of bags recorded before the image_transport-style rename.
+LEGACY_PREDICTION_TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec("/objdepth/depth", IMAGE, "depth", True, ("32FC1",), "predicted metric depth (old name)"),
+    TopicSpec("/objdepth/depth/colormap", IMAGE, "colormap", False, ("rgb8",), "colourised depth (old name)"),
+)
+
+# Not per frame: the camera mount (base frame -> camera frame), written once (again when it changes).
+MOUNT_TOPIC = TopicSpec("/tf_static", TF_MESSAGE, "mount", False, (), "base frame -> camera frame")
+
+TOPICS_BY_NAME: dict[str, TopicSpec] = {
+    spec.topic: spec for spec in GT_TOPICS + PREDICTION_TOPICS + LEGACY_PREDICTION_TOPICS + (MOUNT_TOPIC,)}
 
 
 def gt_topic(part: str, compressed: bool = False) -> TopicSpec:
@@ -185,13 +204,18 @@ def message_headers(msg: Any) -> list[tuple[Any, str | None]]:
 
 
 def check_frame_group(stamp: int, group: dict[str, tuple[TopicSpec, Any]], frame_id: str, size: tuple[int, int],
-                      report: Callable[[BagSchemaError], None]) -> None:
-    """Same frame_id on every message of the frame; camera_info/depth/instances at the image's size."""
+                      report: Callable[[BagSchemaError], None], child_frames: frozenset[str] = frozenset()) -> None:
+    """Same frame_id on every message of the frame; camera_info/depth/instances at the image's size.
+
+    Odometry and transforms may also name one of `child_frames` (the base frames that /tf_static joins to
+    the camera frame) as their child.
+    """
     for part, (spec, msg) in group.items():
         for header, child in message_headers(msg):
             fid, name = (child, "child_frame_id") if child is not None else (header.frame_id, "header.frame_id")
-            if fid != frame_id:
-                report(BagSchemaError(f"stamp {stamp} ns: {name} {fid!r} differs from the image's {frame_id!r}",
+            if fid != frame_id and not (child is not None and fid in child_frames):
+                report(BagSchemaError(f"stamp {stamp} ns: {name} {fid!r} differs from the image's {frame_id!r}"
+                                      + (f" and from the base frame(s) {sorted(child_frames)}" if child_frames else ""),
                                       spec.topic))
                 break
         if part in ("camera_info", "depth", "instances") and (int(msg.width), int(msg.height)) != size:

@@ -1,22 +1,33 @@
 """The `objdepth` ROS 2 node: camera in, metric depth, cuboids and scale-correct odometry out.
 
-A thin shell around `runtime.Perception`. Image and CameraInfo (sensor-data QoS) are paired by stamp
-(`sync.StampPairer`) in the subscription callbacks, which only queue the pair; one worker decodes, runs the
-pipeline and publishes, so the executor never blocks on inference. The worker is the node's own thread, or,
-with `worker_thread=False`, whichever thread calls `run()`: the `objdepth_node` script runs it in the main
-thread, where torch's OpenMP pool runs the networks about 20 % faster than from a second thread. The queue is
-bounded and drops the oldest waiting frame when the camera is faster than inference (counted), so latency
-never builds up.
-Bad input (unknown encodings, missing or mismatched CameraInfo, time going backwards, NaN intrinsics) is
-logged with throttling and the frame skipped; the node keeps running. Outputs carry the input header.
+A thin shell around `runtime.Perception`. Inputs are the relative names `image` and `camera_info` (remap
+them, as image_pipeline nodes are remapped: `-r image:=/camera/image_raw -r camera_info:=/camera/camera_info`);
+`image_transport: compressed` subscribes to `<image>/compressed` as image_transport names it. Image and
+CameraInfo (sensor-data QoS) are paired by stamp (`sync.StampPairer`) in the subscription callbacks, which
+only queue the pair; one worker decodes, runs the pipeline and publishes, so the executor never blocks on
+inference. The worker is the node's own thread, or, with `worker_thread=False`, whichever thread calls
+`run()`: the `objdepth_node` script runs it in the main thread, where torch's OpenMP pool runs the networks
+about 20 % faster than from a second thread. The queue is bounded and drops the oldest waiting frame when
+the camera is faster than inference (counted), so latency never builds up.
+
+Outputs follow image_transport / depth_image_proc naming: `~/depth/image` with its sibling
+`~/depth/camera_info` (same header, K of the depth image), `~/depth_colormap`, `~/objects/markers`,
+`~/objects` (Detection3DArray, where vision_msgs imports), `~/points`; and REP 103/105 frames: `~/odom` is
+base_frame's pose in odom_frame, `/tf` carries odom_frame -> base_frame (where tf2_msgs imports) and the
+camera mount (`ros.mount`) joins base_frame to the camera frame. Live parameters (`params.LIVE_PARAMS`) are
+applied by the worker between two frames; the others are read-only.
+Bad input (unknown encodings, missing or mismatched CameraInfo, time going backwards, NaN intrinsics, an input
+remapped to a topic of another type, a mount /tf never provides) is logged, throttled per kind, and the
+frame skipped where it must be; the node keeps running.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from pathlib import Path
 
 import numpy as np
@@ -28,13 +39,68 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from ..data.bag import BagWriter
 from ..data.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
 from ..geometry.camera import scale_intrinsics
+from ..geometry.frames import base_odometry, base_step
+from ..geometry.se3 import matrix_to_axis_angle
 from ..runtime.adapter import OnlineAdapter
 from ..runtime.perception import Perception, PerceptionResult, colorize_depth
-from .factory import message_class, rclpy_builder
-from .params import NODE_NAME, adapter_config, declare_parameters, perception_config
+from .factory import can_publish_live, message_class, rclpy_builder
+from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
+from .params import (
+    CAMERA_INFO_INPUT,
+    DEPRECATED,
+    IMAGE_INPUT,
+    IMAGE_TRANSPORTS,
+    LIVE_PARAMS,
+    NODE_NAME,
+    adapter_config,
+    check_live_value,
+    declare_parameters,
+    perception_config,
+)
 from .sync import Pair, StampPairer
 
 COLOUR_ENCODINGS = ("rgb8", "bgr8", "mono8")
+DETECTIONS = "vision_msgs/msg/Detection3DArray"
+INPUT_CHECK_S = 2.0  # how often the inputs' publishers are checked for their type
+SILENT_INPUT_S = 10.0  # an input nobody publishes this long after start is reported
+
+# key -> (message type, topic, the publish.* flag that switches it; None = always)
+OUTPUTS: dict[str, tuple[str, str, str | None]] = {
+    "depth": ("sensor_msgs/msg/Image", "~/depth/image", None),
+    "info": ("sensor_msgs/msg/CameraInfo", "~/depth/camera_info", None),
+    "colormap": ("sensor_msgs/msg/Image", "~/depth_colormap", "publish.colormap"),
+    "markers": ("visualization_msgs/msg/MarkerArray", "~/objects/markers", "publish.markers"),
+    "objects": (DETECTIONS, "~/objects", "publish.objects"),
+    "odom": ("nav_msgs/msg/Odometry", "~/odom", "publish.odom"),
+    "tf": (TF_MESSAGE, "/tf", "publish.tf"),
+    "points": ("sensor_msgs/msg/PointCloud2", "~/points", "publish.points"),
+}
+
+
+class _GcWatch:
+    """Longest garbage-collector pause since the last `take()` (gc.callbacks), to tell GC stalls apart."""
+
+    def __init__(self) -> None:
+        self._t0 = 0.0
+        self.max_ms = 0.0
+        self.collections = 0
+        gc.callbacks.append(self)
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.max_ms = max(self.max_ms, (time.perf_counter() - self._t0) * 1e3)
+            self.collections += info.get("generation", 0) == 2
+
+    def take(self) -> dict:
+        out = {"gc_max_pause_ms": round(self.max_ms, 2), "gc_full_collections": self.collections}
+        self.max_ms = 0.0
+        return out
+
+    def close(self) -> None:
+        if self in gc.callbacks:
+            gc.callbacks.remove(self)
 
 
 class PerceptionNode(Node):
@@ -43,6 +109,11 @@ class PerceptionNode(Node):
     def __init__(self, perception: Perception | None = None, *, worker_thread: bool = True, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         p = self.params = declare_parameters(self)
+        self.throttle = float(p["log_throttle_s"])
+        self._last_log: dict[str, float] = {}
+        for old, new in DEPRECATED.items():
+            if p[old]:
+                self.get_logger().warning(f"parameter {old} is deprecated and goes in the next release: use {new}")
         if p["threads"] > 0:
             torch.set_num_threads(int(p["threads"]))
         if perception is None:
@@ -55,36 +126,45 @@ class PerceptionNode(Node):
         if p["warmup"]:
             self.get_logger().info(f"networks warmed up in {perception.warm_up():.1f} s")
         self.build = rclpy_builder()
-        self.throttle = float(p["log_throttle_s"])
         self.counters = {"images": 0, "infos": 0, "processed": 0, "dropped_queue": 0, "bad_input": 0,
-                         "errors": 0, "recorded": 0, "record_skipped": 0}
+                         "errors": 0, "recorded": 0, "record_skipped": 0, "wrong_type_inputs": 0}
         self.latency_ms: deque[float] = deque(maxlen=100)  # decode + pipeline + publish, per frame
+        self.in_node_ms: deque[float] = deque(maxlen=1000)  # image arrival -> last output published
         self.stage_ms: deque[tuple[int, dict[str, float]]] = deque(maxlen=100)  # (stamp, pipeline stage times)
+        self._slowest: dict | None = None  # the slowest frame since the last status report, stage by stage
+        self._arrival: OrderedDict[int, float] = OrderedDict()  # image stamp -> monotonic arrival time
+        self._gc = _GcWatch()
         self.pairer = StampPairer(slop_ns=int(p["sync.slop_ms"] * 1e6), max_images=int(p["sync.max_waiting"]))
         if p["queue_size"] < 1:
             raise ValueError(f"parameter queue_size must be >= 1, got {p['queue_size']}")
-        self._queue: deque[Pair] = deque()
+        self._queue: deque[tuple[Pair, float]] = deque()
         self._queue_size = int(p["queue_size"])
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._unpaired_seen = 0
+        self._pending: dict = {}
+        self._pending_lock = threading.Lock()
 
         reliability = p["output_reliability"]
         if reliability not in ("reliable", "best_effort"):
             raise ValueError(f"parameter output_reliability must be reliable or best_effort, got {reliability!r}")
-        out_qos = QoSProfile(depth=int(p["output_depth"]), reliability=(
+        self._out_qos = QoSProfile(depth=int(p["output_depth"]), reliability=(
             ReliabilityPolicy.BEST_EFFORT if reliability == "best_effort" else ReliabilityPolicy.RELIABLE))
+        self.pubs: dict[str, object | None] = dict.fromkeys(OUTPUTS)
+        for key, (msgtype, topic, _) in OUTPUTS.items():
+            if not can_publish_live(msgtype):
+                self.get_logger().info(f"{topic} ({msgtype}) is not published live: {msgtype.split('/')[0]} cannot "
+                                       "be imported here (no pip wheel; a system ROS has it)"
+                                       + ("; record.path writes it into the recording" if key != "points" else ""))
+        self._sync_publishers()
+        self.pub_status = self.create_publisher(message_class("std_msgs/msg/String"), "~/status", self._out_qos)
 
-        def pub(msgtype: str, topic: str, enabled: bool = True):
-            return self.create_publisher(message_class(msgtype), topic, out_qos) if enabled else None
-
-        self.pub_depth = pub("sensor_msgs/msg/Image", "~/depth")
-        self.pub_info = pub("sensor_msgs/msg/CameraInfo", "~/depth/camera_info")
-        self.pub_colormap = pub("sensor_msgs/msg/Image", "~/depth/colormap", p["publish.colormap"])
-        self.pub_markers = pub("visualization_msgs/msg/MarkerArray", "~/objects/markers", p["publish.markers"])
-        self.pub_odom = pub("nav_msgs/msg/Odometry", "~/odom", p["publish.odom"])
-        self.pub_points = pub("sensor_msgs/msg/PointCloud2", "~/points", p["publish.points"])
-        self.pub_status = pub("std_msgs/msg/String", "~/status")
+        self.mount = MountTracker(self, p, self._warn)
+        self.pub_tf_static = None
+        self._static_sent: tuple | None = None
+        if self.mount.enabled and self.mount.source == "parameters" and p["camera_mount.publish"] \
+                and can_publish_live(TF_MESSAGE):
+            self.pub_tf_static = self.create_publisher(message_class(TF_MESSAGE), "/tf_static", TF_STATIC_QOS)
 
         self.adapter = None
         self.pub_finetune = None
@@ -93,14 +173,46 @@ class PerceptionNode(Node):
             if not acfg.checkpoint_path and p["checkpoint"]:
                 acfg.checkpoint_path = str(Path(p["checkpoint"]).with_suffix(".finetuned.pt"))
             self.adapter = OnlineAdapter(self.perception.models, acfg)
-            self.pub_finetune = pub("std_msgs/msg/String", "~/finetune/status")
+            self.pub_finetune = self.create_publisher(message_class("std_msgs/msg/String"), "~/finetune/status",
+                                                      self._out_qos)
             self.adapter.start()
 
         self.recorder = None
         if p["record.path"]:
-            self.recorder = BagWriter(p["record.path"], odom_frame=p["odom_frame"])
+            self.recorder = BagWriter(p["record.path"], odom_frame=p["odom_frame"], base_frame=p["base_frame"],
+                                      T_base_camera=self.mount.T)
             self.recorder.__enter__()
 
+        self._subscribe(p)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        if p["status_period_s"] > 0:
+            self.create_timer(float(p["status_period_s"]), self._report)
+        self._started = time.monotonic()
+        self.create_timer(INPUT_CHECK_S, self._check_inputs)
+        self._worker = None
+        if worker_thread:
+            self._worker = threading.Thread(target=self.run, name="objdepth-inference", daemon=True)
+            self._worker.start()
+        self.get_logger().info(
+            f"listening on {self.image_topic} + {self.info_topic}; publishing under {self.get_fully_qualified_name()}"
+            + (f"; odometry of {p['base_frame']} in {p['odom_frame']}" if self.mount.enabled else "")
+            + (f"; recording to {p['record.path']}" if self.recorder else "")
+            + ("; online fine-tuning on" if self.adapter else "")
+        )
+
+    # ------------------------------------------------------------------------------------------- input
+
+    def _subscribe(self, p: dict) -> None:
+        transport = "compressed" if p["compressed"] else p["image_transport"]
+        if transport not in IMAGE_TRANSPORTS:
+            raise ValueError(f"parameter image_transport must be one of {IMAGE_TRANSPORTS}, got {transport!r}")
+        self.compressed = transport == "compressed"
+        image_base = self.resolve_topic_name(p["image_topic"] or IMAGE_INPUT)
+        self.image_topic = image_base + "/compressed" if self.compressed else image_base
+        self.info_topic = self.resolve_topic_name(p["camera_info_topic"] or CAMERA_INFO_INPUT)
+        image_type = "sensor_msgs/msg/CompressedImage" if self.compressed else "sensor_msgs/msg/Image"
+        self._inputs = {self.image_topic: (image_type, IMAGE_INPUT), self.info_topic: ("sensor_msgs/msg/CameraInfo",
+                                                                                     CAMERA_INFO_INPUT)}
         in_reliability = p["input_reliability"]
         if in_reliability not in ("reliable", "best_effort"):
             raise ValueError(f"parameter input_reliability must be best_effort or reliable, got {in_reliability!r}")
@@ -108,39 +220,45 @@ class PerceptionNode(Node):
         if in_reliability == "reliable":
             in_qos = QoSProfile(depth=max(self._queue_size, 10), reliability=ReliabilityPolicy.RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
-        image_type = "sensor_msgs/msg/CompressedImage" if p["compressed"] else "sensor_msgs/msg/Image"
-        self.image_topic = p["image_topic"] + ("/compressed" if p["compressed"] else "")
         self.create_subscription(message_class(image_type), self.image_topic, self._on_image, in_qos,
                                  callback_group=group)
-        self.create_subscription(message_class("sensor_msgs/msg/CameraInfo"), p["camera_info_topic"], self._on_info,
+        self.create_subscription(message_class("sensor_msgs/msg/CameraInfo"), self.info_topic, self._on_info,
                                  in_qos, callback_group=group)
-        if p["status_period_s"] > 0:
-            self.create_timer(float(p["status_period_s"]), self._report)
-        self._worker = None
-        if worker_thread:
-            self._worker = threading.Thread(target=self.run, name="objdepth-inference", daemon=True)
-            self._worker.start()
-        self.get_logger().info(
-            f"listening on {self.image_topic} + {p['camera_info_topic']}; "
-            f"publishing under {self.get_fully_qualified_name()}"
-            + (f"; recording to {p['record.path']}" if self.recorder else "")
-            + ("; online fine-tuning on" if self.adapter else "")
-        )
 
-    # ------------------------------------------------------------------------------------------- input
+    def _warn(self, key: str, text: str) -> None:
+        """Log a warning at most every log_throttle_s per `key` (one line per kind of problem)."""
+        now = time.monotonic()
+        if now - self._last_log.get(key, -1e18) >= self.throttle:
+            self._last_log[key] = now
+            self.get_logger().warning(text)
 
-    def _warn(self, text: str) -> None:
-        self.get_logger().warning(text, throttle_duration_sec=self.throttle)
+    def _check_inputs(self) -> None:
+        """Say when an input is remapped to a topic of another type, or when nobody publishes it."""
+        for topic, (want, name) in self._inputs.items():
+            infos = self.get_publishers_info_by_topic(topic)
+            wrong = sorted({i.topic_type for i in infos} - {want})
+            if wrong:
+                self.counters["wrong_type_inputs"] += 1
+                self._warn(f"type-{topic}", f"{topic} is published as {', '.join(wrong)} but the input '{name}' "
+                           f"takes {want}: those messages never arrive; point the remap ({name}:=TOPIC) at the "
+                           "right topic")
+            elif not infos and time.monotonic() - self._started > SILENT_INPUT_S and not self.counters["images"]:
+                self._warn(f"silent-{topic}", f"nothing is published on {topic} (input '{name}'); remap it to the "
+                           f"camera, e.g. -r {name}:=/camera/{'image_raw' if name == IMAGE_INPUT else name}")
 
     def _on_image(self, msg) -> None:
         self.counters["images"] += 1
-        self._enqueue(self.pairer.add_image(stamp_to_ns(msg.header.stamp), msg))
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._arrival[stamp] = time.monotonic()
+        while len(self._arrival) > 4 * self.pairer.max_images + self._queue_size:
+            self._arrival.popitem(last=False)
+        self._enqueue(self.pairer.add_image(stamp, msg))
         unpaired = self.pairer.counters.images_unpaired
         if unpaired > self._unpaired_seen:
             self._unpaired_seen = unpaired
             what = "no CameraInfo has arrived" if self.pairer.counters.infos == 0 else "no CameraInfo within the slop"
-            self._warn(f"{unpaired} image(s) dropped unpaired: {what} on {self.params['camera_info_topic']} "
-                       f"(sync.slop_ms = {self.params['sync.slop_ms']:g}); check the camera driver's CameraInfo")
+            self._warn("unpaired", f"{unpaired} image(s) dropped unpaired: {what} on {self.info_topic} (sync.slop_ms "
+                       f"= {self.params['sync.slop_ms']:g}); check the camera driver's CameraInfo")
 
     def _on_info(self, msg) -> None:
         self.counters["infos"] += 1
@@ -149,18 +267,19 @@ class PerceptionNode(Node):
     def _enqueue(self, pairs: list[Pair]) -> None:
         if not pairs:
             return
+        now = time.monotonic()
         with self._cond:
             for pair in pairs:
                 if len(self._queue) >= self._queue_size:
                     self._queue.popleft()
                     self.counters["dropped_queue"] += 1
-                self._queue.append(pair)
+                self._queue.append((pair, now))
             self._cond.notify()
 
     def _decode(self, pair: Pair) -> tuple[np.ndarray, np.ndarray]:
         """RGB uint8 image and K for it, or ValueError saying what is wrong with the messages."""
         msg = pair.image
-        if self.params["compressed"]:
+        if self.compressed:
             image = compressed_to_array(msg)
         else:
             if msg.encoding not in COLOUR_ENCODINGS:
@@ -171,13 +290,57 @@ class PerceptionNode(Node):
             image = np.repeat(image[..., None], 3, axis=2)
         K = camera_info_to_K(pair.info)
         if not np.isfinite(K).all():
-            raise ValueError(f"CameraInfo on {self.params['camera_info_topic']} has non-finite intrinsics {K.tolist()}")
+            raise ValueError(f"CameraInfo on {self.info_topic} has non-finite intrinsics {K.tolist()}")
         h, w = image.shape[:2]
         iw, ih = int(pair.info.width), int(pair.info.height)
         if iw > 0 and ih > 0 and (iw, ih) != (w, h):
-            self._warn(f"CameraInfo is for {iw}x{ih} but the image is {w}x{h}: intrinsics rescaled to the image")
+            self._warn("info-size", f"CameraInfo is for {iw}x{ih} but the image is {w}x{h}: intrinsics rescaled")
             K = scale_intrinsics(K, w / iw, h / ih)
         return image, K
+
+    # ---------------------------------------------------------------------------------- live parameters
+
+    def _on_set_parameters(self, parameters):
+        """Accept changes of live parameters (checked here, applied by the worker before the next frame)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        for prm in parameters:
+            if prm.name in LIVE_PARAMS:
+                why = check_live_value(prm.name, prm.value)
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
+        with self._pending_lock:
+            self._pending.update({prm.name: prm.value for prm in parameters if prm.name in LIVE_PARAMS})
+        return SetParametersResult(successful=True)
+
+    def _apply_pending(self) -> None:
+        with self._pending_lock:
+            pending, self._pending = self._pending, {}
+        if not pending:
+            return
+        self.params.update(pending)
+        cfg = self.perception.config
+        if "perception.score_threshold" in pending:
+            value = float(pending["perception.score_threshold"])
+            cfg.score_threshold = None if value < 0 else value
+        if "perception.scale_correction" in pending:
+            cfg.scale_correction = bool(pending["perception.scale_correction"])
+        if "log_throttle_s" in pending:
+            self.throttle = float(pending["log_throttle_s"])
+        if any(k.startswith("publish.") for k in pending):
+            self._sync_publishers()
+        self.get_logger().info("parameters changed: " + ", ".join(f"{k} = {v!r}" for k, v in sorted(pending.items())))
+
+    def _sync_publishers(self) -> None:
+        """Create the outputs that are switched on (and importable), destroy those switched off."""
+        for key, (msgtype, topic, flag) in OUTPUTS.items():
+            want = (flag is None or bool(self.params[flag])) and can_publish_live(msgtype)
+            if want and self.pubs[key] is None:
+                qos = TF_QOS if key == "tf" else self._out_qos
+                self.pubs[key] = self.create_publisher(message_class(msgtype), topic, qos)
+            elif not want and self.pubs[key] is not None:
+                self.destroy_publisher(self.pubs[key])
+                self.pubs[key] = None
 
     # ------------------------------------------------------------------------------------------ worker
 
@@ -189,19 +352,20 @@ class PerceptionNode(Node):
                     self._cond.wait(0.2)
                 if self._stop.is_set():
                     return
-                pair = self._queue.popleft()
+                pair, queued_at = self._queue.popleft()
             try:
-                self._handle(pair)
+                self._apply_pending()
+                self._handle(pair, queued_at)
             except ValueError as exc:
                 self.counters["bad_input"] += 1
-                self._warn(f"skipped frame {pair.stamp_ns}: {exc}")
+                self._warn("bad-input", f"skipped frame {pair.stamp_ns}: {exc}")
             except Exception as exc:  # noqa: BLE001 - never let one frame kill the node
                 self.counters["errors"] += 1
-                self.get_logger().error(f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}",
-                                        throttle_duration_sec=self.throttle)
+                self._warn("error", f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}")
 
-    def _handle(self, pair: Pair) -> None:
+    def _handle(self, pair: Pair, queued_at: float) -> None:
         t0 = time.perf_counter()
+        start = time.monotonic()
         image, K = self._decode(pair)
         if self.adapter is not None:
             weights = self.adapter.take_weights()
@@ -209,40 +373,73 @@ class PerceptionNode(Node):
                 self.perception.load_weights(weights)
         result = self.perception.process(pair.stamp_ns, image, K, pair.image.header.frame_id)
         if result.reset:
-            self._warn(f"frame {pair.stamp_ns}: {result.reset}")
-        self._publish(result, pair, image)
+            self._warn("reset", f"frame {pair.stamp_ns}: {result.reset}")
+        t_process = time.perf_counter()
+        self._publish(result, image)
         if self.adapter is not None:
             self.adapter.offer(list(self.perception.window))
+        done = time.perf_counter()
         self.counters["processed"] += 1
         self.stage_ms.append((pair.stamp_ns, result.timings))
-        self.latency_ms.append((time.perf_counter() - t0) * 1e3)
+        self.latency_ms.append((done - t0) * 1e3)
+        arrived = self._arrival.pop(pair.stamp_ns, queued_at)
+        total = (time.monotonic() - arrived) * 1e3
+        self.in_node_ms.append(total)
+        if self._slowest is None or total > self._slowest["in_node_ms"]:
+            self._slowest = {"stamp_ns": pair.stamp_ns, "in_node_ms": round(total, 1),
+                             "pairing_ms": round((queued_at - arrived) * 1e3, 1),
+                             "queue_ms": round((start - queued_at) * 1e3, 1),
+                             "process_ms": round((t_process - t0) * 1e3, 1),
+                             "publish_ms": round((done - t_process) * 1e3, 1)}
 
-    def _publish(self, result: PerceptionResult, pair: Pair, image: np.ndarray) -> None:
+    def _publish(self, result: PerceptionResult, image: np.ndarray) -> None:
         pred = result.prediction
-        b = self.build
+        b, pubs = self.build, self.pubs
         header = b.header(pred.stamp_ns, pred.frame_id)
         h, w = pred.depth.shape
-        self.pub_depth.publish(b.image(pred.depth, "32FC1", header))
-        self.pub_info.publish(b.camera_info(pred.K, w, h, header))
+        pubs["depth"].publish(b.image(pred.depth, "32FC1", header))
+        pubs["info"].publish(b.camera_info(pred.K, w, h, header))
         colormap = None
-        if self.pub_colormap is not None:
+        if pubs["colormap"] is not None:  # (recorded too, then)
             colormap = colorize_depth(pred.depth, self.perception.models.config.max_depth)
-            self.pub_colormap.publish(b.image(colormap, "rgb8", header))
-        if self.pub_markers is not None:
-            self.pub_markers.publish(b.marker_array(pred.objects, header, speeds=result.speeds))
-        if self.pub_odom is not None:
-            child = self.params["camera_frame"] or pred.frame_id
-            odom_header = b.header(pred.stamp_ns, self.params["odom_frame"])
-            self.pub_odom.publish(b.odometry(pred.T_odom_camera, odom_header, child, twist=result.twist))
-        if self.pub_points is not None:
-            self.pub_points.publish(self._points(pred.depth, pred.K, image, header))
+            pubs["colormap"].publish(b.image(colormap, "rgb8", header))
+        if pubs["markers"] is not None:
+            pubs["markers"].publish(b.marker_array(pred.objects, header, speeds=result.speeds))
+        if pubs["objects"] is not None:
+            pubs["objects"].publish(b.detection3d_array(pred.objects, header))
+        self._publish_motion(result)
+        if pubs["points"] is not None:
+            pubs["points"].publish(self._points(pred.depth, pred.K, image, header))
         if self.recorder is not None:
             try:
                 self.recorder.write_prediction(pred, colormap, speeds=result.speeds)
                 self.counters["recorded"] += 1
             except ValueError as exc:  # stamps going backwards cannot go into one bag
                 self.counters["record_skipped"] += 1
-                self._warn(f"not recorded: {exc}")
+                self._warn("record", f"not recorded: {exc}")
+
+    def _publish_motion(self, result: PerceptionResult) -> None:
+        """~/odom of base_frame in odom_frame (REP 105), /tf odom -> base and the mount on /tf_static."""
+        pred, b, p = result.prediction, self.build, self.params
+        camera = self.mount.camera(pred.frame_id)
+        if self.mount.enabled:
+            if self.mount.update(pred.frame_id) and self.recorder is not None:
+                self.recorder.set_mount(self.mount.T)
+            M = self.mount.T
+            child, T = p["base_frame"], base_odometry(pred.T_odom_camera, M)
+            step = None if result.T_t_to_s is None else base_step(result.T_t_to_s, M)
+            if self.pub_tf_static is not None and self._static_sent != (camera, M.tobytes()):
+                self.pub_tf_static.publish(b.tf_message(M, p["base_frame"], camera, pred.stamp_ns))
+                self._static_sent = (camera, M.tobytes())
+        else:
+            child, T, step = camera, pred.T_odom_camera, result.T_t_to_s
+        twist = None
+        if step is not None and result.dt > 0:
+            twist = np.concatenate([step[:3, 3], np.asarray(matrix_to_axis_angle(step[:3, :3]))]) / result.dt
+        if self.pubs["odom"] is not None:
+            self.pubs["odom"].publish(b.odometry(T, b.header(pred.stamp_ns, p["odom_frame"]), child, twist=twist))
+        if self.pubs["tf"] is not None:
+            self.pubs["tf"].publish(b.tf_message(T, p["odom_frame"], child, pred.stamp_ns))
 
     def _points(self, depth: np.ndarray, K: np.ndarray, image: np.ndarray, header):
         s = max(1, int(self.params["points.stride"]))
@@ -260,18 +457,26 @@ class PerceptionNode(Node):
 
     def status(self) -> dict:
         lat = list(self.latency_ms)
+        in_node = np.asarray(self.in_node_ms) if self.in_node_ms else None
         return {
             **self.counters,
             "queue": len(self._queue),
             "pairing": self.pairer.counters.as_dict(),
             "perception": dict(self.perception.counters),
-            "scale": self.perception.scale,
+            "scale": self.perception.applied_scale,
+            "scale_estimate": self.perception.scale,
+            "mount": "tf" if self.mount.from_tf else "parameters" if self.mount.enabled else "none",
             "latency_ms_mean": float(np.mean(lat)) if lat else None,
+            "in_node_ms": None if in_node is None else {
+                "p50": float(np.percentile(in_node, 50)), "p99": float(np.percentile(in_node, 99)),
+                "max": float(in_node.max())},
             "finetune": self.adapter.status() if self.adapter else None,
         }
 
     def _report(self) -> None:
         status = self.status()
+        status["slowest"], self._slowest = self._slowest, None
+        status.update(self._gc.take())
         String = message_class("std_msgs/msg/String")
         self.pub_status.publish(String(data=json.dumps(status)))
         if self.adapter is not None:
@@ -295,6 +500,7 @@ class PerceptionNode(Node):
             self._cond.notify_all()
         if self._worker is not None:
             self._worker.join(timeout=30.0)
+        self._gc.close()
         if self.adapter is not None:
             self.adapter.stop()
             if self.adapter.steps and self.adapter.config.checkpoint_path:

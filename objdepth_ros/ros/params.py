@@ -3,20 +3,31 @@
 ROS parameters have no None, so "take the checkpoint's value" is written as "" (strings) or -1 / [0, 0]
 (numbers). `perception_config` turns the values into the runtime's `PerceptionConfig`; `read_params_file`
 reads a `--params-file` YAML without ROS, so `objdepth infer --params` runs with the node's settings.
+
+Parameters marked `live` change while the node runs (`ros2 param set /objdepth publish.points true`); every
+other one is declared read-only, so `ros2 param set` refuses it with a reason instead of silently doing
+nothing. `DEPRECATED` parameters still work for one release and log a warning saying what replaces them.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from ..geometry.frames import KITTI_MOUNT_RPY, KITTI_MOUNT_XYZ, mount_transform
 from ..runtime.adapter import AdapterConfig
 from ..runtime.perception import PerceptionConfig
 
 NODE_NAME = "objdepth"
+# The node's relative input names (remap them: -r image:=/camera/image_raw -r camera_info:=/camera/camera_info)
+IMAGE_INPUT = "image"
+CAMERA_INFO_INPUT = "camera_info"
+IMAGE_TRANSPORTS = ("raw", "compressed")
+MOUNT_SOURCES = ("parameters", "tf")
 
 
 @dataclass(frozen=True)
@@ -24,6 +35,7 @@ class Param:
     name: str
     default: Any
     description: str
+    live: bool = False  # may change at run time (else declared read_only)
 
 
 _P = PerceptionConfig()
@@ -37,36 +49,61 @@ PARAMS: tuple[Param, ...] = (
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
     Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
-    Param("image_topic", "/camera/image_raw", "input image topic (sensor_msgs/Image rgb8, bgr8 or mono8)"),
-    Param("compressed", False, "subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage png/jpeg)"),
-    Param("camera_info_topic", "/camera/camera_info", "CameraInfo topic of the image (P, else K, is used)"),
+    Param("image_transport", "raw",
+          "raw | compressed: subscribe to the input 'image' (sensor_msgs/Image rgb8, bgr8, mono8) or to "
+          "'<image>/compressed' (CompressedImage png/jpeg), the topic names image_transport uses"),
+    Param("image_topic", "", "DEPRECATED (remap instead: -r image:=/camera/image_raw); non-empty: the image topic"),
+    Param("compressed", False, "DEPRECATED (use image_transport: compressed); true: subscribe to <image>/compressed"),
+    Param("camera_info_topic", "",
+          "DEPRECATED (remap instead: -r camera_info:=/camera/camera_info); non-empty: the CameraInfo topic"),
     Param("sync.slop_ms", 5.0, "pair an image with the nearest CameraInfo at most this far in stamp (ms)"),
     Param("sync.max_waiting", 10, "images kept while waiting for their CameraInfo (oldest dropped)"),
     Param("queue_size", 2, "frames waiting for inference; when full the oldest is dropped (and counted)"),
     Param("input_reliability", "best_effort",
           "QoS of the input subscriptions: best_effort (sensor data, a camera's usual QoS) | reliable (lossless "
           "replay of a bag: every frame arrives, history depth max(queue_size, 10))"),
-    Param("odom_frame", "odom", "fixed frame of ~/odom and of the recorded /tf"),
-    Param("camera_frame", "", "child frame of ~/odom; empty = the image header's frame_id"),
-    Param("publish.colormap", True, "publish ~/depth/colormap (rgb8, near = warm)"),
-    Param("publish.markers", True, "publish ~/objects/markers (MarkerArray cuboids and labels)"),
-    Param("publish.odom", True, "publish ~/odom (nav_msgs/Odometry, scale-corrected)"),
-    Param("publish.points", False, "publish ~/points (PointCloud2 xyz + rgb from the depth)"),
-    Param("points.stride", 4, "use every n-th depth pixel in each direction for ~/points"),
+    Param("odom_frame", "odom", "fixed frame of ~/odom and /tf (REP 105): where base_frame was at the first frame"),
+    Param("base_frame", "base_link",
+          "robot body frame (REP 103: x forward, y left, z up); ~/odom is its pose in odom_frame; empty = the "
+          "camera frame itself (odom -> camera optical frame, no mount)"),
+    Param("camera_frame", "", "the camera (optical) frame of the mount, child of base_frame; empty = the image "
+          "header's frame_id"),
+    Param("camera_mount.source", "parameters",
+          "parameters | tf: the mount base_frame -> camera frame from camera_mount.xyz/rpy, or looked up on /tf "
+          "and /tf_static (needs tf2_msgs; until found, and where it is not importable, the parameters are used)"),
+    Param("camera_mount.xyz", list(KITTI_MOUNT_XYZ),
+          "camera position in base_frame (m); default: KITTI's colour camera on its car, base_link on the ground "
+          "under its GPS/IMU"),
+    Param("camera_mount.rpy", list(KITTI_MOUNT_RPY),
+          "camera frame orientation in base_frame, roll pitch yaw (rad, fixed axes as in URDF); default: an "
+          "optical frame (z forward, x right, y down) looking along base x"),
+    Param("camera_mount.publish", True,
+          "with camera_mount.source parameters: publish the mount on /tf_static (where tf2_msgs imports)"),
+    Param("publish.colormap", True, "publish ~/depth_colormap (rgb8, near = warm)", live=True),
+    Param("publish.markers", True, "publish ~/objects/markers (MarkerArray cuboids and labels)", live=True),
+    Param("publish.objects", True, "publish ~/objects (vision_msgs/Detection3DArray, where vision_msgs imports)",
+          live=True),
+    Param("publish.odom", True, "publish ~/odom (nav_msgs/Odometry of base_frame in odom_frame, scale-corrected)",
+          live=True),
+    Param("publish.tf", True, "publish odom_frame -> base_frame on /tf (where tf2_msgs imports)", live=True),
+    Param("publish.points", False, "publish ~/points (PointCloud2 xyz + rgb from the depth)", live=True),
+    Param("points.stride", 4, "use every n-th depth pixel in each direction for ~/points", live=True),
     Param("output_reliability", "reliable", "QoS of the outputs: reliable | best_effort"),
     Param("output_depth", 5, "QoS history depth of the outputs"),
-    Param("record.path", "", "record the outputs (+ /tf, Detection3DArray) to this MCAP bag; empty = off"),
-    Param("log_throttle_s", 5.0, "repeated warnings about bad input are logged at most this often (s)"),
+    Param("record.path", "", "record the outputs (+ /tf, /tf_static, Detection3DArray) to this MCAP bag; empty = off"),
+    Param("log_throttle_s", 5.0, "each kind of repeated warning (bad input, topics, mount) is logged at most this "
+          "often (s)", live=True),
     Param("status_period_s", 5.0, "period of the counters on ~/status (JSON) and in the log (s); 0 = off"),
     Param("perception.objects", _P.objects, "run ObjectNet (false: depth and ego-motion only)"),
-    Param("perception.score_threshold", -1.0, "ObjectNet score threshold; -1 = the checkpoint's"),
+    Param("perception.score_threshold", -1.0, "ObjectNet score threshold in [0, 1]; -1 = the checkpoint's", live=True),
     Param("perception.input_size", [0, 0], "DepthNet/PoseNet input (w, h), multiples of 32; [0, 0] = checkpoint's"),
     Param("perception.window", _P.window, "frames in the sliding window"),
     Param("perception.max_gap_s", _P.max_gap_s, "a longer gap between frames resets the window and tracks (s)"),
     Param("perception.min_association_score", _P.min_association_score,
           "association score (paper, max 3.5) below which an object starts a new track"),
     Param("perception.static_speed", _P.static_speed, "objects slower than this w.r.t. the ground are static (m/s)"),
-    Param("perception.scale_correction", _P.scale_correction, "rescale PoseNet translation from static objects"),
+    Param("perception.scale_correction", _P.scale_correction,
+          "rescale depth and PoseNet translation from static objects (off: the networks' own scale)", live=True),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),
     Param("perception.max_scale_step", _P.max_scale_step, "a frame's scale estimate must be within this factor"),
     Param("perception.min_translation", _P.min_translation, "camera translation below which scale is not updated (m)"),
@@ -84,17 +121,40 @@ PARAMS: tuple[Param, ...] = (
 )
 
 PARAMS_BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+LIVE_PARAMS = frozenset(p.name for p in PARAMS if p.live)
+DEPRECATED = {  # old name -> what replaces it
+    "image_topic": f"a remap of the input: -r {IMAGE_INPUT}:=TOPIC",
+    "compressed": "image_transport: compressed",
+    "camera_info_topic": f"a remap of the input: -r {CAMERA_INFO_INPUT}:=TOPIC",
+}
 
 
 def declare_parameters(node) -> dict[str, Any]:
-    """Declare every parameter on `node` (with its description) and return the values it got."""
+    """Declare every parameter on `node` (with its description; read-only unless live) and return the values."""
     from rcl_interfaces.msg import ParameterDescriptor
 
     values = {}
     for p in PARAMS:
-        node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description))
+        node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description, read_only=not p.live))
         values[p.name] = node.get_parameter(p.name).value
     return values
+
+
+def check_live_value(name: str, value: Any) -> str | None:
+    """Why `value` is not acceptable for the live parameter `name`, or None when it is."""
+    if name == "perception.score_threshold" and not (value == -1.0 or 0.0 <= value <= 1.0):
+        return f"perception.score_threshold must be -1 (the checkpoint's) or in [0, 1], got {value}"
+    if name == "points.stride" and value < 1:
+        return f"points.stride must be >= 1, got {value}"
+    if name == "log_throttle_s" and not (value >= 0 and math.isfinite(value)):
+        return f"log_throttle_s must be a finite number >= 0, got {value}"
+    return None
+
+
+def camera_mount(values: dict[str, Any]):
+    """T_base_camera (4x4) from camera_mount.xyz/rpy; `geometry.frames.MountError` when they are no rigid mount."""
+    v = {**defaults(), **values}
+    return mount_transform(v["camera_mount.xyz"], v["camera_mount.rpy"])
 
 
 def defaults() -> dict[str, Any]:

@@ -13,7 +13,13 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
    give this frame's scale; a filter in log space smooths it over time (a running mean over the first
    frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. Objects whose
    smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed` are moving;
-5. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame).
+5. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
+6. one scale for every output: DepthNet and PoseNet learn one joint scale (view synthesis only sees depth
+   times translation), so the factor that makes PoseNet's translation agree with the objects corrects the
+   depth too. The published depth (and so any point cloud made from it) is DepthNet's times the same
+   filtered scale as the odometry, while the cuboids are ObjectNet's own metric boxes, the reference the
+   scale was fitted to: depth, points, cuboids and odometry agree. With `scale_correction` off the factor
+   is 1 for all of them (the estimate is kept, not updated, and applies again when it is turned back on).
 
 Time going backwards (a bag loop, a restarted driver) resets the window, tracks and odometry; a gap longer
 than `max_gap_s` resets the window and tracks (the motion across it is unknown) but keeps the odometry.
@@ -102,7 +108,7 @@ class WindowFrame:
     image: torch.Tensor  # (1, 3, h, w) float [0, 1] at the depth/pose input size, on the device
     K: np.ndarray  # (3, 3) intrinsics of `image`
     objects: list[ObjectBox]  # box2d in pixels of the image as received (`size`)
-    depth: np.ndarray  # (h, w) float32 metres
+    depth: np.ndarray  # (h, w) float32 metres, as DepthNet gave it (before the scale correction)
     size: tuple[int, int]  # (width, height) of the image as received
 
 
@@ -114,7 +120,7 @@ class PerceptionResult:
     speeds: dict[int, float] = field(default_factory=dict)  # track id -> smoothed speed, m/s
     T_t_to_s: np.ndarray | None = None  # scale-corrected motion to the previous frame (None: first frame)
     dt: float = 0.0  # seconds since the previous frame
-    scale: float = 1.0  # filtered scale correction applied to PoseNet's translation
+    scale: float = 1.0  # the scale correction applied to this frame's depth and PoseNet's translation
     reset: str | None = None  # why the window was reset before this frame, if it was
     timings: dict[str, float] = field(default_factory=dict)  # stage -> milliseconds
 
@@ -290,6 +296,7 @@ class Perception:
         t = lap("pose", t)
         objects = self._objects(image, K) if self.config.objects else []
         t = lap("objects", t)
+        net_depth = depth
 
         dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0
         T = None
@@ -309,13 +316,21 @@ class Perception:
                 self._next_track += 1
         live = {o.track_id for o in objects}
         self._speeds = {k: v for k, v in self._speeds.items() if k in live}
+        scale = self.applied_scale
+        if scale != 1.0:  # one scale for depth, points, cuboids and odometry (module docstring, step 6)
+            depth = depth * np.float32(scale)
         lap("tracking", t)
 
-        self.window.append(WindowFrame(stamp_ns, x, K_net, objects, depth, size))
+        self.window.append(WindowFrame(stamp_ns, x, K_net, objects, net_depth, size))
         self._last_stamp = stamp_ns
         prediction = Prediction(stamp_ns, str(frame_id), depth, K_net, objects, self._T_odom.copy())
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return PerceptionResult(prediction, dict(self._speeds), T, dt, self.scale, reset, timings)
+        return PerceptionResult(prediction, dict(self._speeds), T, dt, scale, reset, timings)
+
+    @property
+    def applied_scale(self) -> float:
+        """The factor on depth and translation: the filtered estimate, or 1 with scale correction off."""
+        return self.scale if self.config.scale_correction else 1.0
 
     def _check_time(self, stamp_ns: int) -> str | None:
         if self._last_stamp is None:
@@ -362,7 +377,7 @@ class Perception:
                 self.scale = float(math.exp((1 - w) * math.log(self.scale) + w * math.log(s_frame)))
                 self.counters["scale_updates"] += 1
         T = T_raw.copy()
-        T[:3, 3] *= self.scale
+        T[:3, 3] *= self.applied_scale
         return T
 
     def _label_motion(self, T: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> None:
