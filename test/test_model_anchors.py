@@ -99,6 +99,7 @@ def test_encode_decode_functions_are_inverse():
     torch.testing.assert_close(decode_2d(encode_2d(boxes, anchors), anchors), boxes, rtol=0, atol=1e-10)
     priors = torch.rand(n, 5, generator=g, dtype=f64) + torch.tensor([10.0, 1, 1, 3, -1.0], dtype=f64)
     values = torch.rand(n, 7, generator=g, dtype=torch.float64) * torch.tensor([200.0, 100, 50, 2, 2, 5, 6]) + 0.1
+    values[:, 6] -= 3.1  # alpha in [-pi, pi), as labels give it
     back = decode_3d(encode_3d(values, anchors, priors), anchors, priors)
     torch.testing.assert_close(back, values, rtol=0, atol=1e-10)
     # hand-computed: a box twice the anchor's size, shifted by half its width
@@ -221,3 +222,77 @@ def test_decode_needs_fitted_anchors():
     out = net(torch.rand(1, 3, 64, 128))
     with pytest.raises(RuntimeError, match="fit_anchors"):
         net.decode(out, K_IMAGE / 2)
+
+
+def test_alpha_targets_wrap_and_decode_back_exactly_near_pi():
+    """KITTI's cars seen from behind have alpha near +-pi: the target is the short way round."""
+    f64 = torch.float64
+    anchors = torch.tensor([[10.0, 10.0, 30.0, 40.0]], dtype=f64).repeat(4, 1)
+    priors = torch.tensor([[20.0, 1.6, 1.5, 4.0, 3.0]], dtype=f64).repeat(4, 1)  # prior alpha 3.0 rad
+    alphas = torch.tensor([-3.0, -3.14159, 3.14159, 2.9], dtype=f64)
+    values = torch.tensor([[20.0, 25.0, 22.0, 1.6, 1.5, 4.0, 0.0]], dtype=f64).repeat(4, 1)
+    values[:, 6] = alphas
+    t = encode_3d(values, anchors, priors)
+    # hand-computed: -3.0 - 3.0 = -6.0 wraps to 2 pi - 6.0 = 0.2832; 3.14159 - 3.0 = 0.14159; ...
+    expected = torch.tensor([2 * math.pi - 6.0, 2 * math.pi - 6.14159, 0.14159, -0.1], dtype=f64)
+    torch.testing.assert_close(t[:, 6], expected, rtol=0, atol=1e-12)
+    assert bool((t[:, 6].abs() <= math.pi).all())
+    back = decode_3d(t, anchors, priors)
+    torch.testing.assert_close(back, values, rtol=0, atol=1e-12)
+    assert bool((back[:, 6] >= -math.pi).all() and (back[:, 6] < math.pi).all())
+    # a prediction past the wrap point decodes into [-pi, pi): 3.0 + 0.3 -> 3.3 - 2 pi
+    past = t[:1].clone()
+    past[0, 6] = 0.3
+    wrapped = decode_3d(past, anchors[:1], priors[:1])[0, 6]
+    torch.testing.assert_close(wrapped, torch.tensor(3.3 - 2 * math.pi, dtype=f64))
+
+
+def test_alpha_prior_is_the_circular_mean_near_pi_not_zero():
+    cfg = tiny_config().objects
+    anchors = Anchors(cfg, (128, 64))
+    target = anchors.shapes[7]
+
+    def car(alpha):
+        box = np.array([40.0, 20.0, 40.0 + float(target[0]), 20.0 + float(target[1])]) * 2
+        return ObjectBox("Car", 0, np.array([0.0, 0.0, 12.0]), np.array([4.0, 1.5, 1.8]), alpha, box)
+
+    samples = [([car(3.0)], K_IMAGE, (256, 128)), ([car(-3.1)], K_IMAGE, (256, 128))]
+    priors, counts = anchors.compute_priors(samples)
+    assert counts[7] == 2
+    # the two headings are 0.1 + (2 pi - 6.283...) apart across pi: their mean is pi - 0.05, not (3.0 - 3.1) / 2
+    np.testing.assert_allclose(float(priors[7, 4]), math.pi - 0.05, rtol=0, atol=1e-12)
+    # three alphas around +-pi: the mean stays at +-pi (the linear mean would be -pi / 3)
+    samples = [([car(a)], K_IMAGE, (256, 128)) for a in (math.pi - 0.2, -math.pi + 0.2, -math.pi)]
+    mean = float(anchors.compute_priors(samples)[0][7, 4])
+    assert abs(abs(mean) - math.pi) < 1e-12
+
+
+def test_ignore_rule_turns_labels_into_ignore_regions():
+    """A flagged label is class 0: anchors on it (IoU >= fg_iou) are neither foreground nor background,
+    unless they are foreground of another label; its 3D values leave the priors untouched."""
+    cfg = ObjectsConfig(classes=("Car",))
+    anchors_mod = Anchors(cfg, (64, 64))
+
+    def car(track, box):  # boxes given in a 128x128 image, the network input is 64x64
+        return ObjectBox("Car", track, np.array([0.0, 0.0, 10.0]), np.array([4.0, 1.5, 1.8]), 0.0, np.array(box))
+
+    cars = [car(1, [0, 0, 20, 24.0]), car(2, [2, 0, 22, 24.0]), car(3, [40, 40, 60, 60.0])]
+    K = np.array([[50.0, 0, 64], [0, 50.0, 64], [0, 0, 1]])
+    calls = []
+
+    def hidden(objects, image_size):
+        calls.append(image_size)
+        return np.array([o.track_id != 1 for o in objects])
+
+    lab = label_targets(cars, K, (128, 128), (64, 64), ["Car"], hidden)
+    assert lab.classes.tolist() == [1, 0, 0] and calls == [(128, 128)]
+    assert label_targets(cars, K, (128, 128), (64, 64), ["Car"]).classes.tolist() == [1, 1, 1]
+    anchors = torch.tensor([[0, 0, 10, 12], [20, 20, 30, 30], [50, 50, 60, 60]], dtype=torch.float64)
+    cls, match = anchors_mod.assign(anchors, lab)
+    # anchor 0: IoU 1 with car 1 and 108 / 132 = 0.82 with hidden car 2 -> foreground of car 1;
+    # anchor 1: IoU 1 with hidden car 3 -> ignored; anchor 2 overlaps nothing -> background
+    assert cls.tolist() == [1, -1, 0] and match.tolist() == [0, -1, -1]
+    only_hidden = [(cars[2:], K, (128, 128))]
+    with pytest.raises(ValueError, match="no label of classes"):
+        anchors_mod.compute_priors(only_hidden, hidden)
+    assert anchors_mod.compute_priors(only_hidden)[1].sum() == 1

@@ -10,14 +10,20 @@ Per anchor the network regresses 11 targets, standardised by mean and std over a
 the training set (`fit_anchors`), as M3D-RPN:
   2D  dx = (cx - ax) / aw, dy = (cy - ay) / ah, dw = log(w / aw), dh = log(h / ah)   (Faster R-CNN)
   3D  du = (u - ax) / aw, dv = (v - ay) / ah   (u, v: projected 3D centre)
-      dz = z - z_a, log(w3 / w_a), log(h3 / h_a), log(l3 / l_a), dalpha = alpha - alpha_a
+      dz = z - z_a, log(w3 / w_a), log(h3 / h_a), log(l3 / l_a), dalpha = wrap(alpha - alpha_a)
 where [z_a, w_a, h_a, l_a, alpha_a] is the anchor's prior: the mean over the labels whose centred 2D box
-matches that anchor best (IoU > prior_iou). Priors and statistics are buffers, saved with the weights.
+matches that anchor best (IoU > prior_iou), alpha_a their circular mean; wrap() maps angles to [-pi, pi),
+so that alphas near +-pi (KITTI's cars seen from behind) neither average to 0 nor give targets near 2 pi.
+Priors and statistics are buffers, saved with the weights.
+
+Labels that cannot teach a box (classes outside `classes`, centres beside or behind the camera, and boxes
+an `IgnoreRule` flags, e.g. cars too small, occluded or truncated for KITTI "hard") are ignore regions.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +42,13 @@ MIN_Z = 0.5  # metres: labels whose centre is nearer (or behind the camera) are 
 MIN_STD = 1e-2  # floor of a target's std (a constant target, e.g. identical car sizes, has std 0)
 
 Sample = tuple[Sequence[ObjectBox], np.ndarray, tuple[int, int]]  # (objects, K, image (width, height))
+# (objects, image (width, height)) -> (n,) bool: True where an object is an ignore region
+IgnoreRule = Callable[[Sequence[ObjectBox], tuple[int, int]], np.ndarray]
+
+
+def wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi)."""
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
 def anchor_shapes(input_height: int, config: ObjectsConfig) -> torch.Tensor:
@@ -95,16 +108,16 @@ def encode_3d(values: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor)
     u, v, z, w, h, l, alpha = values.unbind(-1)
     za, wa, ha, la, alpha_a = priors.unbind(-1)
     d = [(u - ax) / aw, (v - ay) / ah, z - za, torch.log(w / wa), torch.log(h / ha), torch.log(l / la)]
-    return torch.stack(d + [alpha - alpha_a], -1)
+    return torch.stack(d + [wrap_angle(alpha - alpha_a)], -1)
 
 
 def decode_3d(targets: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor) -> torch.Tensor:
-    """[u, v, z, w3, h3, l3, alpha] (..., 7) from 3D targets (inverse of `encode_3d`)."""
+    """[u, v, z, w3, h3, l3, alpha] (..., 7) from 3D targets (inverse of `encode_3d`; alpha in [-pi, pi))."""
     ax, ay, aw, ah = _centre_size(anchors)
     du, dv, dz, dw, dh, dl, dalpha = targets.unbind(-1)
     za, wa, ha, la, alpha_a = priors.unbind(-1)
     out = [ax + du * aw, ay + dv * ah, za + dz, wa * torch.exp(dw), ha * torch.exp(dh), la * torch.exp(dl)]
-    return torch.stack(out + [alpha_a + dalpha], -1)
+    return torch.stack(out + [wrap_angle(alpha_a + dalpha)], -1)
 
 
 @dataclass
@@ -126,23 +139,27 @@ def label_targets(
     image_size: tuple[int, int],
     input_size: tuple[int, int],
     classes: Sequence[str],
+    ignore: IgnoreRule | None = None,
 ) -> LabelTargets:
     """Labels of an image of `image_size` (width, height) with intrinsics K, mapped to the network input.
 
     Objects with an empty 2D box are left out. An object whose centre is not in front of the camera
     (z < MIN_Z: a car beside the camera, partly in view) has no projected centre to learn; it becomes an
-    ignore region, like objects of classes outside `classes`.
+    ignore region, like objects of classes outside `classes` and those the `ignore` rule flags (a box
+    with a handful of visible pixels would teach the network to find cars it cannot see).
     """
+    objects = list(objects)
     sx, sy = input_size[0] / image_size[0], input_size[1] / image_size[1]
     Ks = scale_intrinsics(np.asarray(K, dtype=np.float64), sx, sy)
+    ignored = np.zeros(len(objects), dtype=bool) if ignore is None else np.asarray(ignore(objects, image_size), bool)
     boxes, cls, values = [], [], []
-    for ob in objects:
+    for ob, ign in zip(objects, ignored, strict=True):
         c = np.asarray(ob.center, dtype=np.float64)
         b = np.asarray(ob.box2d, dtype=np.float64) * [sx, sy, sx, sy]
         if b[2] - b[0] <= 0 or b[3] - b[1] <= 0:
             continue
         boxes.append(b)
-        if c[2] < MIN_Z:
+        if c[2] < MIN_Z or ign:
             cls.append(0)
             values.append([0.0] * 7)
             continue
@@ -197,7 +214,8 @@ class Anchors(nn.Module):
         """M3D-RPN assignment: (class per anchor: 1..C foreground, 0 background, -1 ignored; matched label).
 
         Foreground: IoU >= fg_iou with a labelled box of a known class, or the best anchor of such a box
-        if its IoU >= best_iou. Ignored: IoU >= fg_iou with a box of an unknown class. Else background.
+        if its IoU >= best_iou. Ignored: not foreground, and IoU >= fg_iou with an ignore region (class 0:
+        unknown class, centre beside the camera, or flagged by the ignore rule). Else background.
         """
         n = anchors.shape[0]
         cls = torch.zeros(n, dtype=torch.long, device=anchors.device)
@@ -232,18 +250,22 @@ class Anchors(nn.Module):
         """(boxes (.., 4), values (.., 7)) from raw targets (.., 11): the exact inverse of `encode`."""
         return decode_2d(targets[..., :4], anchors), decode_3d(targets[..., 4:], anchors, priors)
 
-    def compute_priors(self, samples: Iterable[Sample]) -> tuple[torch.Tensor, torch.Tensor]:
+    def compute_priors(
+        self, samples: Iterable[Sample], ignore: IgnoreRule | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-anchor mean [z, w, h, l, alpha] (A, 5) of the labels matched to it, and the counts (A,).
 
-        Each label's 2D box is centred and matched to the most similar anchor shape (IoU > prior_iou).
-        An anchor no label matched takes the prior of the used anchor most similar in shape (it never
-        becomes foreground on data like the training set, so its prior matters little).
+        Each label's 2D box is centred and matched to the most similar anchor shape (IoU > prior_iou);
+        ignore regions (`label_targets`) take no part. alpha is the circular mean atan2(mean sin, mean cos):
+        the linear mean of alphas near +pi and -pi would be 0, the opposite heading. An anchor no label
+        matched takes the prior of the used anchor most similar in shape (it never becomes foreground on
+        data like the training set, so its prior matters little).
         """
         shapes = self.shapes
-        sums = torch.zeros(self.num_anchors, 5, dtype=torch.float64)
+        sums = torch.zeros(self.num_anchors, 6, dtype=torch.float64)  # z, w, h, l, sin alpha, cos alpha
         counts = torch.zeros(self.num_anchors, dtype=torch.float64)
         for objects, K, image_size in samples:
-            lab = label_targets(objects, K, image_size, self.input_size, self.config.classes)
+            lab = label_targets(objects, K, image_size, self.input_size, self.config.classes, ignore)
             keep = lab.classes > 0
             if not bool(keep.any()):
                 continue
@@ -252,7 +274,8 @@ class Anchors(nn.Module):
             best_iou, best = iou.max(1)
             ok = best_iou > self.config.prior_iou
             v = lab.values[keep][ok]
-            sums.index_add_(0, best[ok], torch.stack([v[:, 2], v[:, 3], v[:, 4], v[:, 5], v[:, 6]], -1))
+            pooled = torch.stack([v[:, 2], v[:, 3], v[:, 4], v[:, 5], torch.sin(v[:, 6]), torch.cos(v[:, 6])], -1)
+            sums.index_add_(0, best[ok], pooled)
             counts.index_add_(0, best[ok], torch.ones(int(ok.sum()), dtype=torch.float64))
         used = counts > 0
         if not bool(used.any()):
@@ -260,20 +283,23 @@ class Anchors(nn.Module):
                 f"no label of classes {list(self.config.classes)} matched an anchor shape: check that the "
                 "samples hold such objects with 2D boxes and that the anchor heights fit their sizes"
             )
-        priors = sums / counts.clamp(min=1)[:, None]
+        means = sums / counts.clamp(min=1)[:, None]
+        priors = torch.cat([means[:, :4], torch.atan2(means[:, 4:5], means[:, 5:6])], 1)
         unused = torch.nonzero(~used).squeeze(1)
         if unused.numel():
             nearest = _centred_iou(shapes[unused], shapes[used]).argmax(1)
             priors[unused] = priors[used][nearest]
         return priors, counts
 
-    def compute_target_stats(self, samples: Iterable[Sample]) -> tuple[torch.Tensor, torch.Tensor, int]:
+    def compute_target_stats(
+        self, samples: Iterable[Sample], ignore: IgnoreRule | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, int]:
         """Mean and std (11,) of the raw targets over every foreground anchor of the samples, and their count."""
         w, h = self.input_size
         boxes, priors = self.grid(h // STRIDE, w // STRIDE)
         all_t = []
         for objects, K, image_size in samples:
-            lab = label_targets(objects, K, image_size, self.input_size, self.config.classes)
+            lab = label_targets(objects, K, image_size, self.input_size, self.config.classes, ignore)
             _, match = self.assign(boxes, lab)
             if bool((match >= 0).any()):
                 all_t.append(self.encode(boxes, priors, lab, match))
@@ -282,12 +308,13 @@ class Anchors(nn.Module):
         t = torch.cat(all_t)
         return t.mean(0), t.std(0, correction=0).clamp(min=MIN_STD), int(t.shape[0])
 
-    def fit_anchors(self, samples: Sequence[Sample]) -> dict:
-        """Compute and store the priors, then the target statistics; returns counts for a report."""
+    def fit_anchors(self, samples: Sequence[Sample], ignore: IgnoreRule | None = None) -> dict:
+        """Compute and store the priors, then the target statistics (labels as `label_targets` with the
+        `ignore` rule training uses); returns counts for a report."""
         samples = list(samples)
-        priors, counts = self.compute_priors(samples)
+        priors, counts = self.compute_priors(samples, ignore)
         self.priors.copy_(priors)
-        mean, std, n_fg = self.compute_target_stats(samples)
+        mean, std, n_fg = self.compute_target_stats(samples, ignore)
         self.target_mean.copy_(mean)
         self.target_std.copy_(std)
         self.fitted.fill_(True)
@@ -300,6 +327,8 @@ def _centred_iou(wh_a: torch.Tensor, wh_b: torch.Tensor) -> torch.Tensor:
     return inter / (wh_a.prod(-1)[:, None] + wh_b.prod(-1)[None] - inter)
 
 
-def compute_anchor_priors(samples: Iterable[Sample], anchors: Anchors) -> torch.Tensor:
+def compute_anchor_priors(
+    samples: Iterable[Sample], anchors: Anchors, ignore: IgnoreRule | None = None
+) -> torch.Tensor:
     """Per-anchor mean 3D priors [z, w, h, l, alpha] (A, 5) of the training labels (see `Anchors`)."""
-    return anchors.compute_priors(samples)[0]
+    return anchors.compute_priors(samples, ignore)[0]
