@@ -12,6 +12,7 @@ For fine-tuning the head only (paper Sec. IV-A), freeze `objectnet.backbone` and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,14 +22,18 @@ from torch.nn import functional
 
 from ..data.frame import ObjectBox
 from ..geometry.camera import scale_intrinsics
+from ..geometry.cuboid import box_corners, project_points
 from ..geometry.iou import iou_2d
-from .anchors import NUM_TARGETS, STRIDE, Anchors
+from .anchors import NUM_TARGETS, STRIDE, Anchors, wrap_angle
 from .backbones import DenseNet
 from .config import ModelConfig
 from .depth import check_input_size
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+REFINE_STEP = 0.3 * math.pi  # M3D-RPN's first step of the rotation search (rad)
+REFINE_MIN_STEP = 0.01  # the search ends once the step is halved to this or below (rad)
+REFINE_MAX_ROUNDS = 100  # a bound on the search rounds (it ends after about 10 on real boxes)
 
 
 class RowBinnedConv2d(nn.Module):
@@ -138,6 +143,54 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou: float, max_keep: int | N
     return order[torch.cat(kept)] if kept else order[:0]
 
 
+def cuboid_box_fit(
+    center: torch.Tensor, size: torch.Tensor, ry: torch.Tensor, box2d: torch.Tensor, K: torch.Tensor,
+    image_size: tuple[float, float],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """How well each cuboid's projection fits its 2D box: (-(L1 distance of the four edges), valid).
+
+    Both boxes are clipped to the image (width, height) first, so that a truncated object is judged on
+    its visible part whether its 2D label was clipped (KITTI) or not; `valid` is False where a corner is
+    behind the camera (no tight box exists).
+    """
+    corners = box_corners(center, size, ry)  # (n, 8, 3)
+    uv = project_points(corners, K)
+    proj = torch.cat([uv.amin(1), uv.amax(1)], -1)
+    hi = proj.new_tensor([image_size[0], image_size[1]] * 2)
+    proj, box = torch.minimum(proj.clamp(min=0), hi), torch.minimum(box2d.clamp(min=0), hi)
+    return -(proj - box).abs().sum(-1), (corners[..., 2] > 0).all(-1)
+
+
+def refine_rotation(
+    center: torch.Tensor, size: torch.Tensor, ry: torch.Tensor, box2d: torch.Tensor, K: torch.Tensor,
+    image_size: tuple[float, float], step: float = REFINE_STEP, min_step: float = REFINE_MIN_STEP,
+) -> torch.Tensor:
+    """rotation_y (n,) adjusted so that the projected cuboids fit their 2D boxes (M3D-RPN's `hill_climb`).
+
+    Coordinate search per box, all boxes at once: try ry +- step, move to the better one if it improves
+    `cuboid_box_fit`, else halve the step, until the step is at most `min_step`; wrapped to [-pi, pi).
+    Boxes with a corner behind the camera keep their rotation. Centre and size stay as predicted.
+    """
+    ry = ry.clone()
+    best, valid = cuboid_box_fit(center, size, ry, box2d, K, image_size)
+    steps = torch.full_like(ry, step)
+    for _ in range(REFINE_MAX_ROUNDS):
+        active = valid & (steps > min_step)
+        if not bool(active.any()):
+            break
+        fits = []
+        for sign in (1.0, -1.0):
+            fit, ok = cuboid_box_fit(center, size, ry + sign * steps, box2d, K, image_size)
+            fits.append(torch.where(ok, fit, torch.full_like(fit, -math.inf)))
+        pos, neg = fits
+        up = active & (pos > best) & (pos > neg)
+        down = active & ~up & (neg > best)
+        ry = torch.where(up, ry + steps, torch.where(down, ry - steps, ry))
+        best = torch.where(up, pos, torch.where(down, neg, best))
+        steps = torch.where(active & ~up & ~down, steps / 2, steps)
+    return wrap_angle(ry)
+
+
 class ObjectNet(nn.Module):
     """DenseNet (stride 16) + M3D-RPN head + anchors; `forward` -> ObjectOutputs, `decode` -> Detections."""
 
@@ -172,18 +225,23 @@ class ObjectNet(nn.Module):
         score_thresh: float | None = None,
         nms_iou: float | None = None,
         max_dets: int | None = None,
+        rotation_refine: bool | None = None,
     ) -> list[Detections]:
         """Cuboids per image, for images of `image_size` (width, height; default the network input) with
         intrinsics K ((3, 3) or (N, 3, 3)) of that image; the network input is a resize of that image.
 
         centre = z K^-1 [u, v, 1] from the projected centre (u, v) and depth z; rotation_y = alpha +
-        atan2(x, z); class-agnostic 2D NMS over the `pre_nms` best anchors. Thresholds default to config.
+        atan2(x, z); class-agnostic 2D NMS over the `pre_nms` best anchors. With `rotation_refine`,
+        rotation_y (and alpha with it) is then hill-climbed so that the projected cuboid fits the
+        predicted 2D box (`refine_rotation`); the correction is a constant for autograd, so gradients
+        still reach the predicted alpha. Thresholds and the refinement default to the config.
         """
         self.anchors.require_fitted()
         cfg = self.config
         score_thresh = cfg.score_thresh if score_thresh is None else score_thresh
         nms_iou = cfg.nms_iou if nms_iou is None else nms_iou
         max_dets = cfg.max_dets if max_dets is None else max_dets
+        refine = cfg.rotation_refine if rotation_refine is None else rotation_refine
         in_w, in_h = outputs.input_size
         image_size = tuple(image_size or outputs.input_size)
         sx, sy = in_w / image_size[0], in_h / image_size[1]
@@ -201,14 +259,14 @@ class ObjectNet(nn.Module):
                 cand = cand[score[cand].argsort(descending=True)[: cfg.pre_nms]]
                 boxes2d = self._decode_targets(outputs, b, cand, anchors, priors)[0]
                 keep = cand[nms(boxes2d, score[cand], nms_iou, max_dets)]
-            result.append(self._detections(outputs, b, keep, score, cls, anchors, priors, K[b], (sx, sy)))
+            result.append(self._detections(outputs, b, keep, score, cls, anchors, priors, K[b], (sx, sy), refine))
         return result
 
     def _decode_targets(self, outputs, b, idx, anchors, priors):
         raw = torch.cat([outputs.box2d[b, idx], outputs.box3d[b, idx]], -1).to(torch.float64)
         return self.anchors.decode(self.anchors.destandardise(raw), anchors[idx], priors[idx])
 
-    def _detections(self, outputs, b, keep, score, cls, anchors, priors, K, scale) -> Detections:
+    def _detections(self, outputs, b, keep, score, cls, anchors, priors, K, scale, refine) -> Detections:
         boxes, values = self._decode_targets(outputs, b, keep, anchors, priors)
         Kin = scale_intrinsics(K, *scale)
         u, v, z = values[:, 0], values[:, 1], values[:, 2]
@@ -218,6 +276,11 @@ class ObjectNet(nn.Module):
         ry = alpha + torch.atan2(center[:, 0], center[:, 2])
         ry = torch.atan2(torch.sin(ry), torch.cos(ry))  # wrapped to [-pi, pi]
         size = torch.stack([values[:, 5], values[:, 4], values[:, 3]], -1)  # (l, h, w)
+        if refine and len(keep):
+            with torch.no_grad():
+                fitted = refine_rotation(center, size, ry, boxes, Kin, outputs.input_size)
+            delta = wrap_angle(fitted - ry.detach())
+            ry, alpha = wrap_angle(ry + delta), wrap_angle(alpha + delta)
         sx, sy = scale
         box2d = boxes / boxes.new_tensor([sx, sy, sx, sy])
         iw, ih = outputs.input_size[0] / sx, outputs.input_size[1] / sy
