@@ -141,3 +141,40 @@ def test_missing_topics_are_named(bags, capsys, tmp_path):
     # a prediction bag given as ground truth: no image topic
     assert main(["eval", "odom", "--pred", str(pred), "--gt", str(pred), "--json", str(tmp_path / "y.json")]) == 1
     assert "/camera/image_raw" in capsys.readouterr().err
+
+
+def test_eval_objects_reports_loose_iou_and_errors_by_distance(tmp_path, capsys):
+    """Predictions 0.8 m beside the cars (BEV / 3D IoU 0.667): nothing at IoU 0.7, everything at 0.5."""
+    size = (160, 96)
+
+    def car(z: float, dx: float = 0.0, score: float = 1.0) -> ObjectBox:
+        return ObjectBox("Car", 1, np.array([dx, 1.0, z]), np.array([4.0, 1.5, 1.6]), 0.0,
+                         np.array([20.0, 20.0, 80.0, 70.0]), score=score)  # 50 px high: moderate
+
+    frames = [Frame(stamp_ns=10**9 + i * 10**8, frame_id="camera", image=np.zeros((size[1], size[0], 3), np.uint8),
+                    K=K, objects=[car(8.0 + 4 * i)]) for i in range(N)]
+    gt, pred = tmp_path / "gt", tmp_path / "pred.mcap"
+    with BagWriter(gt) as bag:
+        for f in frames:
+            bag.write_frame(f)
+    with BagWriter(pred) as bag:
+        for i, f in enumerate(frames):
+            bag.write_prediction(Prediction(f.stamp_ns, "camera", np.ones((H, W), np.float32), K,
+                                            objects=[car(8.0 + 4 * i, dx=0.8, score=0.9 - 0.1 * i)]))
+    out = tmp_path / "objects.json"
+    assert main(["eval", "objects", "--pred", str(pred), "--gt", str(gt), "--json", str(out), "--classes", "Car"]) == 0
+    text = capsys.readouterr().out
+    r = json.loads(out.read_text())
+    strict, loose = r["classes"]["Car"], r["loose"]["classes"]["Car"]
+    assert strict["num_gt"]["moderate"] == N and strict["bev"]["AP40"]["moderate"] == 0.0
+    assert loose["min_overlap"] == {"bbox": 0.7, "bev": 0.5, "3d": 0.5} and "bbox" not in loose
+    # 6 thresholds, precision 1 at positions 0-5 of 41: R40 counts 1-5 (5 / 40), R11 counts 0 and 4 (2 / 11)
+    assert loose["bev"]["AP40"]["moderate"] == pytest.approx(100 * 5 / 40)
+    assert loose["3d"]["AP11"]["moderate"] == pytest.approx(100 * 2 / 11)
+    errors = r["errors"]["classes"]["Car"]
+    assert errors["all"]["gt"] == N and errors["all"]["matched"] == N
+    assert errors["all"]["center_error_bev_m"] == pytest.approx(0.8) and errors["all"]["depth_error_m"] == 0.0
+    assert [b["gt"] for b in errors["by_distance"]] == [1, 2, 3, 0, 0, 0]  # z = 8, 12 ... 28 m
+    assert errors["by_distance"][-1]["max"] is None  # the open last bin (inf) is null in JSON
+    assert "Car errors of matched boxes (2D IoU >= 0.5)" in text and "LaTeX Car AP|R40 loose IoU 0.50" in text
+    assert "60+" in text

@@ -8,13 +8,18 @@ import pytest
 
 from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.evaluation.detection import (
+    LOOSE_OVERLAP,
     MAX_OCCLUSION,
     MAX_TRUNCATION,
     MIN_HEIGHT,
     N_SAMPLE_PTS,
     Boxes,
+    error_breakdown,
     evaluate_detection,
     get_thresholds,
+    match_2d,
+    meets_difficulty,
+    objects_meet_difficulty,
 )
 from objdepth_ros.geometry.iou import box_intersection_2d, iou_2d, iou_3d, iou_bev
 
@@ -314,3 +319,89 @@ def test_mismatched_frame_counts_and_unknown_class_raise():
         evaluate_detection(frames([], []), frames([]))
     with pytest.raises(ValueError, match="no minimum overlap for class 'Truck'"):
         evaluate_detection(frames([]), frames([]), classes=["Truck"])
+
+
+def test_difficulties_are_the_devkits_thresholds_in_one_place():
+    # moderate: height > 25 px (25 itself is ignored, the devkit's `<=`), occlusion <= 1, truncation <= 0.3
+    h = [25.0, 25.01, 30.0, 30.0, 30.0, 30.0]
+    occ = [0, 0, 1, 2, 0, 0]
+    trunc = [0.0, 0.0, 0.0, 0.0, 0.3, 0.31]
+    assert meets_difficulty(h, occ, trunc, "moderate").tolist() == [False, True, True, False, True, False]
+    # hard admits occlusion 2 and truncation 0.5, not occlusion 3 (unknown) or truncation 0.51
+    assert meets_difficulty([30.0] * 4, [2, 3, 0, 0], [0.0, 0.0, 0.5, 0.51], "hard").tolist() == [
+        True, False, True, False]
+    assert meets_difficulty([40.0, 40.5], [0, 0], [0.15, 0.15], "easy").tolist() == [False, True]
+    with pytest.raises(ValueError, match="unknown KITTI difficulty 'medium'"):
+        meets_difficulty([30.0], [0], [0.0], "medium")
+    # on a 192-px image the 25-px minimum at KITTI's 375 px is 25 * 192 / 375 = 12.8 px
+    objs = [car(0, 20, [0, 0, 10, 12.8]), car(0, 20, [0, 0, 10, 12.9]), car(0, 20, [0, 0, 10, 30], occ=3)]
+    assert objects_meet_difficulty(objs, "hard", 192).tolist() == [False, True, False]
+    assert objects_meet_difficulty(objs, "hard", 375).tolist() == [False, False, False]
+
+
+def test_min_height_scale_counts_small_boxes_of_small_images():
+    low = [100.0, 100.0, 200.0, 120.0]  # 20 px high: no difficulty at KITTI's size, moderate at 192 px
+    gt, dt = frames([car(0, 20, low)]), frames([car(0, 20, low, 0.9)])
+    assert evaluate_detection(gt, dt, classes=["Car"]).curves["Car"]["bbox"]["moderate"].num_gt == 0
+    r = evaluate_detection(gt, dt, classes=["Car"], min_height_scale=192 / 375)
+    assert r.curves["Car"]["bbox"]["moderate"].num_gt == 1 and r.curves["Car"]["bbox"]["easy"].num_gt == 0
+    assert r.to_json()["min_height_scale"] == 192 / 375
+
+
+def test_loose_overlaps_accept_a_box_shifted_by_a_fifth_of_its_length():
+    # 0.8 m along the 4 m length: BEV and 3D IoU (4 - 0.8) / (4 + 0.8) = 0.667, under 0.7 and over 0.5
+    gt = frames(*[[car(0, 20 + i, TALL)] for i in range(4)])
+    dt = frames(*[[car(0.8, 20 + i, TALL, score=0.9 - 0.1 * i)] for i in range(4)])
+    exact = frames(*[[car(0, 20 + i, TALL, score=0.9 - 0.1 * i)] for i in range(4)])
+    strict = evaluate_detection(gt, dt, classes=["Car"])
+    loose = evaluate_detection(gt, dt, classes=["Car"], metrics=("bev", "3d"), min_overlaps=LOOSE_OVERLAP)
+    reference = evaluate_detection(gt, exact, classes=["Car"])
+    assert loose.min_overlaps["Car"] == {"bbox": 0.7, "bev": 0.5, "3d": 0.5}
+    for metric in ("bev", "3d"):
+        assert strict.ap("Car", metric, "moderate") == 0.0
+        # 4 thresholds, precision 1 at positions 0-3: R40 counts positions 1-3 of 40, R11 position 0 of 11
+        assert loose.ap("Car", metric, "moderate") == reference.ap("Car", metric, "moderate") == 7.5
+        assert loose.ap("Car", metric, "moderate", r40=False) == pytest.approx(100 / 11)
+
+
+def _box(x, z, box2d, size=(4.0, 1.5, 1.6), ry=0.0, score=1.0, name="Car"):
+    return ObjectBox(name, 0, np.array([x, 1.0, z]), np.array(size), ry, np.array(box2d, float), score=score)
+
+
+def test_match_2d_is_greedy_by_score_one_to_one():
+    gt = Boxes.from_objects([_box(0, 10, [0, 0, 100, 100]), _box(0, 10, [300, 0, 400, 100])])
+    dt = Boxes.from_objects([_box(0, 10, [0, 0, 100, 90], score=0.5), _box(0, 10, [0, 0, 100, 100], score=0.9),
+                             _box(0, 10, [300, 0, 340, 100], score=0.8)])  # IoU 0.4 with gt 1: no match
+    assert match_2d(gt, dt) == [(0, 1)]
+
+
+def test_error_breakdown_of_matched_boxes_by_distance():
+    a, b, far = [0, 0, 100, 100], [300, 0, 400, 80], [600, 0, 640, 20]
+    gt = frames([_box(0, 8, a)], [_box(2, 25, b), _box(-5, 45, far), _box(1, 30, a, name="Van")])
+    dt = frames(
+        [_box(0.3, 8.4, a, size=(4.2, 1.5, 1.6), ry=0.1, score=0.9)],
+        [_box(2, 24, b, size=(4.0, 1.4, 1.9), ry=np.pi - 0.1, score=0.8),
+         _box(-5, 45, [560, 0, 600, 20], score=0.7)],  # beside the far car: no 2D overlap
+    )
+    r = error_breakdown(gt, dt, classes=["Car"])
+    assert r["match_iou_2d"] == 0.5
+    car_r = r["classes"]["Car"]
+    bins = {(x["min"], x["max"]): x for x in car_r["by_distance"]}
+    near, mid, far_bin = bins[(0.0, 10.0)], bins[(20.0, 30.0)], bins[(40.0, 60.0)]
+    assert (near["gt"], near["matched"], mid["gt"], mid["matched"], far_bin["gt"], far_bin["matched"]) == (
+        1, 1, 1, 1, 1, 0)
+    assert bins[(10.0, 20.0)]["gt"] == 0 and bins[(10.0, 20.0)]["depth_error_m"] is None
+    # near: 0.4 m too far (5 %), centre 0.5 m off in the top view (0.3, 0.4), 0.1 rad, 0.2 m too long
+    assert near["depth_error_m"] == pytest.approx(0.4) and near["depth_error_rel"] == pytest.approx(0.05)
+    assert near["depth_bias_m"] == pytest.approx(0.4) and near["center_error_bev_m"] == pytest.approx(0.5)
+    assert near["orientation_error_deg"] == pytest.approx(np.degrees(0.1)) and near["orientation_flipped"] == 0.0
+    assert near["size_error_m"] == pytest.approx({"l": 0.2, "h": 0.0, "w": 0.0})
+    # mid: 1 m too near (4 %), heading reversed but for 0.1 rad, 0.1 m too low and 0.3 m too wide
+    assert mid["depth_bias_m"] == pytest.approx(-1.0) and mid["depth_error_rel"] == pytest.approx(0.04)
+    assert mid["orientation_error_deg"] == pytest.approx(180 - np.degrees(0.1)) and mid["orientation_flipped"] == 1
+    assert mid["size_error_m"] == pytest.approx({"l": 0.0, "h": 0.1, "w": 0.3})
+    assert far_bin["depth_error_m"] is None and far_bin["orientation_flipped"] is None
+    every = car_r["all"]  # the Van is another class: not counted
+    assert (every["gt"], every["matched"]) == (3, 2)
+    assert every["depth_error_m"] == pytest.approx(0.7) and every["depth_bias_m"] == pytest.approx(-0.3)
+    assert every["orientation_error_deg"] == pytest.approx(90.0) and every["orientation_flipped"] == 0.5

@@ -28,7 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     helps = {
         "depth": "Eigen depth metrics, unscaled and median-scaled, on moving/static pixels and by distance",
         "odom": "5-frame snippet ATE (scale aligned) and unscaled ATE, RTE and scale ratio",
-        "objects": "KITTI AP|R11 and AP|R40 for 2D, BEV and 3D boxes, Easy/Moderate/Hard, and AOS",
+        "objects": "KITTI AP|R11 and AP|R40 for 2D, BEV and 3D boxes, Easy/Moderate/Hard, AOS, BEV/3D at the "
+                   "loose IoU (0.5 for cars), and depth/orientation/size errors of matched boxes by distance",
     }
     for name in COMMANDS:
         p = actions.add_parser(name, help=helps[name], description=helps[name] + ".")
@@ -258,7 +259,7 @@ def _odom(args: argparse.Namespace):
 
 def _objects(args: argparse.Namespace):
     from ..evaluation import report
-    from ..evaluation.detection import Boxes, evaluate_detection
+    from ..evaluation.detection import LOOSE_OVERLAP, Boxes, error_breakdown, evaluate_detection
 
     pairs = _paired_small(args, "objects")
     gt = [Boxes.from_objects(f.objects) for _, f, _ in pairs]
@@ -268,4 +269,8 @@ def _objects(args: argparse.Namespace):
               "/objdepth/objects?", file=sys.stderr)
     res = evaluate_detection(gt, dt, classes=args.classes)
     result = res.to_json()
+    # the ports' second overlap set (BEV / 3D at IoU 0.5 for cars), and what limits BEV / 3D by distance
+    result["loose"] = evaluate_detection(gt, dt, classes=args.classes, metrics=("bev", "3d"),
+                                         min_overlaps=LOOSE_OVERLAP, compute_aos=False).to_json()
+    result["errors"] = error_breakdown(gt, dt, classes=args.classes)
     return result, report.detection_table(result), lambda out: report.plot_pr_curves(res, out)

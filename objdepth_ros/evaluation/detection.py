@@ -15,25 +15,60 @@ Instead of the ports' per-frame, per-threshold loops, the matching runs vectoris
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..data.frame import ObjectBox
-from ..geometry.iou import box_intersection_2d, iou_2d_pairs, iou_3d_pairs, iou_bev_pairs
+from ..geometry.iou import box_intersection_2d, iou_2d, iou_2d_pairs, iou_3d_pairs, iou_bev_pairs
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 DIFFICULTIES = ("easy", "moderate", "hard")
-MIN_HEIGHT = (40.0, 25.0, 25.0)
+MIN_HEIGHT = (40.0, 25.0, 25.0)  # px of KITTI's images (KITTI_IMAGE_HEIGHT high)
 MAX_OCCLUSION = (0, 1, 2)
 MAX_TRUNCATION = (0.15, 0.3, 0.5)
+KITTI_IMAGE_HEIGHT = 375.0  # px: the height MIN_HEIGHT refers to
 METRICS = ("bbox", "bev", "3d")
 N_SAMPLE_PTS = 41
 # the devkit's MIN_OVERLAP (same for 2D, BEV and 3D)
 MIN_OVERLAP = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+# the Python ports' second ("loose") set: BEV and 3D at 0.5 for cars, 0.25 for pedestrians and cyclists
+LOOSE_OVERLAP = {"Car": {"bbox": 0.7, "bev": 0.5, "3d": 0.5}, "Pedestrian": {"bbox": 0.5, "bev": 0.25, "3d": 0.25},
+                 "Cyclist": {"bbox": 0.5, "bev": 0.25, "3d": 0.25}}
 # neighbouring classes: their ground truth is ignored (neither TP nor FN) when evaluating the key class
 NEIGHBOUR = {"car": "van", "pedestrian": "person_sitting"}
+
+
+def difficulty_level(difficulty: str) -> int:
+    """Index of a KITTI difficulty name into MIN_HEIGHT, MAX_OCCLUSION and MAX_TRUNCATION."""
+    if difficulty not in DIFFICULTIES:
+        raise ValueError(f"unknown KITTI difficulty {difficulty!r}; choose from {DIFFICULTIES}")
+    return DIFFICULTIES.index(difficulty)
+
+
+def meets_difficulty(height, occlusion, truncation, difficulty: str, height_scale: float = 1.0) -> np.ndarray:
+    """Where a ground-truth box counts at a KITTI difficulty (the devkit's `cleanData`): 2D height above
+    MIN_HEIGHT x `height_scale`, occlusion <= MAX_OCCLUSION and truncation <= MAX_TRUNCATION.
+
+    The one definition of the difficulties: the evaluation ignores the other boxes of a class, ObjectNet
+    pretraining makes them ignore regions. `height_scale` = image height / KITTI_IMAGE_HEIGHT keeps the
+    height threshold's meaning at another resolution; 1 is the devkit's pixels.
+    """
+    k = difficulty_level(difficulty)
+    return ((np.asarray(height, dtype=np.float64) > MIN_HEIGHT[k] * height_scale)
+            & (np.asarray(occlusion) <= MAX_OCCLUSION[k]) & (np.asarray(truncation) <= MAX_TRUNCATION[k]))
+
+
+def objects_meet_difficulty(objects: Sequence[ObjectBox], difficulty: str, image_height: float) -> np.ndarray:
+    """`meets_difficulty` (n,) of the ObjectBoxes of an image `image_height` px high: the minimum box height
+    is scaled from KITTI's 375 px to that height (25 px at 375 = 12.8 px at 192)."""
+    box = np.array([o.box2d for o in objects], dtype=np.float64).reshape(-1, 4)
+    occlusion = np.array([o.occlusion for o in objects], dtype=np.float64)
+    truncation = np.array([o.truncation for o in objects], dtype=np.float64)
+    return meets_difficulty(box[:, 3] - box[:, 1], occlusion, truncation, difficulty,
+                            image_height / KITTI_IMAGE_HEIGHT)
 
 
 @dataclass
@@ -97,6 +132,11 @@ class Boxes:
         return cls(np.asarray(name, dtype=object), col(bbox, (n, 4)), col(truncated, n), col(occluded, n),
                    col(alpha, n), dims, center, col(rotation_y, n), col(score, n))
 
+    def select(self, idx: np.ndarray) -> Boxes:
+        """The boxes at indices `idx`."""
+        return Boxes(*(getattr(self, f)[idx] for f in ("name", "bbox", "truncated", "occluded", "alpha", "size",
+                                                        "center", "rotation_y", "score")))
+
     def lower_names(self) -> np.ndarray:
         return np.array([str(s).lower() for s in self.name], dtype=object)
 
@@ -143,6 +183,7 @@ class DetectionResult:
 
     frames: int
     min_overlaps: dict[str, dict[str, float]]
+    min_height_scale: float = 1.0  # factor on the difficulties' minimum box heights (1: devkit pixels)
     curves: dict[str, dict[str, dict[str, Curve]]] = field(default_factory=dict)
 
     def ap(self, cls: str, metric: str, difficulty: str, r40: bool = True) -> float | None:
@@ -150,7 +191,7 @@ class DetectionResult:
         return curve.ap40 if r40 else curve.ap11
 
     def to_json(self) -> dict:
-        out: dict = {"frames": self.frames, "classes": {}}
+        out: dict = {"frames": self.frames, "min_height_scale": self.min_height_scale, "classes": {}}
         for cls, by_metric in self.curves.items():
             entry: dict = {
                 "min_overlap": self.min_overlaps[cls],
@@ -203,22 +244,28 @@ def evaluate_detection(
     metrics: Sequence[str] = METRICS,
     min_overlaps: dict[str, float | dict[str, float]] | None = None,
     compute_aos: bool = True,
+    min_height_scale: float = 1.0,
 ) -> DetectionResult:
-    """KITTI AP over frames: gt[i] and dt[i] are the ground truth and detections of the same frame."""
+    """KITTI AP over frames: gt[i] and dt[i] are the ground truth and detections of the same frame.
+
+    `min_height_scale` multiplies the difficulties' minimum box heights (1: the devkit's pixels; image
+    height / KITTI_IMAGE_HEIGHT evaluates smaller images as if they were KITTI's size).
+    """
     if len(gt) != len(dt):
         raise ValueError(f"{len(gt)} ground-truth frames but {len(dt)} detection frames; they must pair up")
     unknown = set(metrics) - set(METRICS)
     if unknown:
         raise ValueError(f"unknown metrics {sorted(unknown)}; choose from {METRICS}")
     overlaps = resolve_min_overlaps(classes, min_overlaps)
-    result = DetectionResult(frames=len(gt), min_overlaps=overlaps)
+    result = DetectionResult(frames=len(gt), min_overlaps=overlaps, min_height_scale=min_height_scale)
     gt_names = [g.lower_names() for g in gt]
     dt_names = [d.lower_names() for d in dt]
     for cls in classes:
         c = cls.lower()
         gt_sel = [np.flatnonzero((n == c) | (n == NEIGHBOUR.get(c, "\0"))) for n in gt_names]
         # detections of other classes still take part when lower than a minimum height (ignored, not -1)
-        dt_sel = [np.flatnonzero((n == c) | (_height(d.bbox) < max(MIN_HEIGHT))) for n, d in zip(dt_names, dt)]
+        low = max(MIN_HEIGHT) * min_height_scale
+        dt_sel = [np.flatnonzero((n == c) | (_height(d.bbox) < low)) for n, d in zip(dt_names, dt)]
         layout = _Layout(gt_sel, dt_sel)
         result.curves[cls] = {}
         for metric in metrics:
@@ -227,7 +274,7 @@ def evaluate_detection(
             dc_hit = layout.dontcare_hits(gt, gt_names, dt, min_ov) if metric == "bbox" else None
             result.curves[cls][metric] = {}
             for k, diff in enumerate(DIFFICULTIES):
-                gt_ign, dt_ign, num_gt = layout.ignore_flags(gt, gt_names, dt, dt_names, c, k)
+                gt_ign, dt_ign, num_gt = layout.ignore_flags(gt, gt_names, dt, dt_names, c, k, min_height_scale)
                 args = (ov, gt_ign, dt_ign, layout.dt_score, layout.gt_count, min_ov)
                 thresholds = get_thresholds(_tp_scores(*args), num_gt) if num_gt else np.zeros(0)
                 aos_on = compute_aos and metric == "bbox"
@@ -314,7 +361,8 @@ class _Layout:
         return hit
 
     def ignore_flags(self, gt: Sequence[Boxes], gt_names: list[np.ndarray], dt: Sequence[Boxes],
-                     dt_names: list[np.ndarray], c: str, k: int) -> tuple[np.ndarray, np.ndarray, int]:
+                     dt_names: list[np.ndarray], c: str, k: int,
+                     height_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, int]:
         """The devkit's `clean_data` for class `c`, difficulty `k`: (F, G) and (F, D) flags in {-1, 0, 1}."""
         gt_ign = np.full((len(self.order), self.G), -1, dtype=np.int8)
         dt_ign = np.full((len(self.order), self.D), -1, dtype=np.int8)
@@ -324,14 +372,14 @@ class _Layout:
             if len(g):
                 b = gt[f]
                 same = gt_names[f][g] == c
-                ignore = ((b.occluded[g] > MAX_OCCLUSION[k]) | (b.truncated[g] > MAX_TRUNCATION[k])
-                          | (_height(b.bbox[g]) <= MIN_HEIGHT[k]))
+                ignore = ~meets_difficulty(_height(b.bbox[g]), b.occluded[g], b.truncated[g], DIFFICULTIES[k],
+                                           height_scale)
                 flags = np.where(same & ~ignore, 0, 1)  # neighbours and ignored same-class boxes: 1
                 gt_ign[r, : len(g)] = flags
                 num_gt += int((flags == 0).sum())
             d = self._dt_idx[r]
             if len(d):
-                small = _height(dt[f].bbox[d]) < MIN_HEIGHT[k]
+                small = _height(dt[f].bbox[d]) < MIN_HEIGHT[k] * height_scale
                 same = dt_names[f][d] == c
                 dt_ign[r, : len(d)] = np.where(small, 1, np.where(same, 0, -1))
         return gt_ign, dt_ign, num_gt
@@ -422,3 +470,83 @@ def ap_table_rows(result: DetectionResult, r40: bool = True) -> list[tuple[str, 
                 rows.append((cls, "aos", [c.aos40 if r40 else c.aos11 for c in by_diff.values()]))
     return rows
 
+
+
+# ------------------------------------------------------------------------- errors of matched boxes
+
+
+DISTANCE_BINS = (0.0, 10.0, 20.0, 30.0, 40.0, 60.0, math.inf)  # metres of ground-truth depth z
+MATCH_IOU_2D = 0.5
+
+
+def match_2d(gt: Boxes, dt: Boxes, iou_thresh: float = MATCH_IOU_2D) -> list[tuple[int, int]]:
+    """(ground truth, detection) index pairs: detections best score first, each takes the unmatched ground
+    truth of highest 2D IoU >= `iou_thresh`."""
+    if not len(gt) or not len(dt):
+        return []
+    iou = np.asarray(iou_2d(dt.bbox, gt.bbox))
+    used = np.zeros(len(gt), dtype=bool)
+    pairs = []
+    for j in np.argsort(-dt.score, kind="stable"):
+        cand = np.flatnonzero(~used & (iou[j] >= iou_thresh))
+        if cand.size:
+            g = int(cand[np.argmax(iou[j, cand])])
+            used[g] = True
+            pairs.append((g, int(j)))
+    return pairs
+
+
+def _pair_errors(gt: Boxes, dt: Boxes, pairs: list[tuple[int, int]]) -> np.ndarray:
+    """(n, 7) per matched pair: signed depth error, BEV centre distance, absolute orientation error
+    (rad, in [0, pi]), absolute l, h, w errors, and the ground truth's depth z."""
+    idx = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    g, d = idx[:, 0], idx[:, 1]
+    dz = dt.center[d, 2] - gt.center[g, 2]
+    bev = np.hypot(dt.center[d, 0] - gt.center[g, 0], dz)
+    dry = np.abs((dt.rotation_y[d] - gt.rotation_y[g] + np.pi) % (2 * np.pi) - np.pi)
+    dsize = np.abs(dt.size[d] - gt.size[g])
+    return np.column_stack([dz, bev, dry, dsize, gt.center[g, 2]])
+
+
+def _error_stats(gt_z: np.ndarray, err: np.ndarray, lo: float, hi: float) -> dict:
+    """Counts and errors of the ground truth with depth in [lo, hi) and of its matched detections."""
+    e = err[(err[:, 6] >= lo) & (err[:, 6] < hi)]
+
+    def med(v: np.ndarray) -> float | None:
+        return float(np.median(v)) if len(v) else None
+
+    return {
+        "min": lo, "max": hi,
+        "gt": int(((gt_z >= lo) & (gt_z < hi)).sum()), "matched": len(e),
+        "depth_error_m": med(np.abs(e[:, 0])),  # median |z_det - z_gt|
+        "depth_error_rel": med(np.abs(e[:, 0]) / e[:, 6]),  # median |z_det - z_gt| / z_gt
+        "depth_bias_m": float(e[:, 0].mean()) if len(e) else None,  # mean z_det - z_gt: > 0 is too far
+        "center_error_bev_m": med(e[:, 1]),  # median top-view distance of the centres
+        "orientation_error_deg": med(np.degrees(e[:, 2])),  # median |rotation_y error|
+        "orientation_flipped": float((e[:, 2] > np.pi / 2).mean()) if len(e) else None,  # share off by > 90 deg
+        "size_error_m": {k: med(e[:, 3 + i]) for i, k in enumerate(("l", "h", "w"))},  # median |error|
+    }
+
+
+def error_breakdown(gt: Sequence[Boxes], dt: Sequence[Boxes], classes: Sequence[str] = CLASSES,
+                    bins: Sequence[float] = DISTANCE_BINS, iou_thresh: float = MATCH_IOU_2D) -> dict:
+    """Depth, centre, orientation and size errors of matched boxes, per class, overall and by the ground
+    truth's depth: where BEV / 3D AP is lost. Every ground truth of the class counts, at any difficulty;
+    detections match it one to one in 2D (`match_2d`), so localisation is judged apart from the 3D overlap."""
+    if len(gt) != len(dt):
+        raise ValueError(f"{len(gt)} ground-truth frames but {len(dt)} detection frames; they must pair up")
+    out: dict = {"match_iou_2d": iou_thresh, "classes": {}}
+    for cls in classes:
+        c = cls.lower()
+        gt_z, errs = [], []
+        for g, d in zip(gt, dt):
+            g_c, d_c = g.select(np.flatnonzero(g.lower_names() == c)), d.select(np.flatnonzero(d.lower_names() == c))
+            gt_z.append(g_c.center[:, 2])
+            errs.append(_pair_errors(g_c, d_c, match_2d(g_c, d_c, iou_thresh)))
+        z = np.concatenate(gt_z) if gt_z else np.zeros(0)
+        err = np.concatenate(errs) if errs else np.zeros((0, 7))
+        out["classes"][cls] = {
+            "all": _error_stats(z, err, -math.inf, math.inf),
+            "by_distance": [_error_stats(z, err, lo, hi) for lo, hi in zip(bins[:-1], bins[1:])],
+        }
+    return out

@@ -135,25 +135,66 @@ def odometry_table(result: dict) -> str:
 
 
 def detection_table(result: dict) -> str:
-    """AP|R11 and AP|R40 (easy / moderate / hard) per class and metric, then LaTeX rows per class."""
+    """AP|R11 and AP|R40 (easy / moderate / hard) per class and metric at the strict and (when present) loose
+    overlaps, the errors of matched boxes by distance (when present), then LaTeX rows per class."""
     lines = [
         f"objects: {result['frames']} frames",
         f"{'class':<12}{'metric':<7}{'IoU':>5}  {'AP|R11 easy   mod   hard':>24}  {'AP|R40 easy   mod   hard':>24}",
     ]
+    loose = result.get("loose", {}).get("classes", {})
     for cls, entry in result["classes"].items():
+        lines += _ap_rows(cls, entry)
+        lines += _ap_rows(cls, loose.get(cls, {}))
         n = entry["num_gt"]
-        for metric in ("bbox", "bev", "3d", "aos"):
-            if metric not in entry:
-                continue
-            iou = entry["min_overlap"]["bbox" if metric == "aos" else metric]
-            r11 = "".join(_fmt(entry[metric]["AP11"][d], 8, 2) for d in DIFFICULTIES)
-            r40 = "".join(_fmt(entry[metric]["AP40"][d], 8, 2) for d in DIFFICULTIES)
-            lines.append(f"{cls:<12}{metric:<7}{iou:>5.2f}  {r11}  {r40}")
         lines.append(f"{'':<12}ground truth easy / moderate / hard: {n['easy']} / {n['moderate']} / {n['hard']}")
-    for cls, entry in result["classes"].items():
-        vals = [entry[m]["AP40"][d] for m in ("3d", "bev") if m in entry for d in DIFFICULTIES]
-        lines.append(f"LaTeX {cls} AP|R40 (3D e/m/h, BEV e/m/h): " + _latex_ap(vals))
+    errors = result.get("errors")
+    if errors:
+        for cls, entry in errors["classes"].items():
+            lines += _error_rows(cls, entry, errors["match_iou_2d"])
+    for name, block in (("", result["classes"]), (" loose", loose)):
+        for cls, entry in block.items():
+            iou = entry["min_overlap"]["bev"]
+            vals = [entry[m]["AP40"][d] for m in ("3d", "bev") if m in entry for d in DIFFICULTIES]
+            lines.append(f"LaTeX {cls} AP|R40{name} IoU {iou:.2f} (3D e/m/h, BEV e/m/h): " + _latex_ap(vals))
     return "\n".join(lines)
+
+
+def _ap_rows(cls: str, entry: dict) -> list[str]:
+    """One table row per metric of a class entry of `DetectionResult.to_json()`."""
+    rows = []
+    for metric in ("bbox", "bev", "3d", "aos"):
+        if metric not in entry:
+            continue
+        iou = entry["min_overlap"]["bbox" if metric == "aos" else metric]
+        r11 = "".join(_fmt(entry[metric]["AP11"][d], 8, 2) for d in DIFFICULTIES)
+        r40 = "".join(_fmt(entry[metric]["AP40"][d], 8, 2) for d in DIFFICULTIES)
+        rows.append(f"{cls:<12}{metric:<7}{iou:>5.2f}  {r11}  {r40}")
+    return rows
+
+
+def _error_rows(cls: str, entry: dict, match_iou: float) -> list[str]:
+    """The error breakdown of one class (`evaluation.detection.error_breakdown`): overall, then by depth."""
+    rows = [
+        f"{cls} errors of matched boxes (2D IoU >= {match_iou:g}), medians unless said:",
+        f"{'depth m':<10}{'GT':>7}{'matched':>8}{'dz m':>8}{'dz %':>7}{'bias m':>8}{'BEV m':>8}{'ry deg':>8}"
+        f"{'flip %':>8}{'l m':>7}{'h m':>7}{'w m':>7}",
+    ]
+
+    def pct(v: float | None) -> float | None:
+        return None if v is None else 100 * v
+
+    bins = [(f"{b['min']:g}+" if b["max"] in (None, math.inf) else f"{b['min']:g}-{b['max']:g}", b)
+            for b in entry["by_distance"]]
+    for label, b in [("all", entry["all"]), *bins]:
+        size = b["size_error_m"]
+        rows.append(
+            f"{label:<10}{b['gt']:>7}{b['matched']:>8}{_fmt(b['depth_error_m'], 8, 2)}"
+            f"{_fmt(pct(b['depth_error_rel']), 7, 1)}{_fmt(b['depth_bias_m'], 8, 2)}"
+            f"{_fmt(b['center_error_bev_m'], 8, 2)}"
+            f"{_fmt(b['orientation_error_deg'], 8, 1)}{_fmt(pct(b['orientation_flipped']), 8, 1)}"
+            f"{_fmt(size['l'], 7, 2)}{_fmt(size['h'], 7, 2)}{_fmt(size['w'], 7, 2)}"
+        )
+    return rows
 
 
 def _latex_ap(values: Sequence[float | None]) -> str:
