@@ -3,18 +3,23 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
-from test_train_helpers import one_thread, tiny_config, write_drive
+import yaml
+from test_train_helpers import TINY_MODEL, one_thread, tiny_config, write_drive
 
+from objdepth_ros.cli import main
 from objdepth_ros.data.frame import Frame, ObjectBox
 from objdepth_ros.data.windows import FrameDataset, FrameStore
+from objdepth_ros.evaluation.detection import Boxes
 from objdepth_ros.geometry.cuboid import object_pose
 from objdepth_ros.model.checkpoint import load_checkpoint
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.objects import FrameObjects, build_object_inputs, instance_ids_from_masks
-from objdepth_ros.train.pretrain import ObjectPretrainer
+from objdepth_ros.train.pretrain import VAL_AP_KEY, ObjectPretrainer, ignore_rule, validation_ap
 from objdepth_ros.train.run import RunFolder
 
 _threads = pytest.fixture(scope="module", autouse=True)(one_thread)
@@ -103,6 +108,7 @@ def test_pretraining_fits_anchors_lowers_the_loss_and_writes_a_loadable_objectne
     assert len(train_losses) == 8 and len(val) == 1
     assert np.mean(train_losses[-3:]) < np.mean(train_losses[:3]), train_losses
     assert 0 <= val[0]["val/recall_2d"] <= 1
+    assert VAL_AP_KEY in val[0]  # BEV AP|R40 moderate at IoU 0.5 (NaN when the frames hold no moderate car)
     models, meta = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
     assert meta["anchors"]["fitted"] and meta["extra"]["train"]["kind"] == "train-objects"
     torch.testing.assert_close(models.objects.anchors.priors, trainer.net.anchors.priors.cpu())
@@ -124,3 +130,78 @@ def test_pretraining_optimizer_is_configurable(drive, tmp_path):
     assert adamw.lr_at(0) == pytest.approx(3e-3) and adamw.lr_at(adamw.total_steps // 2) < 3e-3
     with pytest.raises(ValueError, match="pretrain.optimizer"):
         TrainConfig.from_dict(tiny_config(pretrain={"optimizer": "lbfgs"}))
+
+
+def _car(track, box2d, occlusion=0, truncation=0.0, cls="Car"):
+    return ObjectBox(cls, track, np.array([0.0, 1.0, 15.0]), np.array([4.0, 1.5, 1.8]), 0.0, np.array(box2d, float),
+                     occlusion=occlusion, truncation=truncation)
+
+
+def test_ignore_rule_is_kitti_hard_at_the_images_height():
+    # at 64 px of image height, KITTI's 25 px at 375 px is 25 * 64 / 375 = 4.27 px
+    cars = [_car(1, [0, 0, 10, 4.2]), _car(2, [0, 0, 10, 4.3]), _car(3, [0, 0, 10, 30], occlusion=3),
+            _car(4, [0, 0, 10, 30], truncation=0.6), _car(5, [0, 0, 10, 30], occlusion=2, truncation=0.5)]
+    assert ignore_rule("hard")(cars, (128, 64)).tolist() == [True, False, True, True, False]
+    assert ignore_rule("moderate")(cars, (128, 64)).tolist() == [True, False, True, True, True]
+    assert ignore_rule("none") is None
+    with pytest.raises(ValueError, match="pretrain.ignore must be one of"):
+        TrainConfig.from_dict(tiny_config(pretrain={"ignore": "tiny"}))
+
+
+def test_pretraining_labels_use_the_configured_ignore_rule(drive, tmp_path):
+    batch = {"image": torch.zeros(1, 3, 64, 128), "K": torch.tensor([[[60.0, 0, 64], [0, 60.0, 32], [0, 0, 1]]]),
+             "boxes": [[_car(1, [10, 10, 40, 40]), _car(2, [60, 10, 90, 40], occlusion=3)]]}
+    hard = ObjectPretrainer(TrainConfig.from_dict(tiny_config()), [drive], tmp_path / "a", show_progress=False)
+    assert hard.cfg.pretrain.ignore == "hard"  # the default
+    assert hard._labels(batch)[0].classes.tolist() == [1, 0]
+    none = ObjectPretrainer(TrainConfig.from_dict(tiny_config(pretrain={"ignore": "none"})), [drive], tmp_path / "b",
+                            show_progress=False)
+    assert none._labels(batch)[0].classes.tolist() == [1, 1]
+
+
+def test_a_class_the_bags_never_contain_is_a_one_line_error(drive, tmp_path, capsys):
+    model = {**TINY_MODEL, "objects": {**TINY_MODEL["objects"], "classes": ["Car", "Pedestrian", "Cyclist"]}}
+    cfg = tiny_config()
+    cfg["model"] = model
+    with pytest.raises(ValueError, match=r"lists Pedestrian, Cyclist, which the training bags never contain "
+                                         r"\(classes found: Car\)"):
+        ObjectPretrainer(TrainConfig.from_dict(cfg), [drive], tmp_path / "a", show_progress=False)
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    assert main(["train-objects", "--config", str(path), "--data", drive, "--out", str(tmp_path / "b"),
+                 "--no-progress"]) == 1
+    errors = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]  # (bag decoding shows progress)
+    assert len(errors) == 1 and "Car" in errors[0]
+    assert errors[0].startswith("objdepth train-objects: error: model objects.classes lists Pedestrian, Cyclist")
+
+
+def test_validation_ap_is_bev_r40_moderate_at_iou_half_for_the_images_height():
+    low = [100.0, 100.0, 200.0, 110.0]  # 10 px high: moderate at 64 px of image height (> 4.27 px), not at 375
+    gts = [Boxes.from_objects([ObjectBox("Car", 0, np.array([0.0, 1.0, 20.0 + i]), np.array([4.0, 1.5, 1.6]), 0.0,
+                                         np.array(low))]) for i in range(4)]
+    # 0.8 m beside the car: BEV IoU 0.667, a true positive at 0.5 only
+    dts = [Boxes.from_objects([ObjectBox("Car", 0, np.array([0.8, 1.0, 20.0 + i]), np.array([4.0, 1.5, 1.6]), 0.0,
+                                         np.array(low), score=0.9 - 0.1 * i)]) for i in range(4)]
+    assert validation_ap(gts, dts, ["Car"], 64) == pytest.approx(7.5)  # precision 1 at R40 positions 1-3
+    assert validation_ap(gts, dts, ["Car"], 375) is None  # 10 px at KITTI's size: no moderate ground truth
+
+
+def test_best_checkpoint_follows_the_validation_ap_else_the_loss(drive, tmp_path, monkeypatch):
+    trainer = ObjectPretrainer(TrainConfig.from_dict(tiny_config()), [drive], tmp_path, val_bags=[drive],
+                               show_progress=False)
+    saved, logged = [], []
+    monkeypatch.setattr(trainer.run_dir, "save", lambda models, state, best=False: saved.append(state["best"]))
+    monkeypatch.setattr(trainer.run_dir, "log", lambda step, logs: logged.append(logs))
+    for ap, loss in [(5.0, 3.0), (3.0, 1.0), (7.0, 2.0), (7.0, 0.5)]:
+        monkeypatch.setattr(trainer, "validate", lambda ap=ap, loss=loss: {VAL_AP_KEY: ap, "val/loss/total": loss})
+        trainer.validate_and_keep_best()
+    assert saved == [-5.0, -7.0]  # higher AP wins, a lower loss alone does not
+    fresh = ObjectPretrainer(TrainConfig.from_dict(tiny_config()), [drive], tmp_path / "b", val_bags=[drive],
+                             show_progress=False)
+    saved.clear()
+    monkeypatch.setattr(fresh.run_dir, "save", lambda models, state, best=False: saved.append(state["best"]))
+    monkeypatch.setattr(fresh.run_dir, "log", lambda step, logs: None)
+    for loss in (3.0, 4.0, 2.0):  # no moderate ground truth in the validation frames: the loss decides
+        monkeypatch.setattr(fresh, "validate", lambda loss=loss: {VAL_AP_KEY: math.nan, "val/loss/total": loss})
+        fresh.validate_and_keep_best()
+    assert saved == [3.0, 2.0]

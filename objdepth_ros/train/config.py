@@ -22,11 +22,13 @@ from typing import Any
 
 from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 from ..data.windows import AugmentConfig, WindowConfig
+from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..selfsup.losses import PhotometricConfig
 from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
 
 MODES = ("baseline", "no-scale", "no-joint", "full")
+PRETRAIN_IGNORE = (*reversed(DIFFICULTIES), "none")  # KITTI difficulties (evaluation.detection), or none
 UNITS = ("epoch", "step")
 OBJECT_SOURCES = ("objectnet", "gt")
 
@@ -92,6 +94,7 @@ class PretrainConfig:
     momentum: float = 0.9  # sgd only
     weight_decay: float = 5e-4
     flip_p: float = 0.5  # mirror augmentation (boxes mirrored with it)
+    ignore: str = "hard"  # labels failing this KITTI difficulty are ignore regions: hard | moderate | easy | none
 
 
 @dataclass
@@ -177,6 +180,8 @@ class TrainConfig:
             raise ValueError(f"objects.source must be one of {OBJECT_SOURCES}, got '{self.objects.source}'")
         if self.pretrain.optimizer not in ("sgd", "adamw"):
             raise ValueError(f"pretrain.optimizer must be sgd or adamw, got '{self.pretrain.optimizer}'")
+        if self.pretrain.ignore not in PRETRAIN_IGNORE:
+            raise ValueError(f"pretrain.ignore must be one of {PRETRAIN_IGNORE}, got '{self.pretrain.ignore}'")
         if self.optim.batch_size < 1 or self.pretrain.batch_size < 1:
             raise ValueError("optim.batch_size and pretrain.batch_size must be >= 1")
         return self

@@ -6,8 +6,16 @@ to the training labels (`Anchors.fit_anchors`). Optimiser as M3D-RPN: SGD, momen
 5e-4, lr 0.004 with polynomial decay (power 0.9), or AdamW (`pretrain.optimizer`) for short CPU budgets
 from scratch; mirror augmentation p 0.5. The run folder is the same
 as `objdepth train`'s; its last.pt (all three networks, ObjectNet trained) is what
-`objdepth train --objects-checkpoint` takes. Validation (with --val) logs the loss and the 2D recall and
-precision at IoU 0.5 of the decoded detections.
+`objdepth train --objects-checkpoint` takes.
+
+Labels that fail KITTI's `pretrain.ignore` difficulty (default "hard": 2D box at most 25 px high at KITTI's
+375-px image height, scaled to the training images, occlusion above 2 or truncation above 0.5; the
+definition is `evaluation.detection.meets_difficulty`, the one the evaluation uses) are ignore regions, as
+in M3D-RPN: anchors on them are neither foreground nor background.
+
+Validation (with --val) logs the loss, the 2D recall and precision at IoU 0.5, and BEV AP|R40 moderate at
+the loose IoU (0.5 for cars) of the decoded detections; that AP decides best.pt (the validation loss when
+the validation frames hold no moderate ground truth).
 """
 
 from __future__ import annotations
@@ -20,15 +28,59 @@ import numpy as np
 import torch
 from torch.nn import functional
 
+from ..data.frame import ObjectBox
 from ..data.windows import FrameDataset, load_bag_store
+from ..evaluation.detection import (
+    KITTI_IMAGE_HEIGHT,
+    LOOSE_OVERLAP,
+    Boxes,
+    evaluate_detection,
+    objects_meet_difficulty,
+)
 from ..geometry.iou import iou_2d
-from ..model.anchors import label_targets
+from ..model.anchors import IgnoreRule, Sample, label_targets
 from ..model.networks import build_models
 from ..model.objects_loss import objects_loss
 from ..model.precision import autocast
 from . import distributed as dist_utils
 from .config import TrainConfig
 from .loop import TrainingLoop
+
+VAL_AP_KEY = "val/ap_bev_r40_moderate"  # the validation score that decides best.pt (percent)
+
+
+def ignore_rule(difficulty: str) -> IgnoreRule | None:
+    """The `pretrain.ignore` rule: objects failing a KITTI difficulty (at their image's height) are ignore
+    regions; None for "none"."""
+    if difficulty == "none":
+        return None
+
+    def rule(objects: list[ObjectBox], image_size: tuple[int, int]) -> np.ndarray:
+        return ~objects_meet_difficulty(objects, difficulty, image_size[1])
+
+    return rule
+
+
+def check_classes(classes: list[str], samples: list[Sample]) -> None:
+    """Raise a one-line ValueError when a configured class never occurs in the training labels."""
+    found = sorted({o.class_name for objects, _, _ in samples for o in objects})
+    missing = [c for c in classes if c not in found]
+    if missing:
+        raise ValueError(
+            f"model objects.classes lists {', '.join(missing)}, which the training bags never contain "
+            f"(classes found: {', '.join(found) or 'none'}); remove it from objects.classes or add bags with it"
+        )
+
+
+def validation_ap(gt: list[Boxes], dt: list[Boxes], classes: list[str], image_height: int) -> float | None:
+    """Mean over classes of BEV AP|R40 moderate at the loose overlaps (0.5 for cars), the minimum box
+    heights scaled from KITTI's 375 px to `image_height`; None when no class has moderate ground truth."""
+    overlaps = {c: LOOSE_OVERLAP.get(c, 0.5) for c in classes}
+    res = evaluate_detection(gt, dt, classes=classes, metrics=("bev",), min_overlaps=overlaps, compute_aos=False,
+                             min_height_scale=image_height / KITTI_IMAGE_HEIGHT)
+    aps = [res.ap(c, "bev", "moderate") for c in classes]
+    aps = [a for a in aps if a is not None]
+    return float(np.mean(aps)) if aps else None
 
 
 def collate_frames(items: list[dict]) -> dict:
@@ -83,8 +135,11 @@ class ObjectPretrainer(TrainingLoop):
         self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
         self.models.to(self.device)
         self.net = self.models.objects
+        self.ignore = ignore_rule(p.ignore)
+        samples = self.dataset.samples()
+        check_classes(self.net.classes, samples)
         if not resume:  # on resume the fitted anchors come back with the weights
-            self.net.anchors.fit_anchors(self.dataset.samples())
+            self.net.anchors.fit_anchors(samples, self.ignore)
         if p.optimizer == "sgd":
             self.optimizer = torch.optim.SGD(self.net.parameters(), lr=p.lr, momentum=p.momentum,
                                              weight_decay=p.weight_decay)
@@ -116,7 +171,7 @@ class ObjectPretrainer(TrainingLoop):
     def _labels(self, batch: dict):
         W, H = batch["image"].shape[-1], batch["image"].shape[-2]
         return [
-            label_targets(boxes, K.double().cpu().numpy(), (W, H), self.net.input_size, self.net.classes)
+            label_targets(boxes, K.double().cpu().numpy(), (W, H), self.net.input_size, self.net.classes, self.ignore)
             for boxes, K in zip(batch["boxes"], batch["K"])
         ]
 
@@ -144,22 +199,40 @@ class ObjectPretrainer(TrainingLoop):
         n = min(len(self.val), self.cfg.run.val_batches * self.batch_size)
         idx = np.linspace(0, len(self.val) - 1, n).round().astype(int).tolist() if n else []
         losses, tp, n_det, n_gt = [], 0, 0, 0
+        gt_boxes, dt_boxes, H = [], [], 0
         for start in range(0, len(idx), self.batch_size):
             batch = self.to_device(collate_frames([self.val[i] for i in idx[start : start + self.batch_size]]))
             out = self.net(self._inputs(batch["image"]))
             losses.append(float(objects_loss(self.net, out, self._labels(batch))[0]))
             W, H = batch["image"].shape[-1], batch["image"].shape[-2]
             for det, boxes in zip(self.net.decode(out, batch["K"], image_size=(W, H)), batch["boxes"]):
+                gt_boxes.append(Boxes.from_objects(boxes))
+                dt_boxes.append(Boxes.from_objects(det.objects))
                 gt = [b for b in boxes if b.class_name in self.net.classes]
                 n_det, n_gt = n_det + len(det.objects), n_gt + len(gt)
                 if det.objects and gt:
                     m = iou_2d(np.stack([d.box2d for d in det.objects]), np.stack([b.box2d for b in gt]))
                     tp += _greedy_true_positives(m, iou)
+        ap = validation_ap(gt_boxes, dt_boxes, self.net.classes, H) if gt_boxes else None
         return {
             "val/loss/total": float(np.mean(losses)) if losses else math.nan,
             "val/recall_2d": tp / max(1, n_gt),
             "val/precision_2d": tp / max(1, n_det),
+            VAL_AP_KEY: math.nan if ap is None else ap,
         }
+
+    def validate_and_keep_best(self) -> None:
+        """best.pt by the validation BEV AP (3D localisation, which the loss ranks poorly), else by the
+        validation loss. `best` holds the negated AP, because the loop keeps the lowest score."""
+        if not self.dist.is_main:
+            return
+        logs = self.validate()
+        self.run_dir.log(self.step, logs)
+        ap = logs[VAL_AP_KEY]
+        score = -ap if math.isfinite(ap) else logs["val/loss/total"]
+        if score < self.best:
+            self.best = score
+            self.run_dir.save(self.models, self.state(), best=True)
 
 def _greedy_true_positives(iou: np.ndarray, thresh: float) -> int:
     """Detections (rows, best first) matched one-to-one to labels (columns) at IoU >= thresh."""
