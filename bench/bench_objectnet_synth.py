@@ -7,7 +7,8 @@ fits the anchors' 3D priors and target statistics on the training labels, trains
 the test frames and reports 2D and BEV recall / precision at IoU 0.5. One intra-op thread by default:
 on a machine shared with other jobs, two OpenMP threads wait on each other at every operator.
 
-Labels follow KITTI "moderate": a car counts when its 2D box is at least 25 px high at KITTI's 375-px
+Labels follow KITTI "moderate" (`evaluation.detection.objects_meet_difficulty`, the definition the
+evaluation and pretraining share): a car counts when its 2D box is more than 25 px high at KITTI's 375-px
 image height (scaled to the rendered height), occlusion <= 1 and truncation <= 0.3. Other cars are
 ignore regions: in training (neither foreground nor background) and in testing (a detection on one,
 2D IoU >= 0.5, is neither a true nor a false positive). Matching is greedy, best score first, one
@@ -32,6 +33,7 @@ from tqdm import tqdm
 
 from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.data.synth import SynthWorld, config_from_dict
+from objdepth_ros.evaluation.detection import objects_meet_difficulty
 from objdepth_ros.geometry.iou import iou_2d, iou_bev
 from objdepth_ros.model.anchors import LabelTargets, label_targets
 from objdepth_ros.model.checkpoint import save_checkpoint
@@ -40,17 +42,13 @@ from objdepth_ros.model.networks import build_models
 from objdepth_ros.model.objects_loss import objects_loss
 
 ROOT = Path(__file__).resolve().parents[1]
-KITTI_HEIGHT = 375
 
 
 def moderate(objects: list[ObjectBox], image_height: int) -> list[ObjectBox]:
-    """Cars kept as labels; every other object becomes an ignore region ('DontCare')."""
-    min_h = 25.0 * image_height / KITTI_HEIGHT
-    out = []
-    for o in objects:
-        ok = o.class_name == "Car" and o.box2d[3] - o.box2d[1] >= min_h and o.occlusion <= 1 and o.truncation <= 0.3
-        out.append(o if ok else dataclasses.replace(o, class_name="DontCare"))
-    return out
+    """Moderate cars kept as labels; every other object becomes an ignore region ('DontCare')."""
+    ok = objects_meet_difficulty(objects, "moderate", image_height)
+    return [o if o.class_name == "Car" and keep else dataclasses.replace(o, class_name="DontCare")
+            for o, keep in zip(objects, ok, strict=True)]
 
 
 def render(seeds: list[int], frames: int, step: int, size: tuple[int, int], input_size: tuple[int, int], cache: Path):
