@@ -10,11 +10,12 @@ Arguments (`ros2 launch objdepth_ros objdepth.launch.py --show-args` lists them)
   image_transport  raw | compressed (the node parameter; compressed subscribes to <image>/compressed)
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 PACKAGE = "objdepth_ros"
 EXECUTABLE = "objdepth_node"

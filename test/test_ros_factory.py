@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import importlib.util
 
 import numpy as np
 import pytest
@@ -75,14 +76,25 @@ def test_live_messages_equal_bag_messages_for_every_live_output():
            "sensor_msgs/msg/PointCloud2")
 
 
-def test_types_without_wheels_raise_a_clear_error():
+@pytest.mark.parametrize("msgtype", ["vision_msgs/msg/Detection3DArray", "tf2_msgs/msg/TFMessage"])
+def test_types_without_pip_wheels_build_where_they_import_and_raise_clearly_where_not(msgtype):
     live = rclpy_builder()
     header = live.header(0, "cam")
-    with pytest.raises(LiveTypeUnavailableError, match="vision_msgs.*no pip wheel.*recording"):
-        live.detection3d_array([OBJ], header)
-    with pytest.raises(LiveTypeUnavailableError, match="tf2_msgs"):
-        live.tf_message(T, "odom", "cam", 0)
-    assert not can_publish_live("vision_msgs/msg/Detection3DArray")
+    build = {"vision_msgs": lambda: live.detection3d_array([OBJ], header),
+             "tf2_msgs": lambda: live.tf_message(T, "odom", "cam", 0)}[msgtype.split("/")[0]]
+    if importlib.util.find_spec(msgtype.split("/")[0]) is not None:  # a system ROS (or built interfaces)
+        assert can_publish_live(msgtype)
+        bag = MessageBuilder()
+        want = {"vision_msgs": lambda: bag.detection3d_array([OBJ], bag.header(0, "cam")),
+                "tf2_msgs": lambda: bag.tf_message(T, "odom", "cam", 0)}[msgtype.split("/")[0]]
+        _check(build(), want(), msgtype)
+    else:
+        assert not can_publish_live(msgtype)
+        with pytest.raises(LiveTypeUnavailableError, match=f"{msgtype.split('/')[0]}.*no pip wheel.*recording"):
+            build()
+
+
+def test_message_class_errors():
     assert can_publish_live("nav_msgs/msg/Odometry")
     assert not can_publish_live("sensor_msgs/msg/NoSuchMessage")
     with pytest.raises(ValueError, match="package/msg/Name"):

@@ -83,7 +83,8 @@ def test_replay_through_the_live_node_evaluates_like_offline_inference(setup):
     node = subprocess.Popen(
         [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "--params-file", str(params),
          "-p", f"checkpoint:={ckpt}", "-p", f"record.path:={rec}", "-p", "queue_size:=100",
-         "-p", "input_reliability:=reliable", "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info",
+         "-p", "input_reliability:=reliable",
+         "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info",
          "-p", "status_period_s:=0.5"],
         env=env, stderr=subprocess.PIPE, text=True)
     try:

@@ -42,7 +42,7 @@ class MountTracker:
             self.T_param = camera_mount(params)
         except MountError as exc:
             self.T_param = mount_transform(KITTI_MOUNT_XYZ, KITTI_MOUNT_RPY)
-            node.get_logger().error(f"{exc}: the camera mount is no rigid transform; using the default mount "
+            warn("mount-param", f"{exc}: the camera mount is no rigid transform; using the default mount "
                                     f"(KITTI's camera, xyz {list(KITTI_MOUNT_XYZ)}, rpy "
                                     f"{[round(v, 4) for v in KITTI_MOUNT_RPY]}) until the parameters are fixed")
         self.T = self.T_param
@@ -56,9 +56,9 @@ class MountTracker:
                 node.create_subscription(TFMessage, "/tf", self._on_tf, TF_QOS)
                 node.create_subscription(TFMessage, "/tf_static", self._on_tf, TF_STATIC_QOS)
             else:
-                node.get_logger().error(
-                    "camera_mount.source is 'tf' but tf2_msgs cannot be imported here (no pip wheel; a system ROS "
-                    "has it): the mount comes from camera_mount.xyz/rpy")
+                warn("mount-no-tf2",
+                     "camera_mount.source is 'tf' but tf2_msgs cannot be imported here (no pip wheel; a system ROS "
+                     "has it): the mount comes from camera_mount.xyz/rpy")
 
     @property
     def enabled(self) -> bool:

@@ -111,6 +111,7 @@ class PerceptionNode(Node):
         p = self.params = declare_parameters(self)
         self.throttle = float(p["log_throttle_s"])
         self._last_log: dict[str, float] = {}
+        self.warnings: deque[tuple[str, str]] = deque(maxlen=50)  # (kind, text) of the warnings logged, newest last
         for old, new in DEPRECATED.items():
             if p[old]:
                 self.get_logger().warning(f"parameter {old} is deprecated and goes in the next release: use {new}")
@@ -183,11 +184,11 @@ class PerceptionNode(Node):
                                       T_base_camera=self.mount.T)
             self.recorder.__enter__()
 
+        self._started = time.monotonic()
         self._subscribe(p)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if p["status_period_s"] > 0:
             self.create_timer(float(p["status_period_s"]), self._report)
-        self._started = time.monotonic()
         self.create_timer(INPUT_CHECK_S, self._check_inputs)
         self._worker = None
         if worker_thread:
@@ -220,20 +221,36 @@ class PerceptionNode(Node):
         if in_reliability == "reliable":
             in_qos = QoSProfile(depth=max(self._queue_size, 10), reliability=ReliabilityPolicy.RELIABLE)
         group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(message_class(image_type), self.image_topic, self._on_image, in_qos,
-                                 callback_group=group)
-        self.create_subscription(message_class("sensor_msgs/msg/CameraInfo"), self.info_topic, self._on_info,
-                                 in_qos, callback_group=group)
+        self._missing = {self.image_topic: (self._on_image, in_qos, group),
+                         self.info_topic: (self._on_info, in_qos, group)}
+        self._subscribe_missing()
+
+    def _subscribe_missing(self) -> None:
+        """Create the input subscriptions not made yet: DDS refuses one for a topic that this process already
+        has with another type (e.g. a remap onto a topic a node beside it publishes); retried every check."""
+        for topic, (callback, qos, group) in list(self._missing.items()):
+            want, name = self._inputs[topic]
+            try:
+                self.create_subscription(message_class(want), topic, callback, qos, callback_group=group)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError; the node must keep running
+                self._warn(f"type-{topic}", f"cannot subscribe to {topic} as {want} (input '{name}'): {exc}; "
+                           f"this process already has that topic with another type: point the remap ({name}:=TOPIC) "
+                           "at the right topic")
+                self.counters["wrong_type_inputs"] += 1
+                continue
+            del self._missing[topic]
 
     def _warn(self, key: str, text: str) -> None:
         """Log a warning at most every log_throttle_s per `key` (one line per kind of problem)."""
         now = time.monotonic()
         if now - self._last_log.get(key, -1e18) >= self.throttle:
             self._last_log[key] = now
+            self.warnings.append((key, text))
             self.get_logger().warning(text)
 
     def _check_inputs(self) -> None:
         """Say when an input is remapped to a topic of another type, or when nobody publishes it."""
+        self._subscribe_missing()
         for topic, (want, name) in self._inputs.items():
             infos = self.get_publishers_info_by_topic(topic)
             wrong = sorted({i.topic_type for i in infos} - {want})
@@ -471,6 +488,7 @@ class PerceptionNode(Node):
                 "p50": float(np.percentile(in_node, 50)), "p99": float(np.percentile(in_node, 99)),
                 "max": float(in_node.max())},
             "finetune": self.adapter.status() if self.adapter else None,
+            "last_warnings": [text for _, text in list(self.warnings)[-3:]],
         }
 
     def _report(self) -> None:
