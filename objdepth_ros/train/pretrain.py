@@ -222,8 +222,8 @@ class ObjectPretrainer(TrainingLoop):
         }
 
     def validate_and_keep_best(self) -> None:
-        """best.pt by the validation BEV AP (3D localisation, which the loss ranks poorly), else by the
-        validation loss. `best` holds the negated AP, because the loop keeps the lowest score."""
+        """best.pt by the validation BEV AP (the 3D localisation that the object warp and the scale loss
+        use), else by the validation loss. `best` holds the negated AP: the loop keeps the lowest score."""
         if not self.dist.is_main:
             return
         logs = self.validate()
@@ -233,6 +233,7 @@ class ObjectPretrainer(TrainingLoop):
         if score < self.best:
             self.best = score
             self.run_dir.save(self.models, self.state(), best=True)
+
 
 def _greedy_true_positives(iou: np.ndarray, thresh: float) -> int:
     """Detections (rows, best first) matched one-to-one to labels (columns) at IoU >= thresh."""
