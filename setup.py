@@ -55,6 +55,7 @@ setup(
         "console_scripts": [
             "objdepth = objdepth_ros.cli:main",
             "objdepth_node = objdepth_ros.commands.ros:node_main",
+            "objdepth_lifecycle_node = objdepth_ros.commands.ros:lifecycle_main",
         ],
     },
 )

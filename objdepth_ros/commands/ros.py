@@ -8,6 +8,7 @@ runs, so the rest of `objdepth` works without the ROS wheels.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -201,11 +202,37 @@ def _infer(args: argparse.Namespace) -> int:
     return 0
 
 
-def node_main(argv: list[str] | None = None) -> int:
-    """The `objdepth_node` console script: `objdepth_node --ros-args --params-file config/objdepth_node.yaml`."""
+# OpenMP's idle threads busy-wait by default (GNU libgomp spins before it sleeps). Beside a camera driver, DDS and
+# the executor on a small CPU they take the cores the working thread needs, and a frame that takes 130 ms idle took
+# seconds (docs/node.md, "Latency under load"). Passive waiting must be chosen before torch loads its OpenMP runtime.
+OMP_WAIT_POLICY = "PASSIVE"
+
+
+def _passive_openmp() -> str | None:
+    """Make OpenMP wait passively unless the environment says otherwise; a warning if it is too late for that."""
+    if "torch" not in sys.modules:
+        os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
+        return None
+    if os.environ.get("OMP_WAIT_POLICY", "").upper() != OMP_WAIT_POLICY:
+        return ("torch was imported before objdepth_node could set OMP_WAIT_POLICY=PASSIVE: under CPU load frames may "
+                "take seconds (set OMP_WAIT_POLICY=PASSIVE in the environment)")
+    return None
+
+
+def node_main(argv: list[str] | None = None, *, lifecycle: bool = False) -> int:
+    """The `objdepth_node` console script: `objdepth_node --ros-args --params-file config/objdepth_node.yaml`.
+
+    With `lifecycle` (the `objdepth_lifecycle_node` script) the node is a managed node that starts
+    unconfigured (`ros2 lifecycle set /objdepth configure`, then `activate`; ros.lifecycle).
+    """
+    omp_warning = _passive_openmp()
     from ..model.checkpoint import CheckpointError
-    from ..ros.node import PerceptionNode
     from ..ros.session import RosSession
+
+    if lifecycle:
+        from ..ros.lifecycle import LifecyclePerceptionNode as NodeClass
+    else:
+        from ..ros.node import PerceptionNode as NodeClass
 
     args = sys.argv[1:] if argv is None else argv
     own = args[: args.index("--ros-args")] if "--ros-args" in args else args
@@ -222,11 +249,14 @@ def node_main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     with RosSession([sys.argv[0], *args], threads=2) as ros:
         try:
-            node = PerceptionNode(context=ros.context, worker_thread=False)
+            node = NodeClass(context=ros.context, worker_thread=False)
         except (CheckpointError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
             print(f"objdepth_node: {exc}", file=sys.stderr)
             return 2
         ros.add(node)
+        if omp_warning:
+            node.get_logger().warning(omp_warning)
+        node.get_logger().info(f"OpenMP wait policy {os.environ.get('OMP_WAIT_POLICY', 'default (active)')}")
 
         def finish_frame_then_stop(signum, frame) -> None:  # Ctrl-C never cuts a frame (or its recording) in two
             node.get_logger().info("shutting down")
@@ -241,5 +271,12 @@ def node_main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def lifecycle_main(argv: list[str] | None = None) -> int:
+    """The `objdepth_lifecycle_node` console script (see `node_main`)."""
+    return node_main(argv, lifecycle=True)
+
+
+if __name__ == "__main__":  # python -m objdepth_ros.commands.ros [--lifecycle] --ros-args ...
+    if sys.argv[1:2] == ["--lifecycle"]:
+        sys.exit(lifecycle_main(sys.argv[2:]))
     sys.exit(node_main())

@@ -48,13 +48,14 @@ class MountTracker:
         self.T = self.T_param
         self.from_tf = False
         self.tree: TransformTree | None = None
+        self.subscriptions: list = []
         self._first_frame: float | None = None
         if self.source == "tf" and self.base_frame:
             if can_publish_live(TF_MESSAGE):
                 self.tree = TransformTree()
                 TFMessage = message_class(TF_MESSAGE)
-                node.create_subscription(TFMessage, "/tf", self._on_tf, TF_QOS)
-                node.create_subscription(TFMessage, "/tf_static", self._on_tf, TF_STATIC_QOS)
+                self.subscriptions = [node.create_subscription(TFMessage, "/tf", self._on_tf, TF_QOS),
+                                      node.create_subscription(TFMessage, "/tf_static", self._on_tf, TF_STATIC_QOS)]
             else:
                 warn("mount-no-tf2",
                      "camera_mount.source is 'tf' but tf2_msgs cannot be imported here (no pip wheel; a system ROS "

@@ -103,25 +103,53 @@ class _GcWatch:
             gc.callbacks.remove(self)
 
 
-class PerceptionNode(Node):
-    """See the module docstring; parameters in `ros.params` (config/objdepth_node.yaml)."""
+class PerceptionCore:
+    """The node's behaviour on top of an rclpy `Node` (or `LifecycleNode`: `ros.lifecycle`), in the lifecycle's
+    steps: `_setup` (parameters), `_configure` (model, recorder, mount), `_activate` (outputs, inputs, timers,
+    worker), `_deactivate` (after the frame in hand), `_cleanup`."""
 
-    def __init__(self, perception: Perception | None = None, *, worker_thread: bool = True, **node_kwargs) -> None:
-        super().__init__(NODE_NAME, **node_kwargs)
-        p = self.params = declare_parameters(self)
-        self.throttle = float(p["log_throttle_s"])
+    def _setup(self) -> None:
+        self.params = declare_parameters(self)
+        self.throttle = float(self.params["log_throttle_s"])
         self._last_log: dict[str, float] = {}
         self.warnings: deque[tuple[str, str]] = deque(maxlen=50)  # (kind, text) of the warnings logged, newest last
+        self._pending: dict = {}
+        self._pending_lock = threading.Lock()
+        self._busy = threading.Lock()  # held by the worker while it handles a frame
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._queue: deque[tuple[Pair, float]] = deque()
+        self._input_subs: list = []
+        self._own_timers: list = []
+        self._missing: dict = {}
+        self._worker = None
+        self.perception: Perception | None = None
+        self.adapter = None
+        self.recorder = None
+        self._gc = None
+        self.pubs: dict[str, object | None] = dict.fromkeys(OUTPUTS)
+        self.pub_status = self.pub_tf_static = self.pub_finetune = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _configure(self, perception: Perception | None = None) -> None:
+        p = self.params = {name: self.get_parameter(name).value for name in self.params}
+        with self._pending_lock:
+            self._pending.clear()
+        self.throttle = float(p["log_throttle_s"])
         for old, new in DEPRECATED.items():
             if p[old]:
                 self.get_logger().warning(f"parameter {old} is deprecated and goes in the next release: use {new}")
+        if p["queue_size"] < 1:
+            raise ValueError(f"parameter queue_size must be >= 1, got {p['queue_size']}")
+        reliability = p["output_reliability"]
+        if reliability not in ("reliable", "best_effort"):
+            raise ValueError(f"parameter output_reliability must be reliable or best_effort, got {reliability!r}")
         if p["threads"] > 0:
             torch.set_num_threads(int(p["threads"]))
         if perception is None:
             if not p["checkpoint"]:
                 raise ValueError("parameter 'checkpoint' is empty: give the model file, e.g. -p checkpoint:=model.pt")
             perception = Perception.from_checkpoint(p["checkpoint"], perception_config(p))
-        self.perception = perception
         c = perception.precision_choice
         self.get_logger().info(f"precision {c.precision} ({c.reason})")
         if p["warmup"]:
@@ -136,62 +164,52 @@ class PerceptionNode(Node):
         self._arrival: OrderedDict[int, float] = OrderedDict()  # image stamp -> monotonic arrival time
         self._gc = _GcWatch()
         self.pairer = StampPairer(slop_ns=int(p["sync.slop_ms"] * 1e6), max_images=int(p["sync.max_waiting"]))
-        if p["queue_size"] < 1:
-            raise ValueError(f"parameter queue_size must be >= 1, got {p['queue_size']}")
-        self._queue: deque[tuple[Pair, float]] = deque()
         self._queue_size = int(p["queue_size"])
-        self._cond = threading.Condition()
-        self._stop = threading.Event()
         self._unpaired_seen = 0
-        self._pending: dict = {}
-        self._pending_lock = threading.Lock()
-
-        reliability = p["output_reliability"]
-        if reliability not in ("reliable", "best_effort"):
-            raise ValueError(f"parameter output_reliability must be reliable or best_effort, got {reliability!r}")
         self._out_qos = QoSProfile(depth=int(p["output_depth"]), reliability=(
             ReliabilityPolicy.BEST_EFFORT if reliability == "best_effort" else ReliabilityPolicy.RELIABLE))
-        self.pubs: dict[str, object | None] = dict.fromkeys(OUTPUTS)
         for key, (msgtype, topic, _) in OUTPUTS.items():
             if not can_publish_live(msgtype):
                 self.get_logger().info(f"{topic} ({msgtype}) is not published live: {msgtype.split('/')[0]} cannot "
                                        "be imported here (no pip wheel; a system ROS has it)"
                                        + ("; record.path writes it into the recording" if key != "points" else ""))
-        self._sync_publishers()
-        self.pub_status = self.create_publisher(message_class("std_msgs/msg/String"), "~/status", self._out_qos)
-
         self.mount = MountTracker(self, p, self._warn)
-        self.pub_tf_static = None
         self._static_sent: tuple | None = None
-        if self.mount.enabled and self.mount.source == "parameters" and p["camera_mount.publish"] \
-                and can_publish_live(TF_MESSAGE):
-            self.pub_tf_static = self.create_publisher(message_class(TF_MESSAGE), "/tf_static", TF_STATIC_QOS)
-
-        self.adapter = None
-        self.pub_finetune = None
         acfg = adapter_config(p)
         if acfg.enabled:
             if not acfg.checkpoint_path and p["checkpoint"]:
                 acfg.checkpoint_path = str(Path(p["checkpoint"]).with_suffix(".finetuned.pt"))
-            self.adapter = OnlineAdapter(self.perception.models, acfg)
-            self.pub_finetune = self.create_publisher(message_class("std_msgs/msg/String"), "~/finetune/status",
-                                                      self._out_qos)
+            self.adapter = OnlineAdapter(perception.models, acfg)
             self.adapter.start()
-
-        self.recorder = None
         if p["record.path"]:
             self.recorder = BagWriter(p["record.path"], odom_frame=p["odom_frame"], base_frame=p["base_frame"],
                                       T_base_camera=self.mount.T)
             self.recorder.__enter__()
+        self.perception = perception
+        # Everything loaded so far (torch, rclpy, the networks: ~10^6 objects) never becomes garbage; out of the
+        # collector's generations, a full collection no longer walks it (gen-2 pauses of 0.1-0.3 s under load
+        # in the soak without this).
+        gc.collect()
+        gc.freeze()
 
+    def _activate(self, worker_thread: bool) -> None:
+        p = self.params
+        self._sync_publishers()
+        String = message_class("std_msgs/msg/String")
+        self.pub_status = self.create_publisher(String, "~/status", self._out_qos)
+        if self.mount.enabled and self.mount.source == "parameters" and p["camera_mount.publish"] \
+                and can_publish_live(TF_MESSAGE):
+            self.pub_tf_static = self.create_publisher(message_class(TF_MESSAGE), "/tf_static", TF_STATIC_QOS)
+            self._static_sent = None
+        if self.adapter is not None:
+            self.pub_finetune = self.create_publisher(String, "~/finetune/status", self._out_qos)
         self._started = time.monotonic()
         self._subscribe(p)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
         if p["status_period_s"] > 0:
-            self.create_timer(float(p["status_period_s"]), self._report)
-        self.create_timer(INPUT_CHECK_S, self._check_inputs)
-        self._worker = None
-        if worker_thread:
+            self._own_timers.append(self.create_timer(float(p["status_period_s"]), self._report))
+        self._own_timers.append(self.create_timer(INPUT_CHECK_S, self._check_inputs))
+        self._stop.clear()
+        if worker_thread and self._worker is None:
             self._worker = threading.Thread(target=self.run, name="objdepth-inference", daemon=True)
             self._worker.start()
         self.get_logger().info(
@@ -200,6 +218,44 @@ class PerceptionNode(Node):
             + (f"; recording to {p['record.path']}" if self.recorder else "")
             + ("; online fine-tuning on" if self.adapter else "")
         )
+
+    def _deactivate(self) -> None:
+        """Stop taking frames: inputs, outputs and timers go, after the frame in hand; the model stays."""
+        with self._busy:
+            for sub in self._input_subs:
+                self.destroy_subscription(sub)
+            for timer in self._own_timers:
+                self.destroy_timer(timer)
+            self._input_subs, self._own_timers, self._missing = [], [], {}
+            with self._cond:
+                self._queue.clear()
+            for key, pub in self.pubs.items():
+                if pub is not None:
+                    self.destroy_publisher(pub)
+                    self.pubs[key] = None
+            for name in ("pub_status", "pub_tf_static", "pub_finetune"):
+                if getattr(self, name) is not None:
+                    self.destroy_publisher(getattr(self, name))
+                    setattr(self, name, None)
+
+    def _cleanup(self) -> None:
+        """Stop fine-tuning (saving its last weights), finalise the recording, drop the model."""
+        with self._busy:
+            if self._gc is not None:
+                self._gc.close()
+            if self.adapter is not None:
+                adapter, self.adapter = self.adapter, None
+                adapter.stop()
+                if adapter.steps and adapter.config.checkpoint_path:
+                    adapter.save()
+            if self.recorder is not None:
+                recorder, self.recorder = self.recorder, None
+                recorder.__exit__(None, None, None)
+            mount = getattr(self, "mount", None)
+            for sub in mount.subscriptions if mount else ():
+                self.destroy_subscription(sub)
+            self.mount = None
+            self.perception = None
 
     # ------------------------------------------------------------------------------------------- input
 
@@ -231,7 +287,8 @@ class PerceptionNode(Node):
         for topic, (callback, qos, group) in list(self._missing.items()):
             want, name = self._inputs[topic]
             try:
-                self.create_subscription(message_class(want), topic, callback, qos, callback_group=group)
+                self._input_subs.append(self.create_subscription(message_class(want), topic, callback, qos,
+                                                                    callback_group=group))
             except Exception as exc:  # noqa: BLE001 - rclpy raises RCLError; the node must keep running
                 self._warn(f"type-{topic}", f"cannot subscribe to {topic} as {want} (input '{name}'): {exc}; "
                            f"this process already has that topic with another type: point the remap ({name}:=TOPIC) "
@@ -370,15 +427,18 @@ class PerceptionNode(Node):
                 if self._stop.is_set():
                     return
                 pair, queued_at = self._queue.popleft()
-            try:
-                self._apply_pending()
-                self._handle(pair, queued_at)
-            except ValueError as exc:
-                self.counters["bad_input"] += 1
-                self._warn("bad-input", f"skipped frame {pair.stamp_ns}: {exc}")
-            except Exception as exc:  # noqa: BLE001 - never let one frame kill the node
-                self.counters["errors"] += 1
-                self._warn("error", f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}")
+            with self._busy:
+                if self.perception is None or self.pubs["depth"] is None:  # deactivated while it waited
+                    continue
+                try:
+                    self._apply_pending()
+                    self._handle(pair, queued_at)
+                except ValueError as exc:
+                    self.counters["bad_input"] += 1
+                    self._warn("bad-input", f"skipped frame {pair.stamp_ns}: {exc}")
+                except Exception as exc:  # noqa: BLE001 - never let one frame kill the node
+                    self.counters["errors"] += 1
+                    self._warn("error", f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}")
 
     def _handle(self, pair: Pair, queued_at: float) -> None:
         t0 = time.perf_counter()
@@ -518,11 +578,15 @@ class PerceptionNode(Node):
             self._cond.notify_all()
         if self._worker is not None:
             self._worker.join(timeout=30.0)
-        self._gc.close()
-        if self.adapter is not None:
-            self.adapter.stop()
-            if self.adapter.steps and self.adapter.config.checkpoint_path:
-                self.adapter.save()
-        if self.recorder is not None:
-            recorder, self.recorder = self.recorder, None
-            recorder.__exit__(None, None, None)
+        self._cleanup()
+
+
+class PerceptionNode(PerceptionCore, Node):
+    """The node, configured and active from construction (see the module docstring); parameters in `ros.params`
+    (config/objdepth_node.yaml). `perception` replaces the checkpoint's pipeline (tests, benchmarks)."""
+
+    def __init__(self, perception: Perception | None = None, *, worker_thread: bool = True, **node_kwargs) -> None:
+        Node.__init__(self, NODE_NAME, **node_kwargs)
+        self._setup()
+        self._configure(perception)
+        self._activate(worker_thread)
