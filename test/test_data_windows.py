@@ -184,7 +184,7 @@ def test_jitter_parameters_are_shared_by_the_frames_of_a_window():
     assert torch.equal(aug[0], aug[1]) and torch.equal(aug[1], aug[2])
 
 
-def test_flipped_items_mirror_everything_and_object_net_sees_the_unflipped_view():
+def test_flipped_items_mirror_everything_and_object_net_sees_the_unflipped_unjittered_view():
     ds = _dataset(flip_p=1.0, color_p=1.0)
     item = ds[0]  # window 0: frames 0, 1, 2
     assert item["flipped"]
@@ -201,9 +201,9 @@ def test_flipped_items_mirror_everything_and_object_net_sees_the_unflipped_view(
     noflip = WindowDataset(ds.stores, ds.config, AugmentConfig(flip_p=0.0, color_p=1.0), seed=3)
     batch = collate_windows([item, noflip[1]])
     images, K = object_net_inputs(batch)
-    # the jitter draw of item v is the same whether or not it flips (flip is drawn first, then jitter)
-    assert torch.allclose(images[0], batch["color_aug"][0].flip(-1))
-    assert torch.equal(images[1], batch["color_aug"][1])
+    # ObjectNet sees the frames as it was pretrained on them: unflipped and not colour-jittered
+    assert torch.equal(images[0], raw) and torch.equal(images[1], batch["color"][1])
+    assert not torch.allclose(batch["color_aug"][1], batch["color"][1])  # the networks' input was jittered
     assert K[0, 0, 2] == pytest.approx(30.5)
 
 

@@ -96,7 +96,7 @@ def test_pose_output_and_frame_order():
 
 def test_pose_of_identical_frames_goes_to_identity_with_training():
     torch.manual_seed(0)
-    net = PoseNet(tiny())
+    net = PoseNet(tiny(pose={"forward_init": 0.0}))
     # the 0.01 output scale keeps the initial motion small but not zero
     held_out = torch.rand(2, 3, 32, 64)
 
@@ -308,3 +308,21 @@ def test_pose_rotation_and_translation_have_their_own_output_scales():
     torch.testing.assert_close(s.translation, 50 * r.translation)
     old = ModelConfig.from_dict({"pose": {"output_scale": 0.5}})  # checkpoints from before the split
     assert (old.pose.rotation_scale, old.pose.translation_scale) == (0.5, 0.5)
+
+
+def test_forward_init_starts_moving_forward_by_a_fraction_of_the_initial_depth():
+    """pose.forward_init 0.05: the first pose is 1/20 of DepthNet's initial depth straight ahead (T_later<-earlier
+    moves a static point towards the camera: t_z < 0), at Monodepth2's scales and with the object scaling."""
+    for over, start_depth in (({}, 1 / (0.5 * (10 - 0.01) + 0.01)),
+                              ({"min_depth": 5.0, "max_depth": 5000.0, "pose": {"translation_scale": 0.5}}, None)):
+        cfg = tiny(**over)
+        d0 = float(disp_to_depth(torch.tensor(0.5), cfg.min_depth, cfg.max_depth))
+        if start_depth is not None:
+            assert d0 == pytest.approx(start_depth)
+        net = PoseNet(cfg).eval()
+        torch.nn.init.zeros_(net.decoder.out.weight)  # only the bias: the initial motion itself
+        with torch.no_grad():
+            out = net(torch.rand(2, 3, 32, 64), torch.rand(2, 3, 32, 64))
+        torch.testing.assert_close(out.translation[:, 2], torch.full((2,), -0.05 * d0))
+        assert out.translation[:, :2].abs().max() < 0.5 * 0.05 * d0  # sideways: the small random start of Monodepth2
+    assert abs(PoseNet(tiny(pose={"forward_init": 0.0})).decoder.out.bias[5]) < 1  # Monodepth2: about zero

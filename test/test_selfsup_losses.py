@@ -122,6 +122,13 @@ def test_scale_weights_and_bad_inputs():
     small = torch.nn.functional.interpolate(target, size=depths[1].shape[-2:], mode="area")
     expected = (1e-3 * smoothness_loss(1 / depths[0], target) + 1e-3 / 2 * smoothness_loss(1 / depths[1], small)) / 2
     assert out.parts["smoothness"].item() == pytest.approx(expected.item(), rel=1e-12)
+    # with the decoder's disparities (Monodepth2), those are smoothed instead; the appearance is unchanged
+    disps = [torch.rand(d.shape, generator=rng, dtype=torch.float64) for d in depths]
+    with_disp = photometric_loss(target, source[:, None], depths, K, T[:, None],
+                                 config=PhotometricConfig(identity_noise=0), disps=disps)
+    expected = (1e-3 * smoothness_loss(disps[0], target) + 1e-3 / 2 * smoothness_loss(disps[1], small)) / 2
+    assert with_disp.parts["smoothness"].item() == pytest.approx(expected.item(), rel=1e-12)
+    assert with_disp.parts["appearance"].item() == out.parts["appearance"].item()
     with pytest.raises(ValueError, match="T must be"):
         photometric_loss(target, source[:, None], depths, K, T)
     with pytest.raises(ValueError, match="sources must be"):

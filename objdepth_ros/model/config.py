@@ -37,7 +37,7 @@ class PoseConfig:
     decoder_channels: int = 256  # channels of the squeeze and the two 3x3 convolutions
     rotation_scale: float = 0.01  # the raw axis-angle is multiplied by this (Monodepth2: 0.01)
     translation_scale: float = 0.01  # the raw translation is multiplied by this (Monodepth2: 0.01)
-    forward_init: float = 0.0  # initial forward translation per frame, as a fraction of DepthNet's initial
+    forward_init: float = 0.05  # initial forward translation per frame, as a fraction of DepthNet's initial
     # depth (0: Monodepth2's ~zero start; 0.05 = 1 m per frame at 20 m, for forward-facing vehicle cameras)
 
 

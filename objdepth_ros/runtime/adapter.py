@@ -146,7 +146,8 @@ class OnlineAdapter:
         prev, target, nxt = window
         x_t = target.image.float()
         _, _, H, W = x_t.shape
-        depths = [self.models.depth.to_depth(d) for d in self.models.depth(x_t)]
+        disps = self.models.depth(x_t)
+        depths = [self.models.depth.to_depth(d) for d in disps]
         T = torch.stack([
             self.models.pose.target_to_source(x_t, prev.image.float(), source_is_later=False),
             self.models.pose.target_to_source(x_t, nxt.image.float(), source_is_later=True),
@@ -155,9 +156,9 @@ class OnlineAdapter:
         K = torch.from_numpy(target.K).float()[None]
         objects = object_tensors(window, H, W)
         if objects is None:
-            return photometric_loss(x_t, sources, depths, K, T).total
+            return photometric_loss(x_t, sources, depths, K, T, disps=disps).total
         L_t, L_s, valid, static, slot = objects
-        total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid, slot).total
+        total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid, slot, disps=disps).total
         return total + scale_loss(T, L_t[:, None].expand_as(L_s), L_s, static)
 
     def step(self, window: list) -> StepResult:

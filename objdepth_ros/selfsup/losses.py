@@ -11,8 +11,10 @@ disparity), every source is warped into the target, and per pixel the minimum is
 reprojection errors of all sources and the identity errors of the unwarped sources (automasking; the
 identity errors get a tiny noise so ties go to neither). The mean of that minimum is the scale's
 appearance loss; the smoothness term is evaluated at the scale's native resolution with weight
-1e-3 / 2^s. The total is the mean over scales (Monodepth2; the paper writes a sum, which differs by the
-constant factor 4).
+1e-3 / 2^s, on the mean-normalised disparity (the decoder's sigmoid output, as Monodepth2; the paper
+writes "mean value normalized depth"; without `disps` the inverse depth is used). The total is the mean
+over scales (Monodepth2's code, on which the paper builds; the paper writes a sum, which differs by the
+constant factor 4, so its beta = 0.05 for the scale loss is taken relative to this mean).
 
 One addition to Monodepth2: reprojections that leave the source image (the `valid` mask of the warp)
 never win the minimum; a pixel with no valid reprojection and no automasking is left out of the mean.
@@ -133,6 +135,7 @@ def photometric_loss(
     object_valid: torch.Tensor | None = None,
     slot_map: torch.Tensor | None = None,
     config: PhotometricConfig | None = None,
+    disps: Sequence[torch.Tensor] | None = None,
 ) -> PhotometricOutput:
     """The paper's L_photo (Eq. 11): min-over-sources appearance loss on the object-aware view, plus smoothness.
 
@@ -140,7 +143,9 @@ def photometric_loss(
     shape (B, 1, H / 2^s, W / 2^s); K (B, 3, 3) full-resolution intrinsics; T (B, S, 4, 4) = T_t->s per
     source. Objects (optional): L_t (B, N, 4, 4) target poses, L_s (B, S, N, 4, 4) the associated source
     poses, object_valid (B, S, N) bool (associated in that source), slot_map (B, H, W) target-frame slot
-    index from `slot_map_from_instances`. Returns total, parts, and scale-0 maps for visualisation.
+    index from `slot_map_from_instances`. `disps` (optional, per scale like `depths`): the decoder's
+    sigmoid disparities, which the smoothness term regularises (Monodepth2). Returns total, parts, and
+    scale-0 maps for visualisation.
     """
     cfg = config or PhotometricConfig()
     _check_inputs(target, sources, depths, K, T, L_t, L_s, object_valid, slot_map)
@@ -183,7 +188,8 @@ def photometric_loss(
         image_s = target if inv_depth.shape[-2:] == (H, W) else functional.interpolate(
             target, size=inv_depth.shape[-2:], mode="area"
         )
-        smoothness.append(cfg.smoothness_weight / 2**s * smoothness_loss(inv_depth, image_s))
+        smooth = inv_depth if disps is None else disps[s]
+        smoothness.append(cfg.smoothness_weight / 2**s * smoothness_loss(smooth, image_s))
         if s == 0:
             out.min_loss = min_loss.detach()
             out.automask = (argmin < S) if identity is not None else torch.zeros_like(counted)

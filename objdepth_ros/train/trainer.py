@@ -301,10 +301,11 @@ class Trainer(TrainingLoop):
             logs.update({f"objects/{k}": v for k, v in objs.counts.items()})
         pcfg = cfg.loss.photometric if train else replace(cfg.loss.photometric, identity_noise=0.0)
         if objs is None:
-            photo = photometric_loss(target, sources, depths, K, T, config=replace(pcfg, use_objects=False))
+            photo = photometric_loss(target, sources, depths, K, T, config=replace(pcfg, use_objects=False),
+                                     disps=disps)
         else:
             photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, objs.valid, objs.slot_map,
-                                     config=pcfg)
+                                     config=pcfg, disps=disps)
         total = photo.total
         logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())

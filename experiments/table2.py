@@ -3,9 +3,12 @@
 Trains each mode on drives rendered with one set of seeds, with the same step budget, then runs
 `objdepth infer` on drives with other seeds and scores them with `objdepth eval depth`. Reported per mode:
 Eigen metrics without median scaling, abs rel with median scaling, abs rel on moving-object pixels alone
-(unscaled), and the depth scale med(D*)/med(D) (median over test frames; 1.0 = metric).
+(unscaled), the depth scale med(D*)/med(D) (median over test frames; 1.0 = metric) and the spread of the
+prediction (a collapsed model is flagged). Each mode validates on the first test drive every
+`--val-every` steps (`objdepth train --val`), which gives the learning curves: OUT/curves.png (abs rel
+against steps, every mode) and OUT/curves.json.
 
-    .venv/bin/python bench/table2.py --out runs/table2 --steps 2000 --parallel 4 --threads 1
+    .venv/bin/python experiments/table2.py --out runs/table2 --steps 2000 --parallel 2 --threads 1
 
 Modes run as separate `objdepth train` processes (`--parallel` at a time). `--objects-source gt` (the
 default here) gives the object modes the ground-truth boxes, i.e. an exact detector at the true (fixed)
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]  # the repository
 MODES = ("baseline", "no-scale", "no-joint", "full")
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
@@ -74,6 +77,46 @@ def depth_predictions(checkpoint: Path, bag: str, out: Path) -> None:
             writer.write_prediction(Prediction(int(store.stamps[i]), "camera", depth, store.K[i]), markers=False)
 
 
+CURVE_KEYS = ("val/depth/abs_rel", "val/depth/abs_rel_median_scaled", "val/depth/a1_median_scaled")
+
+
+def learning_curve(run: Path) -> dict[str, list]:
+    """Validation depth metrics against steps from a run's metrics.jsonl."""
+    curve: dict[str, list] = {"step": [], **{k.split("/")[-1]: [] for k in CURVE_KEYS}}
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        if CURVE_KEYS[0] in row:
+            curve["step"].append(row["step"])
+            for k in CURVE_KEYS:
+                curve[k.split("/")[-1]].append(row.get(k))
+    return curve
+
+
+def plot_curves(curves: dict[str, dict], path: Path) -> None:
+    """abs rel (median-scaled, and unscaled) against steps, one line per mode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
+    for m, c in curves.items():
+        axes[0].plot(c["step"], c["abs_rel_median_scaled"], marker="o", ms=3, label=m)
+        axes[1].plot(c["step"], c["abs_rel"], marker="o", ms=3, label=m)
+    axes[0].set_title("abs rel, median-scaled")
+    axes[1].set_title("abs rel, unscaled (metric)")
+    for ax in axes:
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        ax.set_ylim(bottom=0)
+    axes[1].set_ylim(top=1.0)
+    axes[0].legend()
+    fig.suptitle("validation on the first test drive (network size, no crop)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def drives(folder: Path, seeds: list[int], frames: int, threads: int) -> list[str]:
     out = []
     for s in seeds:
@@ -95,10 +138,10 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=2000, help="the same step budget for every mode")
     ap.add_argument("--lr", type=float, help="override optim.lr (it drops by optim.lr_factor at 3/4)")
     ap.add_argument("--size", help="override the model's input size WxH (multiples of 32), for a smaller budget")
-    ap.add_argument("--min-depth", type=float, help="override the model's min_depth (m)")
     ap.add_argument("--objects-size", help="override objects.input_size WxH (ObjectNet's own input size)")
-    ap.add_argument("--pose-output-scale", type=float,
-                    help="override pose.output_scale (0.01 Monodepth2; 0.5 equals the paper's 0.02 object scaling)")
+    ap.add_argument("--forward-init", type=float, help="override pose.forward_init (0: Monodepth2's start)")
+    ap.add_argument("--val-every", type=int, default=250, help="steps between learning-curve points")
+    ap.add_argument("--objects-checkpoint", help="a pretrained ObjectNet to use instead of pretraining one")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     ap.add_argument("--objects-source", default="gt", choices=("gt", "objectnet"))
     ap.add_argument("--pretrain-steps", type=int, default=2000)
@@ -114,14 +157,12 @@ def main() -> int:
 
     cfg = yaml.safe_load(Path(args.config).read_text())
     model_path = Path(args.config).parent / cfg["model"]
-    if args.size or args.pose_output_scale or args.objects_size or args.min_depth:
+    if args.size or args.objects_size or args.forward_init is not None:
         model = yaml.safe_load(model_path.read_text())
         if args.size:
             model["input_size"] = [int(v) for v in args.size.lower().split("x")]
-        if args.pose_output_scale:
-            model.setdefault("pose", {})["output_scale"] = args.pose_output_scale
-        if args.min_depth:
-            model["min_depth"] = args.min_depth
+        if args.forward_init is not None:
+            model.setdefault("pose", {})["forward_init"] = args.forward_init
         if args.objects_size:
             model.setdefault("objects", {})["input_size"] = [int(v) for v in args.objects_size.lower().split("x")]
         model_path = out / "model.yaml"
@@ -130,10 +171,13 @@ def main() -> int:
     cfg["objects"]["source"] = args.objects_source
     if args.lr is not None:
         cfg["optim"]["lr"] = args.lr
+    cfg["run"].update(val_every=args.val_every, val_batches=10, checkpoint_every=args.val_every)
     cfg_path = out / "train.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     extra: list[str] = []
-    if args.objects_source == "objectnet":
+    if args.objects_source == "objectnet" and args.objects_checkpoint:
+        extra = ["--objects-checkpoint", args.objects_checkpoint]
+    elif args.objects_source == "objectnet":
         obj = out / "objectnet"
         if not (obj / "checkpoints" / "last.pt").exists():
             run("train-objects", "--config", str(cfg_path), "--data", *train_bags, "--out", str(obj),
@@ -151,7 +195,8 @@ def main() -> int:
             starts[m] = time.time()
             running[m] = objdepth("train", "--config", str(cfg_path), "--data", *train_bags, "--out", str(out / m),
                                   "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
-                                  "--no-progress", *extra, threads=args.threads, log=out / f"{m}.log")
+                                  "--val", test_bags[0], "--no-progress", *extra, threads=args.threads,
+                                  log=out / f"{m}.log")
         for m, p in list(running.items()):
             if p.poll() is not None:
                 if p.returncode != 0:
@@ -183,20 +228,28 @@ def main() -> int:
             "scale": float(np.average([r["median_ratio"]["median"] for r in per_drive],
                                       weights=[r["frames"] for r in per_drive])),
             "scale_per_drive": [r["median_ratio"]["median"] for r in per_drive],
+            "pred_log_std": float(np.mean([r["spread"]["pred_log_std"] for r in per_drive])),
+            "gt_log_std": float(np.mean([r["spread"]["gt_log_std"] for r in per_drive])),
+            "collapsed": any(r["spread"]["constant"] for r in per_drive),
             "train_seconds": times.get(m),
         }
+    curves = {m: learning_curve(out / m) for m in args.modes}
+    (out / "curves.json").write_text(json.dumps(curves, indent=1))
+    plot_curves(curves, out / "curves.png")
     summary = {"args": vars(args), "rows": rows, "wall_seconds": time.time() - t0}
     (out / "table2.json").write_text(json.dumps(summary, indent=1))
     lines = [
-        "| mode | " + " | ".join(METRICS) + " | abs_rel (median scaled) | abs_rel moving | scale med(D*)/med(D) |",
-        "|" + "---|" * (len(METRICS) + 4),
+        "| mode | " + " | ".join(METRICS) + " | abs_rel (median scaled) | abs_rel moving | abs_rel moving (median"
+        " scaled) | scale med(D*)/med(D) | spread (std log depth, pred / gt) |",
+        "|" + "---|" * (len(METRICS) + 6),
     ]
     for m, r in rows.items():
         u = r["unscaled"]
-        mv = r["moving_abs_rel"]
+        mv, mvs = r["moving_abs_rel"], r["moving_abs_rel_median_scaled"]
+        spread = f"{r['pred_log_std']:.3f} / {r['gt_log_std']:.3f}" + (" COLLAPSED" if r["collapsed"] else "")
         lines.append(f"| {m} | " + " | ".join(f"{u[k]:.3f}" for k in METRICS)
                      + f" | {r['median_scaled']['abs_rel']:.3f} | {'-' if mv is None else f'{mv:.3f}'}"
-                     + f" | {r['scale']:.3f} |")
+                     + f" | {'-' if mvs is None else f'{mvs:.3f}'} | {r['scale']:.3f} | {spread} |")
     (out / "table2.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
