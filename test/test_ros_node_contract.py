@@ -280,3 +280,60 @@ def test_a_tf_mount_that_never_comes_is_reported_once_and_the_parameters_used(sy
     assert not node.mount.from_tf and [m.child_frame_id for m in out.got["odom"]] == ["no_such_base"] * 3
     assert json.loads(json.dumps(node.status()))["mount"] == "parameters"
     assert PARAMS_BY_NAME["camera_mount.source"].default == "parameters"
+
+
+LIVE_TF = can_publish_live("tf2_msgs/msg/TFMessage")
+LIVE_DETECTIONS = can_publish_live("vision_msgs/msg/Detection3DArray")
+
+
+@pytest.mark.skipif(not (LIVE_TF and LIVE_DETECTIONS),
+                    reason="tf2_msgs / vision_msgs cannot be imported (no pip wheels: a system ROS, or "
+                           "objdepth build-interfaces)")
+def test_tf_and_detections_are_published_live_where_their_packages_import(system, drive):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from objdepth_ros.data.convert import pose_to_matrix
+
+    ros, make, camera, out = system
+    node = make()
+    listener = ros.node("tf_listener")
+    got = {"/tf": [], "/tf_static": [], "/objdepth/objects": []}
+    TF = message_class("tf2_msgs/msg/TFMessage")
+    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    listener.create_subscription(TF, "/tf", got["/tf"].append, 100)
+    listener.create_subscription(TF, "/tf_static", got["/tf_static"].append, latched)
+    listener.create_subscription(message_class("vision_msgs/msg/Detection3DArray"), "/objdepth/objects",
+                                 got["/objdepth/objects"].append, 100)
+    _send(camera, drive[:3])
+    odom, markers = out.wait("odom", 3), out.wait("objects/markers", 3)
+    _wait(lambda: len(got["/tf"]) >= 3 and got["/tf_static"] and len(got["/objdepth/objects"]) >= 3, got)
+    (static,) = got["/tf_static"][0].transforms
+    assert (static.header.frame_id, static.child_frame_id) == ("base_link", "camera")
+    np.testing.assert_allclose(pose_to_matrix(static.transform), node.mount.T, atol=1e-9)
+    for tf, o in zip(got["/tf"], odom):
+        (t,) = tf.transforms
+        assert (t.header.frame_id, t.child_frame_id, _ns(t.header)) == ("odom", "base_link", _ns(o.header))
+        np.testing.assert_allclose(pose_to_matrix(t.transform), pose_to_matrix(o.pose.pose), atol=1e-9)
+    for det, mk in zip(got["/objdepth/objects"], markers):
+        assert det.header.frame_id == "camera" and len(det.detections) == (len(mk.markers) - 1) // 2
+
+
+@pytest.mark.skipif(not LIVE_TF, reason="tf2_msgs cannot be imported")
+def test_a_mount_on_tf_static_is_looked_up_and_used(system, drive):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    ros, make, camera, out = system
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    robot = ros.node("robot_state").create_publisher(message_class("tf2_msgs/msg/TFMessage"), "/tf_static", latched)
+    T = mount_transform([0.5, 0.0, 1.2], [-np.pi / 2, 0.0, -np.pi / 2])
+    b = camera.b
+    robot.publish(b.make("tf2_msgs/msg/TFMessage", transforms=[
+        b.transform_stamped(mount_transform([0.5, 0.0, 1.2], [0, 0, 0]), "base_link", "camera_link", 0),
+        b.transform_stamped(mount_transform([0, 0, 0], [-np.pi / 2, 0.0, -np.pi / 2]), "camera_link", "camera", 0)]))
+    node = make(**{"camera_mount.source": "tf"})
+    _wait(lambda: len(node.mount.tree) >= 2, "the static transforms did not arrive")
+    _send(camera, drive[:2])
+    out.wait("odom", 2)
+    assert node.mount.from_tf and node.status()["mount"] == "tf"
+    np.testing.assert_allclose(node.mount.T, T, atol=1e-9)
+    assert not [k for k, _ in node.warnings if k.startswith("mount")]

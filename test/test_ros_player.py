@@ -17,10 +17,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import CameraInfo, Image
 
+from objdepth_ros.ros.factory import can_publish_live
 from objdepth_ros.ros.player import BagPlayer
 from objdepth_ros.ros.session import RosSession
 
 DOMAIN = os.getpid() % 200 + 20
+TF2_LIVE = can_publish_live("tf2_msgs/msg/TFMessage")
 STORE = get_typestore(Stores.ROS2_JAZZY)
 N = 6
 PERIOD_NS = 50_000_000  # 20 Hz
@@ -35,7 +37,7 @@ def _stamp(t_ns):
 
 
 def write_bag(path: Path) -> list[int]:
-    """N frames of image + camera_info at 20 Hz, and a tf2 topic (no Python wheel: must be skipped)."""
+    """N frames of image + camera_info at 20 Hz, and a tf2 topic (skipped where tf2_msgs cannot be imported)."""
     T = STORE.types
     stamps = [T0 + i * PERIOD_NS for i in range(N)]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
@@ -103,13 +105,16 @@ def test_player_delivers_every_message_in_order_with_recorded_stamps_and_timing(
     sub = ros.node("listener")
     images = Collector(sub, "/camera/image_raw", Image, BEST_EFFORT)  # matches the reliable player
     infos = Collector(sub, "/camera/camera_info", CameraInfo, BEST_EFFORT)
-    player = BagPlayer(ros.node("player"), path, rate=1.0)
-    assert player.skipped == {"/tf": "tf2_msgs/msg/TFMessage"}
-    assert player.topics == ["/camera/camera_info", "/camera/image_raw"]
+    player = BagPlayer(ros.node("player"), path, rate=1.0, topics=["/camera/image_raw", "/camera/camera_info", "/tf"])
+    if TF2_LIVE:  # a system ROS, or tf2_msgs built with objdepth build-interfaces
+        assert player.skipped == {} and player.topics == ["/camera/camera_info", "/camera/image_raw", "/tf"]
+    else:
+        assert player.skipped == {"/tf": "tf2_msgs/msg/TFMessage"}
+        assert player.topics == ["/camera/camera_info", "/camera/image_raw"]
     assert player.wait_for_subscribers(10.0, ["/camera/image_raw", "/camera/camera_info"])
     stats = player.play()
     player.close()
-    assert stats.published == {"/camera/image_raw": N, "/camera/camera_info": N}
+    assert stats.published == {"/camera/image_raw": N, "/camera/camera_info": N, **({"/tf": N} if TF2_LIVE else {})}
     got = images.wait(N)
     infos.wait(N)
     assert [_ns(m) for m in got] == stamps
@@ -186,6 +191,7 @@ def test_play_command_publishes_to_a_separate_process_listener(ros, bag):
            "--topics", "/camera/image_raw", "/camera/camera_info", "/tf"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert "/tf" in proc.stderr and "tf2_msgs/msg/TFMessage" in proc.stderr  # skipped, listed once
-    assert proc.stderr.count("tf2_msgs/msg/TFMessage") == 1
+    if not TF2_LIVE:
+        assert "/tf" in proc.stderr and "tf2_msgs/msg/TFMessage" in proc.stderr  # skipped, listed once
+        assert proc.stderr.count("tf2_msgs/msg/TFMessage") == 1
     assert [_ns(m) for m in images.wait(N)] == stamps
