@@ -132,6 +132,20 @@ def scale_curve(runs: dict[str, Path], path: Path) -> dict[str, float | None]:
     return last
 
 
+def collapse_verdict(results: dict[str, dict]) -> str:
+    """One sentence per model: did its depth network collapse to a (nearly) constant depth? The first thing to
+    know about a depth model, since a collapsed one still scores plausible-looking median-scaled numbers."""
+    parts = []
+    for model, r in results.items():
+        s = r.get("spread")
+        if not s:
+            continue
+        verdict = "COLLAPSED to a nearly constant depth" if s["constant"] else "not collapsed"
+        parts.append(f"{LABELS[model]}: {verdict} (std of log depth per image {s['pred_log_std']:.2f}, "
+                     f"ground truth {s['gt_log_std']:.2f})")
+    return "Depth spread on the held-out drives: " + "; ".join(parts) + "." if parts else ""
+
+
 def _depth_tables(doc: Doc, results: dict[str, dict]) -> None:
     rows = []
     for model, r in results.items():
@@ -189,6 +203,8 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     depth = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "depth")))}
     odom = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "odom")))}
     objects = _load(lay.eval_json("full", "objects"))
+    if depth:
+        doc.p(collapse_verdict(depth))
     if depth:
         doc.h(2, "Depth on the held-out drives")
         doc.p(f"Eigen protocol (crop, 80 m cap), {next(iter(depth.values()))['frames']} frames. 'none (metric)' "

@@ -18,7 +18,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="training config YAML (config/train_*.yaml); optional with --resume")
     p.add_argument("--data", nargs="+", required=True, metavar="BAG", help="training bags (rosbag2 folder or .mcap)")
     p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder (checkpoints/last.pt, best.pt, tb/)")
-    p.add_argument("--val", nargs="+", metavar="BAG", help="validation bags: decide best.pt by their loss")
+    p.add_argument("--val", nargs="+", metavar="BAG", help="validation bags: learning curve and best.pt (train: their"
+                   " loss; train-objects: BEV AP|R40 moderate at IoU 0.5)")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR exactly from checkpoints/last.pt")
     p.add_argument("--steps", type=int, help="override the schedule's length in steps (stages scale with it)")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
