@@ -88,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Build the interface packages that have no pip wheel (tf2_msgs, vision_msgs) from their "
         ".msg definitions with the rosidl and ament_cmake wheels, and install them into this environment "
         "(or --prefix). Needs cmake, a C/C++ compiler, ninja or make, the Python headers and access to the "
-        "package index for the build tools (installed into a separate tools venv under --work). About 1.5 min "
+        "package index for the build tools (installed into a separate tools venv under --work). About 2.5 min "
         "on 2 CPU cores (docs/node.md).",
     )
     b.add_argument("packages", nargs="*", metavar="PACKAGE", help="tf2_msgs and/or vision_msgs (default: both)")
