@@ -43,7 +43,8 @@ for _ in range(100):
         break
 assert got and got[0].transforms[0].child_frame_id == "base_link"
 store = get_typestore(Stores.ROS2_JAZZY)
-assert store.deserialize_cdr(serialize_message(msg), "tf2_msgs/msg/TFMessage").transforms[0].child_frame_id == "base_link"
+back = store.deserialize_cdr(serialize_message(msg), "tf2_msgs/msg/TFMessage")
+assert back.transforms[0].child_frame_id == "base_link"
 print("ok")
 """
 
