@@ -258,3 +258,20 @@ def test_step_sampler_is_rank_split_and_resumable():
     assert all(10 <= v < 20 for v in full[2] + full[3])  # epoch 1 is encoded in the virtual index
     with pytest.raises(ValueError, match="not divisible"):
         StepSampler(n=10, global_batch=3, steps=1, world=2)
+
+
+def test_object_net_gets_its_own_resolution_unflipped_with_the_depth_inputs_intrinsics():
+    frames = make_frames(6)
+    small = FrameStore.from_frames(frames, size=(64, 40))
+    big = FrameStore.from_frames(frames, size=(128, 80))
+    ds = WindowDataset([small], WindowConfig(size=(64, 40)), AugmentConfig(flip_p=1.0, color_p=1.0), seed=3,
+                       object_stores=[big])
+    item = ds[0]
+    assert item["flipped"] and item["color"].shape == (3, 3, 40, 64)
+    sharp = torch.from_numpy(big.images[0:3].astype(np.float32) / 255).permute(0, 3, 1, 2)
+    assert torch.equal(item["color_objects"], sharp)  # not flipped, not jittered, at 128x80
+    images, K = object_net_inputs(collate_windows([item]))
+    assert torch.equal(images[0], sharp) and K[0, 0, 2] == pytest.approx(30.5)  # K of the 64x40 depth input
+    with pytest.raises(ValueError, match="same frames"):
+        WindowDataset([small], WindowConfig(size=(64, 40)), object_stores=[FrameStore.from_frames(frames[:5],
+                                                                                                size=(128, 80))])

@@ -148,3 +148,25 @@ def test_cli_train_and_resume_from_the_run_folder(drive, objnet, tmp_path, capsy
     assert load_checkpoint(out / "checkpoints" / "last.pt")[1]["extra"]["train"]["step"] == 4
     assert main(base + ["--resume", "--mode", "baseline"]) == 1
     assert "cannot resume as 'baseline'" in capsys.readouterr().err
+
+
+def test_objectnet_at_its_own_input_size_detects_on_frames_decoded_at_that_size(drive, tmp_path):
+    """objects.input_size 256x128 with the depth input at 128x64: pretraining and the object modes decode the
+    bags at 256x128 for ObjectNet (sharp), and its detections land in the depth input's pixels."""
+    over = {"model_overrides": {"objects": {"input_size": [256, 128]}}}
+    obj = tmp_path / "obj"
+    assert train_objects(TrainConfig.from_dict({**tiny_config(steps=2), **over}), [drive], obj,
+                         show_progress=False) == 0
+    cfg = TrainConfig.from_dict({**tiny_config("full", steps=2, objects={"pretrained": str(obj / "checkpoints" /
+                                                                                           "last.pt")}), **over})
+    trainer = Trainer(cfg, [drive], tmp_path / "run", show_progress=False)
+    item = trainer.dataset[0]
+    assert item["color"].shape[-2:] == (64, 128) and item["color_objects"].shape[-2:] == (128, 256)
+    batch = trainer.to_device(trainer.collate([trainer.dataset[0], trainer.dataset[1]]))
+    with torch.no_grad():
+        out = trainer.models.objects(trainer._object_images(batch))
+        frames = trainer._detections(out, batch)
+    assert out.input_size == (256, 128)
+    boxes = torch.cat([fo.box2d for win in frames for fo in win])
+    assert len(boxes) and boxes[:, 2].max() <= 128 and boxes[:, 3].max() <= 64  # in the depth input's pixels
+    assert trainer.run() == 0

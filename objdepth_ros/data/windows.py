@@ -442,8 +442,11 @@ class WindowDataset(Dataset):
     config: WindowConfig = field(default_factory=WindowConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     seed: int = 0
+    object_stores: list[FrameStore] | None = None  # the same frames at ObjectNet's own input size
 
     def __post_init__(self) -> None:
+        if self.object_stores is not None and [len(s) for s in self.object_stores] != [len(s) for s in self.stores]:
+            raise ValueError("object_stores must hold the same frames as stores (one store per bag)")
         self.index: list[tuple[int, int]] = []  # (store, centre frame)
         self.skipped = {"gap": 0, "static": 0}
         for si, store in enumerate(self.stores):
@@ -514,6 +517,9 @@ class WindowDataset(Dataset):
         if store.objects is not None:
             frames = [store.objects[i] for i in ids]
             item["boxes"] = [[flip_box(b, W) if flip else b for b in boxes] for boxes in frames]
+        if self.object_stores is not None:  # unflipped, not jittered: what ObjectNet was pretrained on
+            big = np.stack([self.object_stores[si].images[i] for i in ids]).astype(np.float32) / 255.0
+            item["color_objects"] = torch.from_numpy(np.ascontiguousarray(big.transpose(0, 3, 1, 2)))
         return item
 
 
@@ -580,7 +586,12 @@ def collate_windows(items: list[dict]) -> dict:
 
 
 def object_net_inputs(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """ObjectNet's view of a batch: `color` (not jittered) un-flipped (B, 3, 3, H, W) and the unflipped K."""
+    """ObjectNet's view of a batch: `color` (not jittered) un-flipped (B, 3, 3, H, W) and the unflipped K.
+
+    With `color_objects` (the frames decoded at ObjectNet's own input size) those are returned instead,
+    sharper than `color` resized; K stays that of `color` (detections are decoded into its pixels)."""
+    if "color_objects" in batch:
+        return batch["color_objects"], batch["K_unflipped"]
     images = batch["color"]
     flipped = batch["flipped"].view(-1, 1, 1, 1, 1)
     return torch.where(flipped, images.flip(-1), images), batch["K_unflipped"]

@@ -114,7 +114,7 @@ class ObjectPretrainer(TrainingLoop):
             torch.set_num_threads(config.run.threads)
         self.cfg = config
         self.model_cfg = config.model_config()
-        size = tuple(self.model_cfg.input_size)  # the frames `objdepth train` gives ObjectNet (resized to its input)
+        size = tuple(self.model_cfg.objects_input_size)  # decoded at ObjectNet's size, as `objdepth train` gives them
         p = config.pretrain
 
         def stores(paths: list[str]) -> list:

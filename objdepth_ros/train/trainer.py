@@ -159,10 +159,17 @@ class Trainer(TrainingLoop):
         data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
         self.cfg = config = replace(config, data=data_cfg)
 
-        def stores(paths: list[str]) -> list:
-            return [load_bag_store(b, data_cfg.size, data_cfg.cache_dir, data_cfg.max_memory_mb) for b in paths]
+        def stores(paths: list[str], size: tuple[int, int] = data_cfg.size) -> list:
+            return [load_bag_store(b, size, data_cfg.cache_dir, data_cfg.max_memory_mb) for b in paths]
 
-        self.dataset = WindowDataset(stores(bags), data_cfg, config.augment, config.run.seed)
+        # ObjectNet at its own input size sees frames decoded at that size, not the depth input enlarged
+        obj_size = tuple(self.model_cfg.objects_input_size)
+        own_size = config.uses_objects and config.objects.source == "objectnet" and obj_size != data_cfg.size
+
+        def object_stores(paths: list[str]) -> list | None:
+            return stores(paths, obj_size) if own_size else None
+
+        self.dataset = WindowDataset(stores(bags), data_cfg, config.augment, config.run.seed, object_stores(bags))
         if config.uses_objects and not self.dataset.has_objects:
             raise ValueError(
                 f"mode '{config.mode}' needs instance masks and object boxes in every bag (topics /camera/instances "
@@ -170,7 +177,7 @@ class Trainer(TrainingLoop):
             )
         if val_bags:
             no_aug = replace(config.augment, enabled=False)
-            self.val = WindowDataset(stores(val_bags), data_cfg, no_aug, config.run.seed)
+            self.val = WindowDataset(stores(val_bags), data_cfg, no_aug, config.run.seed, object_stores(val_bags))
         self.collate = collate_windows
         r = config.run
         self.batch_size = config.optim.batch_size
@@ -251,10 +258,11 @@ class Trainer(TrainingLoop):
     # -- one step ---------------------------------------------------------------------------------------
 
     def _detections(self, out: ObjectOutputs, batch: dict) -> list[list[FrameObjects]]:
-        """Decode ObjectNet outputs of the 3 frames per window into FrameObjects of the (flipped) view."""
+        """Decode ObjectNet outputs of the 3 frames per window into FrameObjects of the (flipped) view, in the
+        pixels of the depth input (where the instance masks and the warps live)."""
         net = self.models.objects
-        images, K = object_net_inputs(batch)
-        B, F_, _, H, W = images.shape
+        _, K = object_net_inputs(batch)
+        B, F_, _, H, W = batch["color"].shape
         Ks = K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)
         dets = net.decode(out, Ks, image_size=(W, H))
         frames: list[list[FrameObjects]] = []
