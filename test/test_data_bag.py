@@ -385,3 +385,15 @@ def test_bgr8_images_read_back_as_rgb(tmp_path):
     (frame,) = read_frames(path)
     np.testing.assert_array_equal(frame.image, rgb)
     assert frame.depth is None and frame.objects is None and frame.T_odom_camera is None
+
+
+def test_bag_info_does_not_import_torch(bag):
+    """Checking a bag is a quick tool: it must not pay torch's 2-3 s import (nor need torch at all)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from objdepth_ros.cli import main; code = main(['bag', 'info', sys.argv[1]]); "
+            "assert 'torch' not in sys.modules, 'torch was imported'; raise SystemExit(code)")
+    proc = subprocess.run([sys.executable, "-c", code, str(bag)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "schema" in proc.stdout and "OK" in proc.stdout

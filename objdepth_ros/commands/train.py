@@ -9,9 +9,12 @@ import argparse
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..model.checkpoint import CheckpointError
-from ..train.config import MODES, OBJECT_SOURCES, TrainConfig
+from ..train.modes import MODES, OBJECT_SOURCES
+
+if TYPE_CHECKING:  # the commands parse arguments without importing torch (objdepth bag info stays fast)
+    from ..train.config import TrainConfig
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -67,6 +70,8 @@ def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
 
 def _config(args: argparse.Namespace) -> TrainConfig:
     """The run's config: from --config (new run) or RUN_DIR/config.yaml (--resume), then the overrides."""
+    from ..train.config import TrainConfig
+
     saved = Path(args.out) / "config.yaml"
     if args.resume and saved.is_file():
         cfg = TrainConfig.from_yaml(saved)
@@ -110,6 +115,7 @@ def _check_same(given: TrainConfig, saved: TrainConfig, path: Path) -> None:
 
 def _run(args: argparse.Namespace, fn) -> int:
     from ..model.backbones import PretrainedLoadError
+    from ..model.checkpoint import CheckpointError
 
     try:
         cfg = _config(args)

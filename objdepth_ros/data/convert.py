@@ -15,8 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..geometry.camera import scale_intrinsics
-from ..geometry.se3 import matrix_to_quaternion, quaternion_to_matrix
+from ..geometry.intrinsics import scale_intrinsics
 from .frame import ObjectBox
 from .schema import decode_object_extras
 
@@ -280,6 +279,8 @@ def stamp_to_ns(stamp: Any) -> int:
 
 def pose_to_matrix(pose: Any) -> np.ndarray:
     """4x4 transform of a geometry_msgs/Pose (or Transform: translation/rotation)."""
+    from ..geometry.se3 import quaternion_to_matrix  # torch-backed: imported on use, so bag tools start fast
+
     p = pose.position if hasattr(pose, "position") else pose.translation
     q = pose.orientation if hasattr(pose, "orientation") else pose.rotation
     quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
@@ -291,6 +292,8 @@ def pose_to_matrix(pose: Any) -> np.ndarray:
 
 def matrix_to_translation_quaternion(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(translation (3,), quaternion (x, y, z, w)) of a rigid 4x4 transform."""
+    from ..geometry.se3 import matrix_to_quaternion
+
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise ValueError(f"a pose must be a finite 4x4 matrix, got shape {T.shape}")

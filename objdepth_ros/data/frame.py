@@ -12,8 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry.cuboid import rotation_y
-
 
 @dataclass
 class ObjectBox:
@@ -36,9 +34,10 @@ class ObjectBox:
     moving: bool | None = None  # known for synthetic ground truth and for the runtime's static test
 
     def pose(self) -> np.ndarray:
-        """Object-to-camera pose L = [R_y(rotation_y) | center] (4x4)."""
+        """Object-to-camera pose L = [R_y(rotation_y) | center] (4x4), R_y as `geometry.cuboid.rotation_y`."""
+        c, s = np.cos(self.rotation_y), np.sin(self.rotation_y)
         L = np.eye(4)
-        L[:3, :3] = rotation_y(self.rotation_y)
+        L[:3, :3] = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
         L[:3, 3] = self.center
         return L
 

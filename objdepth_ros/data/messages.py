@@ -17,7 +17,6 @@ from typing import Any, Protocol
 import numpy as np
 from rosbags.typesys.base import Nodetype
 
-from ..geometry.cuboid import BOX_EDGES, box_corners
 from .convert import (
     array_to_compressed_fields,
     array_to_image_fields,
@@ -233,6 +232,8 @@ class MessageBuilder:
         The label reads "<class> #<track id>", plus "moving"/"static" when known and "<v> m/s" when
         `speeds` (track id -> metres per second) has the object.
         """
+        from ..geometry.cuboid import BOX_EDGES, box_corners  # torch-backed: imported on use
+
         speeds = speeds or {}
         identity = self._quaternion((0.0, 0.0, 0.0, 1.0))
         markers = [self.make("visualization_msgs/msg/Marker", header=header, ns=ns, id=0, action=MARKER_DELETEALL,

@@ -16,20 +16,11 @@ import numpy as np
 import torch
 from torch.nn import functional
 
+from .intrinsics import scale_intrinsics
+
 Array = np.ndarray | torch.Tensor
 
 GRID_ALIGN_CORNERS = False  # the only value the grids built here are correct for
-
-
-def scale_intrinsics(K: Array, sx: float, sy: float) -> Array:
-    """Intrinsics of an image resized by (sx, sy): fx, cx scale by sx; fy, cy by sy (no half-pixel shift).
-
-    This is ROS image_proc's convention (and Monodepth2's); `K` is (..., 3, 3).
-    """
-    S = np.diag([sx, sy, 1.0])
-    if isinstance(K, torch.Tensor):
-        return torch.as_tensor(S, dtype=K.dtype, device=K.device) @ K
-    return S @ np.asarray(K, dtype=np.float64)
 
 
 def intrinsics_at_scale(K: Array, scale: int) -> Array:

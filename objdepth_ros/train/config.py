@@ -26,11 +26,10 @@ from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..selfsup.losses import PhotometricConfig
 from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
+from .modes import MODES, OBJECT_SOURCES
 
-MODES = ("baseline", "no-scale", "no-joint", "full")
 PRETRAIN_IGNORE = (*reversed(DIFFICULTIES), "none")  # KITTI difficulties (evaluation.detection), or none
 UNITS = ("epoch", "step")
-OBJECT_SOURCES = ("objectnet", "gt")
 
 
 @dataclass
