@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from .data.bag import BagSchemaError, read_frames, read_predictions
 from .data.frame import Frame, ObjectBox, Prediction
+from .data.schema import prediction_topic
 from .evaluation.depth import MAX_DEPTH, MIN_DEPTH, evaluation_mask, resize_depth
 from .geometry.camera import scale_intrinsics
 from .geometry.cuboid import BOX_EDGES, box_corners
@@ -462,7 +463,8 @@ def visualize_bag(bag: str | Path, out: str | Path, *, gt: str | Path | None = N
     if every < 1:
         raise ValueError(f"--every must be >= 1, got {every}")
     bag, out = Path(bag), Path(out)
-    probed = _probe(read_predictions(bag), "/objdepth/depth")
+    depth_topic = prediction_topic("depth").topic
+    probed = _probe(read_predictions(bag), depth_topic)
     frames_src = gt if gt is not None else (bag if probed is not None else None)
     frames = None
     if frames_src is not None:
@@ -472,11 +474,11 @@ def visualize_bag(bag: str | Path, out: str | Path, *, gt: str | Path | None = N
         frames = _chain(*frame_probe) if frame_probe is not None else None
     if probed is None:
         if frames_src is not None:
-            raise BagSchemaError(f"{bag} holds no predictions (/objdepth/depth), so --gt cannot pair with it; "
+            raise BagSchemaError(f"{bag} holds no predictions ({depth_topic}), so --gt cannot pair with it; "
                                  "pass the ground-truth bag as BAG alone to view it")
         gt_probe = _probe(read_frames(bag), "/camera/image_raw")
         if gt_probe is None:
-            raise BagSchemaError(f"{bag} has neither predictions (/objdepth/depth) nor camera images "
+            raise BagSchemaError(f"{bag} has neither predictions ({depth_topic}) nor camera images "
                                  "(/camera/image_raw[/compressed]); nothing to draw")
         items: Iterator = ((f, None) for f in _chain(*gt_probe))
     else:

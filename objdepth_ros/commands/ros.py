@@ -8,6 +8,7 @@ runs, so the rest of `objdepth` works without the ROS wheels.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -285,6 +286,11 @@ def node_main(argv: list[str] | None = None, *, lifecycle: bool = False) -> int:
             print(f"objdepth_node: {exc}", file=sys.stderr)
             return 2
         ros.add(node)
+        # What is loaded now (torch, rclpy, the networks: ~10^6 objects) stays for the process's life: out of the
+        # collector's generations, a full collection no longer walks it (gen-2 pauses of 0.1-0.3 s under load
+        # were seen in the soak). Only here: a process that makes several nodes (tests) must not freeze garbage.
+        gc.collect()
+        gc.freeze()
         if omp_warning:
             node.get_logger().warning(omp_warning)
         node.get_logger().info(f"OpenMP wait policy {os.environ.get('OMP_WAIT_POLICY', 'default (active)')}")

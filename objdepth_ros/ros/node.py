@@ -186,11 +186,6 @@ class PerceptionCore:
                                       T_base_camera=self.mount.T)
             self.recorder.__enter__()
         self.perception = perception
-        # Everything loaded so far (torch, rclpy, the networks: ~10^6 objects) never becomes garbage; out of the
-        # collector's generations, a full collection no longer walks it (gen-2 pauses of 0.1-0.3 s under load
-        # in the soak without this).
-        gc.collect()
-        gc.freeze()
 
     def _activate(self, worker_thread: bool) -> None:
         p = self.params
