@@ -71,6 +71,7 @@ def test_a_non_editable_install_finds_its_share_files_and_runs_its_commands(inst
     assert Path(out.strip()) == Path(params)
     help_text = _run([str(env_dir / "bin" / "objdepth_node"), "--help"], cwd=tmp, env=env)
     assert "-r image:=/camera/image_raw" in help_text and "perception.score_threshold (-1.0) [live]" in help_text
+    assert help_text == _run([str(env_dir / "bin" / "objdepth_lifecycle_node"), "--help"], cwd=tmp, env=env)
     # the installed params file loads as the node's parameters
     check = "from objdepth_ros.ros.params import read_params_file as r, defaults as d; import sys; " \
             f"sys.exit(r({params!r}) != d())"
