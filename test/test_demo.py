@@ -45,7 +45,7 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
         odom = json.loads((report_dir / "eval" / model / "odom.json").read_text())
         assert f"| {label} | {odom['snippet_ate']['mean']:.4f} ± " in report
         # the first paragraph after the run summary says whether each model collapsed, from the spread
-        verdict = "COLLAPSED" if depth["spread"]["constant"] else "not collapsed"
+        verdict = "COLLAPSED to a nearly constant depth" if depth["spread"]["constant"] else "not collapsed"
         first_lines = report.split("## Depth on the held-out drives")[0]
         assert f"{label}: {verdict} (std of log depth per image {depth['spread']['pred_log_std']:.2f}" in first_lines
     assert "| Car | 3d |" in report and "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
