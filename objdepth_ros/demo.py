@@ -26,10 +26,10 @@ from typing import Any
 import yaml
 
 from .demo_report import write_report
+from .resources import config_file
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
-TRAIN_CONFIG = CONFIG_DIR / "train_synth_cpu.yaml"
-NODE_PARAMS = CONFIG_DIR / "objdepth_node.yaml"
+TRAIN_CONFIG = "train_synth_cpu.yaml"  # in the installed share/objdepth_ros/config (resources.config_file)
+NODE_PARAMS = "objdepth_node.yaml"
 MODELS = ("baseline", "full")
 Runner = Callable[[list[str]], int]
 INTERRUPTED = 130  # exit status of a training run stopped by Ctrl-C (train.loop.INTERRUPTED)
@@ -53,7 +53,8 @@ class DemoSettings:
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
-    train_config: str = str(TRAIN_CONFIG)  # quick mode writes its own tiny-model config instead
+    # the shipped config/train_synth_cpu.yaml; "" (quick mode): a tiny-model config written into the run
+    train_config: str = field(default_factory=lambda: str(config_file(TRAIN_CONFIG)))
 
 
 QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2, 3), train_frames=6, test_frames=5,
@@ -118,7 +119,7 @@ class Layout:
 
 def quick_config(path: Path) -> Path:
     """The quick mode's training config: config/train_synth_cpu.yaml with the tiny model and batch 2."""
-    cfg = yaml.safe_load(TRAIN_CONFIG.read_text())
+    cfg = yaml.safe_load(config_file(TRAIN_CONFIG).read_text())
     cfg["model"] = QUICK_MODEL
     cfg["optim"]["batch_size"] = 2
     cfg["pretrain"]["batch_size"] = 2
@@ -161,6 +162,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
                 argv += ["--config", str(test_drive_config(lay.out / "config" / f"synth_{bag.name}.yaml", k))]
             steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
     cfg = s.train_config
+    node_params = config_file(NODE_PARAMS)
     data = [str(b) for b in lay.train]
     common = ["--config", cfg, "--data", *data, "--device", s.device]
     steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
@@ -178,7 +180,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
         for test in lay.test:
             out = lay.pred(model, test)
             argv = ["infer", "--checkpoint", str(lay.checkpoint(lay.run(model))), "--bag", str(test), "--out", str(out),
-                    "--params", str(NODE_PARAMS), "--device", s.device]
+                    "--params", str(node_params), "--device", s.device]
             if model == "baseline":
                 argv.append("--no-objects")  # Monodepth2 has no objects (and so no scale correction)
             steps.append(Step(f"inference, {model}, {test.name}", argv, [out], [lay.checkpoint(lay.run(model)), test]))
@@ -193,7 +195,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
             steps.append(Step(f"evaluation, {what}, {model}", argv, [json_path],
                               [lay.pred(model, t) for t in lay.test], always=True))
     ckpt = lay.checkpoint(lay.run("full"))
-    shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {NODE_PARAMS} "
+    shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {node_params} "
              f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} "
              f"-p device:={s.device} -r image:=/camera/image_raw -r camera_info:=/camera/camera_info &",
              f"ROS_DOMAIN_ID={domain_id} objdepth play {lay.test[0]} --rate {s.replay_rate:g} "

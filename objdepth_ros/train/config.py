@@ -24,6 +24,7 @@ from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 from ..data.windows import AugmentConfig, WindowConfig
 from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
+from ..resources import ResourceError, config_file
 from ..selfsup.losses import PhotometricConfig
 from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
 from .modes import MODES, OBJECT_SOURCES
@@ -149,12 +150,15 @@ class TrainConfig:
             data = self.model
         else:
             p = Path(self.model)
-            cands = (p, Path(self.base_dir) / p, Path(__file__).resolve().parents[2] / "config" / p.name)
-            path = next((c for c in cands if c.is_file()), None)
+            path = next((c for c in (p, Path(self.base_dir) / p) if c.is_file()), None)
             if path is None:
-                raise FileNotFoundError(
-                    f"model config '{self.model}' not found (looked next to the training config and in config/)"
-                )
+                try:
+                    path = config_file(p.name)  # the installed share/objdepth_ros/config
+                except ResourceError:
+                    raise FileNotFoundError(
+                        f"model config '{self.model}' not found (looked next to the training config and in the "
+                        "installed config/)"
+                    ) from None
             data = read_yaml_mapping(path, "model config")
         try:
             return ModelConfig.from_dict(_merge(data, self.model_overrides))
