@@ -25,6 +25,7 @@ from typing import Any
 
 import yaml
 
+from .atomic import write_text
 from .demo_report import write_report
 from .resources import config_file
 
@@ -125,12 +126,8 @@ def quick_config(path: Path) -> Path:
     cfg["pretrain"]["batch_size"] = 2
     cfg["run"].update({"log_every": 1, "image_every": 1000, "checkpoint_every": 1000, "val_every": 1000})
     cfg["objects"]["min_mask_fraction"] = 0.01  # an ObjectNet trained 2 steps still owns some pixels
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text("# written by objdepth demo --quick: config/train_synth_cpu.yaml with a tiny model\n"
-                   + yaml.safe_dump(cfg, sort_keys=False))
-    os.replace(tmp, path)
-    return path
+    return write_text(path, "# written by objdepth demo --quick: config/train_synth_cpu.yaml with a tiny model\n"
+                      + yaml.safe_dump(cfg, sort_keys=False))
 
 
 def test_drive_config(path: Path, index: int) -> Path:
@@ -142,12 +139,8 @@ def test_drive_config(path: Path, index: int) -> Path:
     from .data.synth_config import SynthConfig
 
     stamp = SynthConfig().start_stamp_ns + (index + 1) * 1000 * 10**9
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(f"# written by objdepth demo: held-out drive {index} starts at its own time\n"
-                   f"start_stamp_ns: {stamp}\n")
-    os.replace(tmp, path)
-    return path
+    return write_text(path, f"# written by objdepth demo: held-out drive {index} starts at its own time\n"
+                            f"start_stamp_ns: {stamp}\n")
 
 
 def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:

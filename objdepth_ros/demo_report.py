@@ -15,15 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_path, write_text
+
 DEPTH_COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 LABELS = {"baseline": "baseline (Monodepth2)", "full": "full (objects + scale loss + joint)"}
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _num(v: Any, digits: int = 3) -> str:
@@ -124,11 +119,9 @@ def scale_curve(runs: dict[str, Path], path: Path) -> dict[str, float | None]:
     ax.set_title("scale of the predicted depth during training")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
     return last
 
 
@@ -252,11 +245,11 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
               [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1)]
                for k, st in enumerate(steps, 1)])
     doc.code("\n".join(c for st in steps for c in st.commands()))
-    _atomic_text(root / "report.md", doc.markdown())
-    _atomic_text(root / "report.html", doc.html("objdepth demo report"))
+    write_text(root / "report.md", doc.markdown())
+    write_text(root / "report.html", doc.html("objdepth demo report"))
     summary = {**summary, "scale_last": last,
                "metrics": {"depth": depth, "odom": odom, "objects": objects}}
-    _atomic_text(root / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    write_text(root / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
     return root / "report.md"
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib import colormaps
 from tqdm import tqdm
 
+from .atomic import write_bytes
 from .data.bag import BagSchemaError, read_frames, read_predictions
 from .data.frame import Frame, ObjectBox, Prediction
 from .data.schema import prediction_topic
@@ -358,14 +359,7 @@ def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     ok, data = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
         raise ValueError(f"could not encode an image of shape {rgb.shape} as PNG")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")  # plain open: the user's umask applies
-    try:
-        tmp.write_bytes(data.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_bytes(path, data.tobytes())
     return path
 
 

@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from ..atomic import write_bytes
 from ..geometry.cuboid import rotation_y
 from ..geometry.se3 import matrix_to_axis_angle
 from . import kitti
@@ -131,13 +132,6 @@ def calibration_text(K: np.ndarray, size: tuple[int, int], calib_time: str) -> s
                   f"R_rect_0{n}: " + (KITTI_R_RECT_00 if n == 0 else "1.0 0.0 0.0 0.0 1.0 0.0 0.0 0.0 1.0"),
                   f"P_rect_0{n}: {_numbers((K @ np.hstack([np.eye(3), t[:, None]])).ravel())}"]
     return "\n".join(lines) + "\n"
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(data)
-    os.replace(tmp, path)
 
 
 def _oxts_packets(T_w_imu: np.ndarray, stamps_ns: np.ndarray, origin: tuple[float, float, float]) -> np.ndarray:
@@ -332,7 +326,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
             (tmp / "tracklet_labels.xml").write_text(tracklets_xml(tracks, hidden, odom, T_cam_velo))
         for name, text in calib_files.items():
             if not (date_dir / name).exists():
-                _write_atomic(date_dir / name, text.encode())
+                write_bytes(date_dir / name, text.encode())
             (tmp / name).unlink()
         if final.exists():
             shutil.rmtree(final)

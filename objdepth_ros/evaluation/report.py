@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_path, write_text
 from .depth import METRICS
 from .detection import DIFFICULTIES, DetectionResult
 
@@ -37,26 +36,9 @@ def _clean(value):
     return value
 
 
-def _atomic_path(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json(path: str | Path, data: dict) -> None:
     """Write `data` as indented JSON, NaN as null, atomically."""
-    text = json.dumps(_clean(data), indent=2, allow_nan=False) + "\n"
-
-    def write(tmp: str) -> None:
-        Path(tmp).write_text(text)
-
-    _atomic_path(Path(path), write)
+    write_text(path, json.dumps(_clean(data), indent=2, allow_nan=False) + "\n")
 
 
 def latex_row(values: Sequence[float | None]) -> str:
@@ -214,7 +196,8 @@ def _figure():
 
 
 def _save(fig, path: Path) -> None:
-    _atomic_path(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight"))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
 
 
 def plot_pr_curves(result: DetectionResult, out_dir: str | Path) -> list[Path]:

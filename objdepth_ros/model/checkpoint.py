@@ -13,13 +13,12 @@ Writes go to a temporary file in the same folder, then os.replace, so a crash ne
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from ..atomic import atomic_path
 from .config import ModelConfig
 from .networks import Models
 
@@ -53,16 +52,8 @@ def save_checkpoint(path: str | Path, models: Models, extra: dict[str, Any] | No
         "state_dict": {name: _cpu(getattr(models, name).state_dict()) for name in ("depth", "pose", "objects")},
         "extra": extra or {},
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, fsync=True) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

@@ -20,10 +20,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import random
 import signal
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -31,20 +29,9 @@ import numpy as np
 import torch
 import yaml
 
+from ..atomic import write_bytes, write_text
 from ..model.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from ..model.networks import Models
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def rng_state() -> dict[str, Any]:
@@ -123,7 +110,7 @@ class RunFolder:
             )
         if self.write:
             self.checkpoints.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(self.config_path, yaml.safe_dump(config, sort_keys=False))
+            write_text(self.config_path, yaml.safe_dump(config, sort_keys=False))
 
     def saved_config(self) -> dict[str, Any]:
         if not self.config_path.is_file():
@@ -155,7 +142,7 @@ class RunFolder:
             return
         lines = [ln for ln in self.metrics_path.read_text().splitlines() if ln.strip()]
         kept = [ln for ln in lines if json.loads(ln)["step"] < start_step]
-        atomic_write_text(self.metrics_path, "".join(ln + "\n" for ln in kept))
+        write_text(self.metrics_path, "".join(ln + "\n" for ln in kept))
 
     def read_metrics(self) -> list[dict[str, float]]:
         if not self.metrics_path.is_file():
@@ -173,10 +160,7 @@ class RunFolder:
         path = self.samples / f"{name}_{step:07d}.png"
         ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         if ok:
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(buf.tobytes())
-            os.replace(tmp, path)
+            write_bytes(path, buf.tobytes())
 
     def close(self) -> None:
         if self._tb is not None:
