@@ -1,11 +1,17 @@
-# Training on synthetic drives (`objdepth synth`) on a small CPU: the lite networks at 320x96.
+# Training on synthetic drives (`objdepth synth`) on a small CPU: the lite networks, DepthNet and PoseNet at
+# 192x64 (a step costs 1/2.5 of one at 320x96, so 2000 steps fit the budget), ObjectNet at 640x192 (it places
+# cars in 3D from their size and position in the image: resolution is what it needs most; docs/models.md).
 # Every key is defined, with its default and meaning, in objdepth_ros/train/config.py.
 #   objdepth train-objects --config config/train_synth_cpu.yaml --data bags/synth_a bags/synth_b --out runs/objnet
 #   objdepth train --config config/train_synth_cpu.yaml --data bags/synth_a bags/synth_b --out runs/full \
 #       --objects-checkpoint runs/objnet/checkpoints/last.pt
 # docs/training.md gives the measured speed and the Table II results of this config.
 
-model: model_lite.yaml         # the CPU networks (320x96 input)
+model: model_lite.yaml         # the CPU networks
+model_overrides:
+  input_size: [192, 64]        # DepthNet and PoseNet input
+  objects:
+    input_size: [640, 192]     # ObjectNet's own input (frames are decoded at this size for it)
 mode: full
 
 data:
@@ -30,7 +36,8 @@ schedule:                      # steps instead of epochs; the same 3:1 split as 
   joint_start: 1500
 
 optim:
-  lr: 5.0e-4                   # the paper's 1e-4 is for 20 KITTI epochs; Table II here: 5e-4 -> 5e-5 in 500 steps
+  lr: 5.0e-4                   # the paper's 1e-4 is for 20 KITTI epochs; 2000 steps need more (docs/training.md:
+                               # val abs rel 0.246 vs 0.310 at step 500, full mode, ground-truth boxes)
   lr_factor: 0.1
   batch_size: 4
   weight_decay: 0.0
@@ -55,7 +62,8 @@ loss:
     ratio: 1.25
     margin: 0.01
     min_pixels: 20
-  scale_weight: 0.05
+  scale_weight: 2.5            # beta in the paper's units: 50x its 0.05 (= 0.05 per metre), so that the metric
+                               # scale converges within 2000 steps (val scale 1.06 vs 1.23 at step 500)
 
 objects:
   source: objectnet

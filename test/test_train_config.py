@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("name, size, lr", [
     ("train_kitti.yaml", (640, 192), 1e-4),  # the paper / Monodepth2
-    ("train_synth_cpu.yaml", (320, 96), 5e-4),  # lite
+    ("train_synth_cpu.yaml", (192, 64), 5e-4),  # lite
 ])
 def test_shipped_configs_load_with_their_model(name, size, lr):
     cfg = TrainConfig.from_yaml(ROOT / "config" / name)
@@ -30,7 +30,8 @@ def test_shipped_configs_load_with_their_model(name, size, lr):
         (0.1, 100.0, 0.01, 0.01))
     assert cfg.mode == "full" and cfg.uses_objects and cfg.uses_scale_loss and cfg.joint
     assert cfg.optim.lr == lr and cfg.optim.lr_factor == 0.1
-    assert cfg.loss.scale_weight == 0.05 and cfg.loss.photometric.ssim_weight == 0.85
+    assert cfg.loss.scale_weight == (0.05 if name == "train_kitti.yaml" else 2.5)  # the CPU budget: 50x
+    assert cfg.loss.photometric.ssim_weight == 0.85
     assert (cfg.augment.brightness, cfg.augment.contrast, cfg.augment.saturation, cfg.augment.hue) == (
         0.2, 0.2, 0.2, 0.1)
 
