@@ -96,30 +96,63 @@ def test_static_test_on_exact_shift_scene():
     assert res.pixels[0].tolist() == [80, 80]
 
 
-def test_static_test_rejects_a_parked_car_whose_detected_pose_change_is_wrong():
-    """The exact-shift scene, with car 1 parked but detected 1 m off in the source frame: its own warp
-    (3 px instead of 1) explains its pixels badly. The paper's 'errors close enough' test rejects it; a
-    one-sided test (e_cam <= ratio e_obj + margin) would pass it and feed its wrong translation to the
-    scale loss."""
+def _shift_scene_with(L_s_of):
+    """The exact-shift scene (camera 1 m right, 10 m plane, 1 px) with car 1 parked and car 2 moving 1 m
+    more; `L_s_of(T, L_t)` gives the detected source poses."""
     H, W = 12, 40
     torch.manual_seed(0)
     world = torch.rand(1, 3, H, W + 4, dtype=DT)
     source = world[..., :W]
     target = world[..., 1 : W + 1].clone()
+    target[..., 4:12, 21:31] = world[..., 4:12, 23:33]  # the moving car: I_t(u) = I_s(u + 2)
     depth = torch.full((1, 1, H, W), 10.0, dtype=DT)
     K = torch.tensor([[[10.0, 0, W / 2], [0, 10.0, H / 2], [0, 0, 1]]], dtype=DT)
     T = _translation(1.0)[None]
     L_t = object_pose(torch.tensor([[[-1.0, 0, 10], [1.0, 0, 10]]], dtype=DT), torch.zeros(1, 2, dtype=DT))
-    L_s = torch.stack([_translation(2.0) @ T[0] @ L_t[0, 0], T[0] @ L_t[0, 1]])[None]  # car 1 detected wrong
     slot = torch.zeros(1, H, W, dtype=torch.long)
     slot[0, 4:12, 5:15] = 1
     slot[0, 4:12, 21:31] = 2
-    res = static_test(target, source, depth, K, T, L_t, L_s, torch.ones(1, 2, dtype=torch.bool), slot)
+    return target, source, depth, K, T, L_t, L_s_of(T, L_t), torch.ones(1, 2, dtype=torch.bool), slot
+
+
+def test_static_test_options_on_a_wrong_detection_of_a_parked_car():
+    """Car 1 is parked but detected 1 m off in the source frame: its own warp explains its pixels badly
+    (large e_obj) while the camera explains them exactly. It is static, and the default test says so; the
+    paper's "close enough" read as two-sided, or a cap on e_obj, rejects it (options)."""
+    scene = _shift_scene_with(lambda T, L_t: torch.stack([_translation(2.0) @ T[0] @ L_t[0, 0],
+                                                           _translation(2.0) @ L_t[0, 1]])[None])
+    res = static_test(*scene)
     assert res.error_camera[0, 0] < 1e-12 and res.error_object[0, 0] > 0.1
-    assert res.static.tolist() == [[False, True]]
-    capped = static_test(target, source, depth, K, T, L_t, L_s, torch.ones(1, 2, dtype=torch.bool), slot,
-                         StaticTestConfig(ratio=1e9, margin=1.0, max_object_error=0.05))
-    assert capped.static.tolist() == [[False, True]]  # the absolute cap alone rejects it too
+    assert res.error_background[0] < 0.05  # exact but for the SSIM windows that straddle the mover's outline
+    assert res.static.tolist() == [[True, False]]
+    two_sided = static_test(*scene, StaticTestConfig(two_sided=True))
+    capped = static_test(*scene, StaticTestConfig(max_object_error=0.05, max_background_ratio=None))
+    assert two_sided.static.tolist() == capped.static.tolist() == [[False, False]]
+
+
+def test_a_mover_with_a_noisy_detection_fails_the_background_rule():
+    """Car 2 moves (the camera warp misplaces its pixels: e_cam 0.46) and its detection is off by 3 m, so its
+    own warp is no better: the one-sided test alone calls it static; the background rule (e_cam <= 3 x the
+    background's error, here 0) does not."""
+    scene = _shift_scene_with(lambda T, L_t: torch.stack([T[0] @ L_t[0, 0], _translation(5.0) @ L_t[0, 1]])[None])
+    one_sided = static_test(*scene, StaticTestConfig(max_background_ratio=None))
+    assert one_sided.error_camera[0, 1] > 0.3 and one_sided.static.tolist() == [[True, True]]
+    assert static_test(*scene).static.tolist() == [[True, False]]
+
+
+def test_the_centre_scale_target_ignores_a_detections_orientation_error():
+    """A parked car 20 m away detected with 0.05 rad of extra yaw in the source frame: the paper's
+    tran(L_s L_t^-1) moves by about 0.05 x 20 m = 1 m; c_s - R_cam c_t stays the camera translation."""
+    T = transform_from_parameters(torch.tensor([[0.0, 0.01, 0.0]], dtype=DT), torch.tensor([[0.1, 0.0, -1.0]],
+                                                                                            dtype=DT))
+    L_t = object_pose(torch.tensor([[[3.0, 0.8, 20.0]]], dtype=DT), torch.tensor([[0.4]], dtype=DT))
+    yaw = object_pose(torch.zeros(1, 1, 3, dtype=DT), torch.tensor([[0.05]], dtype=DT))
+    L_s = T[:, None] @ L_t @ yaw  # the right centre, the box turned about it by 0.05 rad
+    static = torch.ones(1, 1, dtype=torch.bool)
+    assert scale_loss(T, L_t, L_s, static).item() == pytest.approx(0.0, abs=1e-12)
+    paper = scale_loss(T, L_t, L_s, static, target="pose", robust=False).item() / SCALE_LOSS_WEIGHT
+    assert 0.8 < paper < 1.2  # |(I - R_y(0.05)) c_t|_1 ~ 0.05 x (20 + 3)
+    assert scale_loss(T, L_t, T[:, None] @ L_t, static, target="pose").item() == pytest.approx(0.0, abs=1e-12)
 
 
 def test_scale_target_is_the_median_of_the_static_objects_robust_to_a_slow_mover():

@@ -5,21 +5,25 @@ V maps an object point's coordinates to the coordinates, in the object's frame a
 where that point is at the target time: the object's own motion from s to t expressed in its source
 frame. V = I for a static object (then L_s L_t^-1 = T_t->s), whatever the camera does.
 
-Static test (the paper: "if the two errors are close enough, the object is then determined as static"):
-an object is static when the camera motion and its own pose change explain its pixels about equally well,
-in both directions, e_cam <= ratio * e_obj + margin and e_obj <= ratio * e_cam + margin, and its own warp
-explains them at all, e_obj <= max_object_error. e_cam / e_obj are the mean photometric errors of the
-object's target pixels warped with T_t->s / with L_s L_t^-1. A one-sided test (only the first
-inequality) passes every object whose detected pose change is wrong (large e_obj), and feeds that wrong
-translation to the scale loss; the second inequality and the cap reject it. Defaults `ratio` 1.25,
-`margin` 0.01, `max_object_error` 0.2 (pe units, see `losses.photometric_error`; a well-explained car
-scores 0.02-0.08); objects with fewer than `min_pixels` valid pixels are left undecided (not static).
-Slow movers can still pass (their two errors are close); the scale target is therefore the median over
-the static objects, not their mean, so one of them cannot move it far.
+Static test (the paper: "we check the reprojection error of objects with camera ego-motion T against the
+relative object pose change L_s L_t^-1. If the two errors are close enough, the object is then determined
+as static"): e_cam / e_obj are the mean photometric errors of the object's target pixels warped with
+T_t->s / with L_s L_t^-1. Static when the camera motion explains the pixels about as well as the object's
+own pose change, e_cam <= ratio * e_obj + margin (1.25, 0.01 in pe units), and about as well as it
+explains the static background, e_cam <= max_background_ratio * e_background (3.0). The paper's "close"
+read as two-sided (also e_obj <= ratio * e_cam + margin, `two_sided`) and a cap on e_obj
+(`max_object_error`) are options, off by default: measured on ObjectNet's detections with exact depth and
+camera motion (experiments/static_test_check.py), a detected pose change is noisy, so a parked car's
+e_obj is large (median 0.16 against e_cam 0.03) and the two-sided test rejects nearly every parked car
+while passing movers (14 passed, 11 of them moving, of 93 pairs); the background rule keeps all 59
+parked cars and lets 17 of 34 movers through (with 2.0: 57 and 14; parked cars on exact data reach 2.5).
+Objects with fewer than `min_pixels` valid pixels are left undecided (not static). Movers that pass are the
+reason the scale target is a median over the static objects, not their mean.
 
-Scale loss: |tran(T_t->s) - median over static i of tran(L_s^i L_t^i^-1)|_1 (sum over x, y, z; the
-median per axis, the paper's mean with `robust=False`), averaged over the (sample, source) pairs that
-have a static object, times beta = 0.05; exactly 0 without one.
+Scale loss: |tran(T_t->s) - median over static i of t_i|_1 (sum over x, y, z; the median per axis, the
+paper's mean with `robust=False`), t_i the camera translation object i implies (`scale_loss`: the
+paper's tran(L_s L_t^-1), or the centre form c_s - R_cam c_t, the default), averaged over the
+(sample, source) pairs that have a static object, times beta = 0.05; exactly 0 without one.
 The object translations are detached by default, so the metric scale flows from the detector into the
 camera motion and never the other way round.
 """
@@ -54,7 +58,9 @@ class StaticTestConfig:
 
     ratio: float = 1.25
     margin: float = 0.01
-    max_object_error: float = 0.2
+    two_sided: bool = False  # also e_obj <= ratio * e_cam + margin (rejects static cars with noisy detections)
+    max_object_error: float | None = None  # static needs e_obj <= this (None: no cap)
+    max_background_ratio: float | None = 3.0  # static needs e_cam <= this x the background's camera-warp error
     min_pixels: int = 20
     ssim_weight: float = 0.85
 
@@ -65,6 +71,7 @@ class StaticTestResult:
     error_camera: torch.Tensor  # (B, N) mean pe of the object's pixels warped with T_t->s
     error_object: torch.Tensor  # (B, N) mean pe warped with L_s L_t^-1
     pixels: torch.Tensor  # (B, N) number of pixels both errors were averaged over
+    error_background: torch.Tensor | None = None  # (B,) mean pe of the pixels no object owns, warped with T_t->s
 
 
 def object_errors(
@@ -78,12 +85,14 @@ def object_errors(
     object_valid: torch.Tensor,
     slot_map: torch.Tensor,
     ssim_weight: float = 0.85,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mean photometric error of each object's target pixels under the camera and under the object warp.
 
     Shapes as `warp.synthesize_view` (one source): target, source (B, 3, H, W), depth (B, 1, H, W),
     K (B, 3, 3), T (B, 4, 4), L_t, L_s (B, N, 4, 4), object_valid (B, N), slot_map (B, H, W).
-    Returns (e_cam, e_obj, pixels), each (B, N); pixels counts where both warps land in the image.
+    Returns (e_cam, e_obj, pixels), each (B, N), pixels counting where both warps land in the image, and
+    e_background (B,): the mean camera-warp error of the pixels no object owns, the error level of what
+    the camera motion explains in this sample.
     """
     B, N = L_t.shape[:2]
     cam = synthesize_view(source, depth, K, T)
@@ -93,13 +102,15 @@ def object_errors(
     both = (cam.valid & obj.valid).reshape(B, -1).to(pe_cam.dtype)
     index = slot_map.reshape(B, -1).long()
 
-    def per_slot(values: torch.Tensor) -> torch.Tensor:
-        return values.new_zeros(B, N + 1).scatter_add(1, index, values)[:, 1:]
+    def all_slots(values: torch.Tensor) -> torch.Tensor:
+        return values.new_zeros(B, N + 1).scatter_add(1, index, values)
 
-    pixels = per_slot(both)
+    counts, cam_sums = all_slots(both), all_slots(pe_cam * both)
+    pixels = counts[:, 1:]
     denom = pixels.clamp(min=1)
+    e_background = cam_sums[:, 0] / counts[:, 0].clamp(min=1)
     pixels = pixels * object_valid.to(pixels.dtype)
-    return per_slot(pe_cam * both) / denom, per_slot(pe_obj * both) / denom, pixels
+    return cam_sums[:, 1:] / denom, all_slots(pe_obj * both)[:, 1:] / denom, pixels, e_background
 
 
 def static_test(
@@ -117,12 +128,25 @@ def static_test(
     """Label each associated object static or not (paper Sec. III-D); arguments as `object_errors`."""
     cfg = config or StaticTestConfig()
     with torch.no_grad():
-        e_cam, e_obj, pixels = object_errors(
+        e_cam, e_obj, pixels, e_background = object_errors(
             target, source, depth, K, T, L_t, L_s, object_valid, slot_map, cfg.ssim_weight
         )
-    close = (e_cam <= cfg.ratio * e_obj + cfg.margin) & (e_obj <= cfg.ratio * e_cam + cfg.margin)
-    static = object_valid.bool() & (pixels >= cfg.min_pixels) & close & (e_obj <= cfg.max_object_error)
-    return StaticTestResult(static=static, error_camera=e_cam, error_object=e_obj, pixels=pixels)
+    static = object_valid.bool() & (pixels >= cfg.min_pixels) & static_rule(e_cam, e_obj, e_background, cfg)
+    return StaticTestResult(static=static, error_camera=e_cam, error_object=e_obj, pixels=pixels,
+                            error_background=e_background)
+
+
+def static_rule(e_cam: torch.Tensor, e_obj: torch.Tensor, e_background: torch.Tensor,
+                cfg: StaticTestConfig) -> torch.Tensor:
+    """The static test's decision (B, N) from the errors (see the module docstring and StaticTestConfig)."""
+    static = e_cam <= cfg.ratio * e_obj + cfg.margin
+    if cfg.two_sided:
+        static &= e_obj <= cfg.ratio * e_cam + cfg.margin
+    if cfg.max_object_error is not None:
+        static &= e_obj <= cfg.max_object_error
+    if cfg.max_background_ratio is not None:
+        static &= e_cam <= cfg.max_background_ratio * e_background[..., None]
+    return static
 
 
 def scale_loss(
@@ -133,8 +157,16 @@ def scale_loss(
     weight: float = SCALE_LOSS_WEIGHT,
     detach_objects: bool = True,
     robust: bool = True,
+    target: str = "centre",
 ) -> torch.Tensor:
-    """beta * |tran(T_t->s) - med_i tran(L_s^i L_t^i^-1)|_1 over static objects (scalar; 0 without any).
+    """beta * |tran(T_t->s) - med_i t_i|_1 over static objects (scalar; 0 without any), t_i per object:
+
+    - `target` "pose" (the paper): t_i = tran(L_s^i L_t^i^-1) = c_s - R_s R_t^T c_t;
+    - "centre" (default): t_i = c_s - R_cam c_t with R_cam the rotation of T (detached): where the object's
+      centre says the camera went. Both are the camera translation for a static, exactly detected object;
+      the centre form does not multiply a detection's orientation error by its distance (0.05 rad of
+      relative yaw at 20 m adds 1 m to the paper's form), which on ObjectNet's detections halves the
+      target's error (docs/training.md, "The static test and the scale target on detections").
 
     `robust`: the per-axis median over the static objects (an even count takes the mean of the middle
     two); False: their mean, as the paper writes it.
@@ -142,12 +174,18 @@ def scale_loss(
     T (..., 4, 4), L_t and L_s (..., N, 4, 4), static (..., N) bool, with the same leading dimensions,
     e.g. (B, S) for S sources (L_t then expanded over S).
     """
+    if target not in ("centre", "pose"):
+        raise ValueError(f"scale_loss target must be 'centre' or 'pose', got {target!r}")
     if static.shape != L_s.shape[:-2] or L_t.shape != L_s.shape or T.shape[:-2] != L_s.shape[:-3]:
         raise ValueError(
             f"scale_loss needs T (..., 4, 4), L_t = L_s (..., N, 4, 4) and static (..., N); got T {tuple(T.shape)},"
             f" L_t {tuple(L_t.shape)}, L_s {tuple(L_s.shape)}, static {tuple(static.shape)}"
         )
-    t_obj = relative_object_transforms(L_t, L_s)[..., :3, 3]
+    if target == "pose":
+        t_obj = relative_object_transforms(L_t, L_s)[..., :3, 3]
+    else:
+        R = T[..., None, :3, :3].detach()
+        t_obj = L_s[..., :3, 3] - (R @ L_t[..., :3, 3:])[..., 0]
     if detach_objects:
         t_obj = t_obj.detach()
     w = static.to(t_obj.dtype)
