@@ -170,3 +170,26 @@ def test_objectnet_at_its_own_input_size_detects_on_frames_decoded_at_that_size(
     boxes = torch.cat([fo.box2d for win in frames for fo in win])
     assert len(boxes) and boxes[:, 2].max() <= 128 and boxes[:, 3].max() <= 64  # in the depth input's pixels
     assert trainer.run() == 0
+
+
+def test_feature_cache_returns_the_backbone_features_once_per_frame(drive, objnet):
+    from objdepth_ros.train.trainer import FeatureCache
+
+    models, _ = load_checkpoint(objnet)
+    net = models.objects.eval()
+    calls = []
+    original = net.features
+    net.features = lambda x: calls.append(len(x)) or original(x)
+    images = torch.rand(4, 3, 64, 128, generator=torch.Generator().manual_seed(0))
+    keys = torch.tensor([[0, 1], [0, 2], [0, 1], [1, 1]])  # frame (0, 1) twice in one batch
+    cache = FeatureCache()
+    out = cache(net, images, keys, "fp32")
+    with torch.no_grad():
+        torch.testing.assert_close(out[[0, 1, 3]], original(images[[0, 1, 3]]))
+    torch.testing.assert_close(out[2], out[0])  # a frame's features come from its first visit
+    again = cache(net, images.flip(0), keys, "fp32")  # the images are not looked at again
+    torch.testing.assert_close(again, out)
+    assert calls == [3] and cache.used == 3 * out[0].numel() * 4  # three frames, one backbone pass each
+    small = FeatureCache(max_mb=out[0].numel() * 4 / 2**20)  # room for one frame
+    small(net, images, keys, "fp32")
+    assert len(small.features) == 1 and cache(net, images, keys, "fp32").shape == out.shape

@@ -494,6 +494,7 @@ class WindowDataset(Dataset):
         K = np.array(store.K[t], dtype=np.float64)
         item = {
             "index": int(v),
+            "frames": torch.tensor([[si, i] for i in ids]),  # (3, 2) store and frame index of each frame
             "stamp_ns": int(store.stamps[t]),
             "flipped": flip,
             "K_unflipped": torch.from_numpy(K.astype(np.float32)),

@@ -209,13 +209,21 @@ class ObjectNet(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, image: torch.Tensor) -> ObjectOutputs:
+        return self.from_features(self.features(image))
+
+    def features(self, image: torch.Tensor) -> torch.Tensor:
+        """The backbone's stride-16 feature map (N, C, H / 16, W / 16) of RGB images in [0, 1]."""
         check_input_size(image, 32, "ObjectNet")
         if image.shape[1] != 3:
             raise ValueError(f"ObjectNet expects (N, 3, H, W) RGB images, got shape {tuple(image.shape)}")
-        feature = self.backbone((image - self.mean) / self.std)
+        return self.backbone((image - self.mean) / self.std)
+
+    def from_features(self, feature: torch.Tensor) -> ObjectOutputs:
+        """The head on a feature map from `features`: `forward` in two steps, so that a frozen backbone's
+        features can be computed once per frame (depth training caches them)."""
         cls, box2d, box3d = self.head(feature)
         h, w = feature.shape[-2:]
-        return ObjectOutputs(cls, box2d, box3d, (int(h), int(w)), (int(image.shape[-1]), int(image.shape[-2])))
+        return ObjectOutputs(cls, box2d, box3d, (int(h), int(w)), (int(w) * STRIDE, int(h) * STRIDE))
 
     def decode(
         self,

@@ -112,6 +112,35 @@ def median_scale(depth: torch.Tensor, gt: torch.Tensor, max_depth: float = 80.0)
     return float(gt[valid].median() / d[valid].median())
 
 
+class FeatureCache:
+    """ObjectNet's backbone features per frame, computed once: the backbone is frozen (and in eval mode) in
+    depth training and sees every frame unflipped and un-jittered, so a frame's features never change. At
+    640x192 the backbone is most of an object-mode step (12 passes a step for batch 4); with the cache a
+    frame costs one pass per run. Up to `max_mb` of features are kept (float32); beyond that frames are
+    computed at every visit."""
+
+    def __init__(self, max_mb: float = 2048.0):
+        self.max_bytes = max_mb * 2**20
+        self.used = 0
+        self.features: dict[tuple[int, int], torch.Tensor] = {}
+
+    def __call__(self, net: nn.Module, images: torch.Tensor, keys: torch.Tensor, precision: str) -> torch.Tensor:
+        """Features (B * F, C, h, w) of images (B * F, 3, H, W) whose frames are `keys` (B * F, 2)."""
+        ids = [tuple(int(v) for v in k) for k in keys.reshape(-1, 2).tolist()]
+        first = {k: i for i, k in reversed(list(enumerate(ids)))}  # a frame twice in a batch: once
+        missing = [i for k, i in first.items() if k not in self.features]
+        fresh = {}
+        if missing:
+            with torch.no_grad(), autocast(precision, images.device):
+                out = net.features(images[missing]).float()
+            for j, i in enumerate(missing):
+                fresh[ids[i]] = out[j]
+                if self.used + out[j].numel() * 4 <= self.max_bytes:
+                    self.features[ids[i]] = out[j]
+                    self.used += out[j].numel() * 4
+        return torch.stack([self.features.get(k, fresh.get(k)) for k in ids])
+
+
 class StepNetworks(nn.Module):
     """The network forwards of one step in one module, so that DDP wraps all trainable parts at once."""
 
@@ -121,7 +150,8 @@ class StepNetworks(nn.Module):
         self.use_objectnet = use_objectnet
         self.precision = precision
 
-    def forward(self, color_aug: torch.Tensor, object_images: torch.Tensor | None):
+    def forward(self, color_aug: torch.Tensor, object_features: torch.Tensor | None):
+        """Disparities, T_t->s of both sources, and ObjectNet's head on the (cached) backbone features."""
         m = self.models
         target = color_aug[:, 1]
         with autocast(self.precision, color_aug.device):
@@ -129,8 +159,8 @@ class StepNetworks(nn.Module):
             T_prev = m.pose.target_to_source(target, color_aug[:, 0], source_is_later=False)
             T_next = m.pose.target_to_source(target, color_aug[:, 2], source_is_later=True)
             objects = None
-            if self.use_objectnet and object_images is not None:
-                objects = m.objects(object_images)
+            if self.use_objectnet and object_features is not None:
+                objects = m.objects.from_features(object_features)
         disps = [d.float() for d in disps]
         T = torch.stack([T_prev, T_next], 1).float()
         return disps, T, objects
@@ -195,6 +225,7 @@ class Trainer(TrainingLoop):
         self.joint = False
         self.optimizer = self._make_optimizer(joint=False)
         self.precision = self.choose_precision(config.run.precision)
+        self.feature_cache, self.val_feature_cache = FeatureCache(), FeatureCache()  # frames of train / val bags
         self.nets = StepNetworks(self.models, self.use_objectnet, self.precision)
         self.wrapped: nn.Module = self.nets
         self._wrapped_once = False
@@ -291,7 +322,10 @@ class Trainer(TrainingLoop):
         """Loss, scalar logs and scale-0 maps of one batch (forward only; the caller steps)."""
         cfg = self.cfg
         color = batch["color"]
-        obj_in = self._object_images(batch) if self.use_objectnet else None
+        obj_in = None
+        if self.use_objectnet:
+            cache = self.feature_cache if train else self.val_feature_cache
+            obj_in = cache(self.models.objects, self._object_images(batch), batch["frames"], self.precision)
         net = self.wrapped if train else self.nets
         disps, T, detected = net(batch["color_aug"], obj_in)
         depths = [self.models.depth.to_depth(d) for d in disps]
