@@ -44,13 +44,13 @@ class DemoError(RuntimeError):
 class DemoSettings:
     """Sizes and lengths of one demo run (the full default, or the test suite's `quick` mode)."""
 
-    size: tuple[int, int] = (320, 96)  # rendered drives = the lite networks' input
+    size: tuple[int, int] = (640, 192)  # rendered drives = ObjectNet's input (depth networks: 192x64)
     train_seeds: tuple[int, ...] = (11, 12, 13, 14)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
     train_frames: int = 100
     test_frames: int = 50
-    objects_steps: int = 600  # about 0.12 s a step on 2 idle cores
-    depth_steps: int = 450  # each of full and baseline: about 0.9 s and 0.6 s a step on 2 idle cores
+    objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
+    depth_steps: int = 600  # each of full and baseline
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto

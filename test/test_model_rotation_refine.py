@@ -96,12 +96,12 @@ def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
     net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
     cars = [make_car(np.array(c), s, r, track_id=i) for i, (c, s, r) in enumerate(CARS)]
     outputs = _outputs_for(net, cars, alpha_offset=0.25)
-    assert net.config.rotation_refine is False  # off by default
+    assert net.config.rotation_refine is True  # on by default (measured to help: docs/models.md)
 
     def by_car(dets):
         return [min(dets.objects, key=lambda d: np.linalg.norm(d.center - c.center)) for c in cars]
 
-    plain = by_car(net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99)[0])
+    plain = by_car(net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99, rotation_refine=False)[0])
     np.testing.assert_allclose([d.rotation_y for d in plain], [c.rotation_y + 0.25 for c in cars], atol=1e-9)
     outputs.box3d.requires_grad_(True)
     dets = net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99, rotation_refine=True)[0]
@@ -116,7 +116,6 @@ def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
     dets.alpha.sum().backward()
     assert outputs.box3d.grad is not None and outputs.box3d.grad[..., 6].abs().sum() > 0
     # the config key decides when decode is not told: objects.rotation_refine
-    assert ModelConfig.from_dict({"objects": {"rotation_refine": True}}).objects.rotation_refine is True
-    net.config.rotation_refine = True
+    assert ModelConfig.from_dict({"objects": {"rotation_refine": False}}).objects.rotation_refine is False
     auto = by_car(net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99)[0])
     np.testing.assert_allclose([d.rotation_y for d in auto], [d.rotation_y for d in by_car(dets)])

@@ -68,7 +68,7 @@ class ObjectsConfig:
     nms_iou: float = 0.4  # decode: 2D non-maximum suppression IoU
     max_dets: int = 40  # decode: detections kept per image after NMS
     pre_nms: int = 3000  # decode: best-scoring anchors considered by NMS
-    rotation_refine: bool = False  # decode: hill-climb rotation_y so that the projected cuboid's 2D box fits
+    rotation_refine: bool = True  # decode: hill-climb rotation_y so that the projected cuboid's 2D box fits
     # the predicted 2D box (M3D-RPN's post-optimisation)
 
 
