@@ -125,12 +125,15 @@ def quality(args, tmp: Path) -> dict:
     trs = {p: make_trainer(args.quality_model, "baseline", p, args.batch, args.bag, tmp, 0) for p in ("fp32", "bf16")}
     trs["bf16"].models.load_state_dict(trs["fp32"].models.state_dict())
     curves: dict[str, list[float]] = {"fp32": [], "bf16": []}
+    spread: dict[str, list[tuple[float, float]]] = {"fp32": [], "bf16": []}  # (std log depth, saturated share)
     ds = trs["fp32"].dataset
     for i in range(args.quality_steps):
         items = [ds[(i * args.batch + k) % len(ds)] for k in range(args.batch)]
         for p, tr in trs.items():
             torch.manual_seed(i)  # the same automasking noise for both
-            curves[p].append(tr.train_step(collate_windows(items))["loss/total"])
+            logs = tr.train_step(collate_windows(items))
+            curves[p].append(logs["loss/total"])
+            spread[p].append((logs["depth/log_std"], logs["depth/saturated"]))
         if (i + 1) % 10 == 0:
             print(f"quality step {i + 1}/{args.quality_steps}", flush=True)
     k = max(1, args.quality_steps // 5)
@@ -138,7 +141,8 @@ def quality(args, tmp: Path) -> dict:
         "model": args.quality_model, "steps": args.quality_steps, "batch": args.batch,
         "fp32_first": curves["fp32"][0], "bf16_first": curves["bf16"][0],
         "fp32_last_mean": statistics.mean(curves["fp32"][-k:]), "bf16_last_mean": statistics.mean(curves["bf16"][-k:]),
-        "curves": curves,
+        "fp32_last_spread": spread["fp32"][-1], "bf16_last_spread": spread["bf16"][-1],
+        "curves": curves, "spread": spread,
     }
 
 
