@@ -117,6 +117,18 @@ def plot_curves(curves: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
+def trained_steps(run: Path) -> int:
+    """Steps a mode's run has finished (0 for none): an interrupted run resumes from its last.pt. A run
+    stopped at step k of a longer schedule equals the first k steps of a shorter one as long as k is before
+    the shorter one's stage boundaries (lr drop and joint start at 3/4), so it can resume as that too."""
+    last = run / "checkpoints" / "last.pt"
+    if not last.exists():
+        return 0
+    from objdepth_ros.model.checkpoint import read_checkpoint
+
+    return int(read_checkpoint(last)["extra"]["train"]["step"])
+
+
 def drives(folder: Path, seeds: list[int], frames: int, threads: int) -> list[str]:
     out = []
     for s in seeds:
@@ -185,7 +197,7 @@ def main() -> int:
                 threads=args.threads, log=out / "objectnet.log")
         extra = ["--objects-checkpoint", str(obj / "checkpoints" / "last.pt")]
 
-    pending = [m for m in args.modes if not (out / m / "checkpoints" / "last.pt").exists()]
+    pending = [m for m in args.modes if trained_steps(out / m) < args.steps]
     running: dict[str, subprocess.Popen] = {}
     times: dict[str, float] = {}
     starts: dict[str, float] = {}
@@ -193,7 +205,9 @@ def main() -> int:
         while pending and len(running) < args.parallel:
             m = pending.pop(0)
             starts[m] = time.time()
-            running[m] = objdepth("train", "--config", str(cfg_path), "--data", *train_bags, "--out", str(out / m),
+            # a resumed run keeps the config it saved (the table's config with its model resolved)
+            resume = ["--resume"] if (out / m / "checkpoints" / "last.pt").exists() else ["--config", str(cfg_path)]
+            running[m] = objdepth("train", *resume, "--data", *train_bags, "--out", str(out / m),
                                   "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
                                   "--val", test_bags[0], "--no-progress", *extra, threads=args.threads,
                                   log=out / f"{m}.log")
