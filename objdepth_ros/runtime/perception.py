@@ -41,13 +41,16 @@ import torch
 from ..config_io import dataclass_from_dict
 from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
-from ..geometry.se3 import matrix_to_axis_angle
+from ..geometry.se3 import invert_transform, matrix_to_axis_angle, transform_from_parameters
+from ..model.anchors import STRIDE
 from ..model.checkpoint import load_checkpoint
 from ..model.config import PRECISION_CHOICES
 from ..model.networks import Models
+from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
+from .backends import BACKENDS, BackendChoice, OnnxEngine
 
 DEVICES = ("cpu", "cuda", "auto")
 
@@ -71,12 +74,16 @@ class PerceptionConfig:
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
+    backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
+    onnx_dir: str | None = None  # `objdepth export` output for the ONNX backends; None = export into the cache
 
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
             raise ValueError(f"perception.device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in (None, *PRECISION_CHOICES):
             raise ValueError(f"perception.precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"perception.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.window < 2:
             raise ValueError(f"perception.window must be >= 2 frames, got {self.window}")
         for name in ("scale_filter", "speed_filter"):
@@ -168,7 +175,8 @@ class Perception:
     bf16 weights), so give it its own copy (`from_checkpoint` does) and never train those modules.
     """
 
-    def __init__(self, models: Models, config: PerceptionConfig | None = None) -> None:
+    def __init__(self, models: Models, config: PerceptionConfig | None = None, *,
+                 checkpoint: str | Path | None = None, log: Any = None) -> None:
         self.config = (config or PerceptionConfig()).validate()
         self.device = resolve_device(self.config.device)
         mc = models.config
@@ -195,12 +203,21 @@ class Perception:
         self._T_odom = np.eye(4)
         self._last_stamp: int | None = None
         self._last_size: tuple[int, int] | None = None
+        self.checkpoint = checkpoint
+        self.engine: OnnxEngine | None = None  # the exported networks, for a backend other than torch
+        self.last_swap_s: float | None = None  # how long the last weight swap (re-export) took
+        self.backend_choice = BackendChoice("torch", "as configured")
+        if self.config.backend != "torch":
+            from .backend_select import select_backend
+
+            self.backend_choice, self.engine = select_backend(self, log)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None) -> Perception:
+    def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None, log: Any = None) -> Perception:
+        """Load `path`; `log(text)` hears the steps of the backend choice (export, measurements)."""
         config = (config or PerceptionConfig()).validate()
         models, _ = load_checkpoint(path, device=resolve_device(config.device))
-        return cls(models, config)
+        return cls(models, config, checkpoint=path, log=log)
 
     # ------------------------------------------------------------------------------------------ state
 
@@ -215,6 +232,12 @@ class Perception:
         """Swap in new network weights ({'depth': ..., 'pose': ..., 'objects': ...}) between two frames."""
         for name, sd in state.items():
             getattr(self.models, name).load_state_dict(sd)
+        if self.engine is not None:  # the exported files must follow the new weights
+            from .backend_select import reexport
+
+            t0 = time.perf_counter()
+            self.engine = reexport(self)
+            self.last_swap_s = time.perf_counter() - t0
 
     def warm_up(self) -> float:
         """Run every network once on a grey frame (no state change), so that the first camera frames do not
@@ -234,12 +257,18 @@ class Perception:
     # ---------------------------------------------------------------------------------------- networks
 
     def _depth(self, x: torch.Tensor) -> np.ndarray:
+        if self.engine is not None:
+            disp = torch.from_numpy(self.engine.depth_disp(x.cpu().numpy()))
+            return self.models.depth.to_depth(disp)[0, 0].numpy()
         with inference(self.precision, self.device):
             depth = self.models.depth.depth(prepare_input(x, self.channels_last))
         return depth[0, 0].float().cpu().numpy()
 
     def _pose(self, previous: torch.Tensor, current: torch.Tensor) -> np.ndarray:
         """T_t->s from the current (target) frame to the previous (source) frame."""
+        if self.engine is not None:  # PoseNet(earlier=previous, later=current), inverted (PoseNet.target_to_source)
+            out = torch.from_numpy(self.engine.pose(previous.cpu().numpy(), current.cpu().numpy()))
+            return invert_transform(transform_from_parameters(out[:, :3], out[:, 3:]))[0].double().numpy()
         with inference(self.precision, self.device):
             T = self.models.pose.target_to_source(
                 prepare_input(current, self.channels_last), prepare_input(previous, self.channels_last),
@@ -250,8 +279,13 @@ class Perception:
     def _objects(self, image: np.ndarray, K: np.ndarray) -> list[ObjectBox]:
         """Cuboids in the camera frame; box2d in pixels of `image` (the camera image as received)."""
         x = image_to_tensor(image, self.objects_input_size, self.device)
-        with inference(self.precision, self.device):
-            out = self.models.objects(prepare_input(x, self.channels_last))
+        if self.engine is not None:
+            cls, box2d, box3d = (torch.from_numpy(a) for a in self.engine.objects(x.cpu().numpy()))
+            ow, oh = self.objects_input_size
+            out = ObjectOutputs(cls, box2d, box3d, (oh // STRIDE, ow // STRIDE), (ow, oh))
+        else:
+            with inference(self.precision, self.device):
+                out = self.models.objects(prepare_input(x, self.channels_last))
         size = (image.shape[1], image.shape[0])
         objects = self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
         return self._valid_objects(objects)

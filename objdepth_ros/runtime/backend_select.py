@@ -1,0 +1,143 @@
+"""Choosing and loading the inference backend of a `runtime.Perception` (perception.backend).
+
+Kept apart from `perception.py` so that the torch-only path imports nothing of ONNX. The exported files come
+from `perception.onnx_dir` (checked against the weights and input size) or, where that is empty, are
+exported once into ~/.cache/objdepth_ros/onnx/<weights>-<WxH>/ and reused by later starts.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from .backends import (
+    ONNX_BACKENDS,
+    BackendChoice,
+    BackendError,
+    OnnxEngine,
+    _choice_key,
+    available,
+    cpu_model,
+    read_cached_choice,
+    require,
+    time_frames,
+    write_cached_choice,
+)
+from .onnx_export import ExportError, cache_root, check_manifest, export_onnx, weights_sha256
+
+if TYPE_CHECKING:
+    from .perception import Perception
+
+AUTO_FRAMES = 3  # timed frames per candidate (after one warm-up frame)
+
+
+def _say(log: Callable[[str], Any] | None, text: str) -> None:
+    if log is not None:
+        log(text)
+
+
+def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = None) -> tuple[Path, dict]:
+    """The folder of exported files for `p`'s weights and input size, and its manifest (exported if needed)."""
+    objects = p.config.objects
+    if p.config.onnx_dir:
+        folder = Path(p.config.onnx_dir)
+        return folder, check_manifest(folder, weights, p.input_size, objects)
+    folder = cache_root() / "onnx" / f"{weights[:16]}-{p.input_size[0]}x{p.input_size[1]}"
+    try:
+        return folder, check_manifest(folder, weights, p.input_size, objects)
+    except ExportError:
+        pass
+    t0 = time.perf_counter()
+    export_onnx(p.models, folder, p.input_size, checkpoint=p.checkpoint, objects=objects)
+    _say(log, f"exported the networks to ONNX in {time.perf_counter() - t0:.1f} s ({folder})")
+    return folder, check_manifest(folder, weights, p.input_size, objects)
+
+
+def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
+    """One frame's network work (depth, pose, objects when on) on `engine` (None: torch)."""
+    w, h = p.input_size
+    x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
+    ow, oh = p.objects_input_size
+    image = (np.random.default_rng(0).random((oh, ow, 3)) * 255).astype(np.uint8)
+    K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
+
+    def step() -> None:
+        saved, p.engine = p.engine, engine
+        try:
+            p._depth(x)
+            p._pose(x, x)
+            if p.config.objects:
+                p._objects(image, K)
+        finally:
+            p.engine = saved
+
+    return step
+
+
+def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
+    """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
+    backend = p.config.backend
+    if p.device.type != "cpu":
+        if backend == "auto":
+            why = f"auto: the networks run on {p.device} (the ONNX backends are CPU-only)"
+            return BackendChoice("torch", why), None
+        raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {p.device}; "
+                           "use device cpu, or backend torch")
+    if backend != "auto":
+        require(backend)
+    candidates = [backend] if backend != "auto" else [b for b in ONNX_BACKENDS if available(b)]
+    if not candidates:
+        return BackendChoice("torch", "auto: neither onnxruntime nor openvino is installed "
+                                      "(pip install -e '.[onnx]' or '.[openvino]')"), None
+    weights = weights_sha256(p.models)
+    try:
+        folder, manifest = onnx_files(p, weights, log)
+    except ExportError as exc:
+        raise BackendError(str(exc)) from exc
+    threads = torch.get_num_threads()
+    if backend != "auto":
+        return BackendChoice(backend, f"as configured ({threads} threads, fp32, files {folder})"), \
+            OnnxEngine(backend, folder, manifest, threads)
+    cpu = cpu_model()
+    key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads)
+    cache = cache_root()
+    cached = read_cached_choice(key, cache)
+    if cached and cached.get("backend") in ("torch", *candidates):
+        chosen = cached["backend"]
+        why = f"auto: cached choice for {cpu} and these weights ({cached.get('timings', '')})"
+        engine = None if chosen == "torch" else OnnxEngine(chosen, folder, manifest, threads)
+        return BackendChoice(chosen, why), engine
+    timings: dict[str, float] = {}
+    engines: dict[str, OnnxEngine] = {}
+    for name in ("torch", *candidates):
+        engine = None
+        if name != "torch":
+            engine = engines[name] = OnnxEngine(name, folder, manifest, threads)
+        timings[name] = time_frames(_frame(p, engine), AUTO_FRAMES)
+    chosen = min(timings, key=timings.get)
+    what = "depth + pose" + (" + objects" if p.config.objects else "")
+    text = ", ".join(f"{n}{' ' + p.precision if n == 'torch' else ''} {ms:.0f} ms" for n, ms in timings.items())
+    summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
+    write_cached_choice(key, {"backend": chosen, "timings": summary, "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
+    return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} threads: {summary}"), engines.get(chosen)
+
+
+def reexport(p: Perception) -> OnnxEngine:
+    """A new engine on `p`'s current weights (online fine-tuning swaps): exported into a temporary folder that
+    replaces the previous swap's folder (the runtimes hold the models in memory once loaded)."""
+    assert p.engine is not None
+    folder = Path(tempfile.mkdtemp(prefix="objdepth_onnx_"))
+    try:
+        export_onnx(p.models, folder, p.input_size, objects=p.config.objects)
+        engine = OnnxEngine(p.engine.backend, folder, check_manifest(folder, weights_sha256(p.models), p.input_size,
+                                                                      p.config.objects), p.engine.threads)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return engine

@@ -1,0 +1,162 @@
+"""Inference backends for the exported networks: ONNX Runtime and OpenVINO, and the `auto` choice.
+
+`backend: torch` runs the PyTorch modules (precision as `model.precision.resolve_precision` says).
+`onnxruntime` / `openvino` run the files of `runtime.onnx_export` (fp32) on the CPU; on CPUs without
+native bf16 they are markedly faster than PyTorch fp32 (docs/node.md, "Backends"). `auto` times each
+available candidate on a few frames at start-up, or reads the choice cached under
+~/.cache/objdepth_ros/backends.json keyed by CPU model, weights, input size and thread count, and says why.
+
+The runtimes are optional extras (`pip install -e '.[onnx]'`, `'.[openvino]'`); `BackendError` says which
+one is missing and how to install it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..atomic import write_text
+
+BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
+ONNX_BACKENDS = ("onnxruntime", "openvino")
+INSTALL = {"onnxruntime": "pip install onnxruntime onnx (or pip install -e '.[onnx]')",
+           "openvino": "pip install openvino onnx (or pip install -e '.[openvino]')"}
+CHOICE_CACHE = "backends.json"
+
+
+class BackendError(RuntimeError):
+    """A backend that cannot run here (not installed, wrong files); the message names the fix."""
+
+
+@dataclass(frozen=True)
+class BackendChoice:
+    """Which backend runs the networks, and why (for the log)."""
+
+    backend: str  # torch | onnxruntime | openvino
+    reason: str
+
+
+def available(name: str) -> bool:
+    """Whether the runtime of backend `name` (and onnx, for the export) can be imported here."""
+    if name == "torch":
+        return True
+    module = {"onnxruntime": "onnxruntime", "openvino": "openvino"}[name]
+    return importlib.util.find_spec(module) is not None and importlib.util.find_spec("onnx") is not None
+
+
+def require(name: str) -> None:
+    if name not in BACKENDS:
+        raise BackendError(f"backend must be one of {BACKENDS}, got {name!r}")
+    if not available(name):
+        raise BackendError(f"backend {name} is not installed here: {INSTALL[name]}, or use backend torch")
+
+
+def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name ('unknown CPU' where /proc/cpuinfo has none)."""
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown CPU"
+
+
+class OnnxEngine:
+    """The exported networks on one runtime: numpy float32 NCHW in, numpy out (manifest's names)."""
+
+    def __init__(self, backend: str, onnx_dir: str | Path, manifest: dict[str, Any], threads: int) -> None:
+        require(backend)
+        self.backend = backend
+        self.manifest = manifest
+        self.threads = threads
+        self.onnx_dir = Path(onnx_dir)
+        self._run: dict[str, Callable[..., list[np.ndarray]]] = {}
+        for name, entry in manifest["files"].items():
+            self._run[name] = self._load(self.onnx_dir / entry["file"], list(entry["inputs"]))
+
+    def _load(self, path: Path, inputs: list[str]) -> Callable[..., list[np.ndarray]]:
+        if self.backend == "onnxruntime":
+            import onnxruntime as ort
+
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads = self.threads
+            opts.inter_op_num_threads = 1
+            opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+            def run(*arrays: np.ndarray) -> list[np.ndarray]:
+                return session.run(None, dict(zip(inputs, arrays)))
+
+            return run
+        import openvino as ov
+
+        core = ov.Core()
+        config = {"INFERENCE_NUM_THREADS": self.threads, "PERFORMANCE_HINT": "LATENCY",
+                  "INFERENCE_PRECISION_HINT": "f32"}
+        compiled = core.compile_model(str(path), "CPU", config)
+        request = compiled.create_infer_request()
+
+        def run(*arrays: np.ndarray) -> list[np.ndarray]:
+            result = request.infer(list(arrays))
+            return [np.asarray(result[out]) for out in compiled.outputs]
+
+        return run
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._run
+
+    def depth_disp(self, image: np.ndarray) -> np.ndarray:
+        """(1, 1, H, W) sigmoid disparity of (1, 3, H, W) float32 RGB in [0, 1]."""
+        return self._run["depth"](image)[0]
+
+    def pose(self, earlier: np.ndarray, later: np.ndarray) -> np.ndarray:
+        """(1, 6) axis-angle and translation of the later camera w.r.t. the earlier one (PoseNet.forward)."""
+        return self._run["pose"](earlier, later)[0]
+
+    def objects(self, image: np.ndarray) -> list[np.ndarray]:
+        """cls_logits, box2d, box3d of (1, 3, h, w) float32 RGB in [0, 1]."""
+        return self._run["objects"](image)
+
+
+def _choice_key(cpu: str, weights: str, size: tuple[int, int], objects: bool, threads: int) -> str:
+    return f"{cpu}|{weights}|{size[0]}x{size[1]}|objects={objects}|threads={threads}"
+
+
+def read_cached_choice(key: str, cache: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((cache / CHOICE_CACHE).read_text()).get(key)
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def write_cached_choice(key: str, value: dict[str, Any], cache: Path) -> None:
+    try:
+        data = json.loads((cache / CHOICE_CACHE).read_text())
+        if not isinstance(data, dict):
+            data = {}
+    except (OSError, ValueError):
+        data = {}
+    data[key] = value
+    write_text(cache / CHOICE_CACHE, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def time_frames(step: Callable[[], Any], frames: int = 3) -> float:
+    """Median milliseconds of `step` over `frames` calls after one warm-up call."""
+    step()
+    times = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        step()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
