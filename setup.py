@@ -46,6 +46,9 @@ setup(
             "ros-jazzy-rmw-fastrtps-cpp",
         ],
         "test": ["pytest>=8", "ruff>=0.5"],
+        # optional inference backends (objdepth export, backend: onnxruntime | openvino | auto)
+        "onnx": ["onnx>=1.16", "onnxruntime>=1.18"],
+        "openvino": ["onnx>=1.16", "openvino>=2024.0"],
     },
     zip_safe=True,
     maintainer="objdepth_ros developers",

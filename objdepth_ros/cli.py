@@ -18,6 +18,7 @@ COMMAND_MODULES: list[str] = [
     "train",
     "ros",
     "eval",
+    "export",
     "viz",
     "demo",
 ]

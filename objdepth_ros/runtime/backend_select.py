@@ -141,3 +141,33 @@ def reexport(p: Perception) -> OnnxEngine:
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return engine
+
+
+def compare_with_torch(models: Any, engine: OnnxEngine, depth_frames: list[torch.Tensor],
+                       objects_frames: list[torch.Tensor] | None = None) -> dict[str, float]:
+    """Largest absolute differences between `engine` and the fp32 PyTorch networks on the frames given (RGB
+    (1, 3, H, W) in [0, 1]): sigmoid disparity, the 6 pose parameters (consecutive frames), ObjectNet class
+    scores (softmax) and raw box outputs; with the largest magnitudes of the PyTorch values, for a relative view."""
+    from .onnx_export import _fp32_copy
+
+    depth, pose, objects = (_fp32_copy(getattr(models, n)) for n in ("depth", "pose", "objects"))
+    diff = {"disp": 0.0, "pose": 0.0, "pose_scale": 0.0, "scores": 0.0, "boxes": 0.0, "boxes_scale": 0.0}
+    with torch.no_grad():
+        for i, x in enumerate(depth_frames):
+            ref = depth(x)[0].numpy()
+            diff["disp"] = max(diff["disp"], float(np.abs(engine.depth_disp(x.numpy()) - ref).max()))
+            if i:
+                prev = depth_frames[i - 1]
+                out = pose(prev, x)
+                ref = torch.cat([out.axis_angle, out.translation], 1).numpy()
+                diff["pose"] = max(diff["pose"], float(np.abs(engine.pose(prev.numpy(), x.numpy()) - ref).max()))
+                diff["pose_scale"] = max(diff["pose_scale"], float(np.abs(ref).max()))
+        for x in objects_frames or []:
+            out = objects(x)
+            cls, box2d, box3d = engine.objects(x.numpy())
+            scores = torch.softmax(torch.from_numpy(cls), -1) - torch.softmax(out.cls_logits, -1)
+            diff["scores"] = max(diff["scores"], float(scores.abs().max()))
+            for mine, ref in ((box2d, out.box2d), (box3d, out.box3d)):
+                diff["boxes"] = max(diff["boxes"], float(np.abs(mine - ref.numpy()).max()))
+                diff["boxes_scale"] = max(diff["boxes_scale"], float(ref.abs().max()))
+    return diff

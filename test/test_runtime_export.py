@@ -1,0 +1,176 @@
+"""ONNX export (`objdepth export`) and the ONNX Runtime / OpenVINO / auto backends of runtime.Perception.
+
+A lite model at 160x64 with anchors fitted on a synthetic drive (random weights): the exported networks must
+give PyTorch's outputs on the drive's real frames to within what any x86 CPU kernel changes (1e-4).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+from objdepth_ros.cli import main  # noqa: E402
+from objdepth_ros.data.synth import generate_drive  # noqa: E402
+from objdepth_ros.data.synth_config import config_from_dict  # noqa: E402
+from objdepth_ros.model.checkpoint import save_checkpoint  # noqa: E402
+from objdepth_ros.model.config import ModelConfig  # noqa: E402
+from objdepth_ros.model.networks import build_models  # noqa: E402
+from objdepth_ros.runtime import backends  # noqa: E402
+from objdepth_ros.runtime.backend_select import compare_with_torch  # noqa: E402
+from objdepth_ros.runtime.backends import BackendError, OnnxEngine  # noqa: E402
+from objdepth_ros.runtime.onnx_export import file_sha256, read_manifest, weights_sha256  # noqa: E402
+from objdepth_ros.runtime.perception import Perception, PerceptionConfig, image_to_tensor  # noqa: E402
+
+LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+TOL = 1e-4
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # exports and backend choices stay in the test
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return list(generate_drive(config_from_dict({"frames": 5, "camera": {"width": 320, "height": 96}}), 3))
+
+
+@pytest.fixture(scope="module")
+def models(drive):
+    torch.manual_seed(0)
+    m = build_models(LITE)
+    m.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    return m.eval()
+
+
+@pytest.fixture(scope="module")
+def exported(models, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("export")
+    ckpt = save_checkpoint(folder / "model.pt", models)
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(folder / "onnx")]) == 0
+    return ckpt, folder / "onnx"
+
+
+def test_export_writes_files_and_manifest(exported, models):
+    ckpt, out = exported
+    m = read_manifest(out)
+    assert sorted(p.name for p in out.iterdir()) == ["depth.onnx", "manifest.json", "objects.onnx", "pose.onnx"]
+    assert m["input_size"] == [160, 64] and m["objects_input_size"] == [160, 64]
+    assert m["checkpoint_sha256"] == file_sha256(ckpt) and m["weights_sha256"] == weights_sha256(models)
+    assert m["min_depth"] == LITE.min_depth and m["max_depth"] == LITE.max_depth
+    assert m["opset"] == 17 and m["torch_version"] == torch.__version__
+    assert m["normalisation"]["depth"] == {"mean": 0.45, "std": 0.225}
+    for entry in m["files"].values():
+        assert file_sha256(out / entry["file"]) == entry["sha256"]
+
+
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_exported_networks_match_pytorch_on_real_frames(exported, models, drive, backend):
+    if backend == "openvino":
+        pytest.importorskip("openvino")
+    _, out = exported
+    engine = OnnxEngine(backend, out, read_manifest(out), threads=1)
+    frames = [image_to_tensor(f.image, (160, 64), torch.device("cpu")) for f in drive]
+    d = compare_with_torch(models, engine, frames, frames[:2])
+    assert d["disp"] <= TOL  # sigmoid disparity in (0, 1)
+    assert d["pose"] <= TOL * d["pose_scale"] + 1e-7
+    assert d["scores"] <= TOL
+    assert d["boxes"] <= TOL * d["boxes_scale"]
+
+
+def test_perception_on_onnxruntime_gives_torch_results(exported, models, drive):
+    _, out = exported
+    runs = {}
+    for backend in ("torch", "onnxruntime"):
+        p = Perception(copy.deepcopy(models), PerceptionConfig(backend=backend, precision="fp32", onnx_dir=str(out)))
+        assert p.backend_choice.backend == backend
+        runs[backend] = [p.process(f.stamp_ns, f.image, f.K, f.frame_id) for f in drive]
+    for a, b in zip(runs["torch"], runs["onnxruntime"]):
+        rel = np.abs(a.prediction.depth - b.prediction.depth) / a.prediction.depth
+        assert rel.max() < TOL
+        if a.T_t_to_s is not None:
+            assert np.abs(a.T_t_to_s - b.T_t_to_s).max() < 1e-5
+        assert len(a.prediction.objects) == len(b.prediction.objects) > 0
+        assert max(abs(x.score - y.score) for x, y in zip(a.prediction.objects, b.prediction.objects)) < TOL
+
+
+def test_files_of_other_weights_or_size_are_refused_with_the_fix(exported, models):
+    _, out = exported
+    other = copy.deepcopy(models)
+    with torch.no_grad():
+        other.depth.decoder.disp[0].conv.bias += 1.0
+    with pytest.raises(BackendError, match="other weights.*objdepth export --checkpoint"):
+        Perception(other, PerceptionConfig(backend="onnxruntime", onnx_dir=str(out)))
+    with pytest.raises(BackendError, match="for input 160x64, not 192x64.*--size 192x64"):
+        Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", onnx_dir=str(out),
+                                                           input_size=(192, 64)))
+
+
+def test_a_swapped_file_is_refused(exported, tmp_path, models):
+    import shutil
+
+    _, out = exported
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    (bad / "pose.onnx").write_bytes((bad / "depth.onnx").read_bytes())
+    with pytest.raises(BackendError, match="pose.onnx is not the file its manifest was written with"):
+        Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", onnx_dir=str(bad)))
+
+
+def test_missing_runtime_names_the_install(models, monkeypatch):
+    monkeypatch.setattr(backends, "available", lambda name: name == "torch")
+    with pytest.raises(BackendError, match=r"backend openvino is not installed here: pip install openvino"):
+        Perception(copy.deepcopy(models), PerceptionConfig(backend="openvino"))
+    import objdepth_ros.runtime.backend_select as sel
+
+    monkeypatch.setattr(sel, "available", lambda name: name == "torch")
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="auto"))
+    assert p.backend_choice.backend == "torch" and "neither onnxruntime nor openvino" in p.backend_choice.reason
+
+
+def test_auto_exports_measures_caches_and_logs(models, drive, tmp_path):
+    said = []
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="auto", precision="fp32"), log=said.append)
+    c = p.backend_choice
+    assert c.backend in ("torch", "onnxruntime", "openvino") and c.reason.startswith("auto: measured on ")
+    assert "torch fp32" in c.reason and "onnxruntime" in c.reason and any("exported" in s for s in said)
+    cache = json.loads((tmp_path / "cache" / "objdepth_ros" / "backends.json").read_text())
+    assert [v["backend"] for v in cache.values()] == [c.backend]
+    again = Perception(copy.deepcopy(models), PerceptionConfig(backend="auto", precision="fp32"))
+    assert again.backend_choice.backend == c.backend and "cached choice" in again.backend_choice.reason
+    r = again.process(drive[0].stamp_ns, drive[0].image, drive[0].K, drive[0].frame_id)
+    assert r.prediction.depth.shape == (64, 160)
+
+
+def test_weight_swap_reexports_the_onnx_networks(models, drive):
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", precision="fp32"))
+    f = drive[0]
+    before = p.process(f.stamp_ns, f.image, f.K, f.frame_id).prediction.depth
+    new = copy.deepcopy(models)
+    with torch.no_grad():
+        new.depth.decoder.disp[0].conv.bias += 0.5
+    p.load_weights({"depth": new.depth.state_dict()})
+    assert p.last_swap_s is not None and p.last_swap_s > 0
+    p.reset()
+    after = p.process(f.stamp_ns + 10**8, f.image, f.K, f.frame_id).prediction.depth
+    ref = Perception(new, PerceptionConfig(precision="fp32")).process(f.stamp_ns, f.image, f.K, f.frame_id)
+    assert (np.abs(after - before) / before).max() > 0.1  # the swap changed the ONNX outputs
+    assert (np.abs(after - ref.prediction.depth) / ref.prediction.depth).max() < TOL
+
+
+def test_export_command_refuses_bad_input(exported, tmp_path, capsys):
+    ckpt, _ = exported
+    with pytest.raises(SystemExit):
+        main(["export", "--checkpoint", str(ckpt), "--out", str(tmp_path / "x"), "--size", "640by192"])
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(tmp_path / "x"), "--size", "100x64"]) == 1
+    assert "multiples of 32" in capsys.readouterr().err
+    assert main(["export", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "y")]) == 1
