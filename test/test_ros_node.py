@@ -369,3 +369,21 @@ def test_node_process_with_params_file_records_and_stops_cleanly_on_ctrl_c(check
     preds = list(read_predictions(rec))
     assert [p.stamp_ns for p in preds] == [f.stamp_ns for f in drive[:3]]
     assert preds[0].depth.shape == (NET[1], NET[0]) and preds[0].T_odom_camera is not None
+
+
+@pytest.mark.parametrize("onnx_dir", ["", "no-export-here"])
+def test_onnx_backend_runs_and_falls_back_to_torch_when_it_cannot(system, drive, tmp_path, monkeypatch, onnx_dir):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the export goes there, not into ~/.cache
+    ros, make, camera, out = system
+    node = make(backend="onnxruntime", onnx_dir=str(tmp_path / onnx_dir) if onnx_dir else "")
+    # an empty onnx_dir exports into the cache; a folder without an export cannot run: torch, with a warning
+    assert node.perception.backend_choice.backend == ("onnxruntime" if not onnx_dir else "torch")
+    camera.wait_matched()
+    for frame in drive[:3]:
+        camera.send(frame)
+        time.sleep(0.05)
+    _wait_counter(node, "processed", 3)
+    d = np.frombuffer(bytes(out.wait("depth/image", 3)[0].data), np.float32)
+    assert np.isfinite(d).all() and node.counters["errors"] == 0

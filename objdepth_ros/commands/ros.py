@@ -68,6 +68,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     i.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the params' device")
     i.add_argument("--precision", choices=("auto", "fp32", "bf16"),
                    help="network arithmetic (default auto: bf16 only where the hardware computes it natively)")
+    i.add_argument("--backend", choices=("torch", "onnxruntime", "openvino", "auto"),
+                   help="what runs the networks (default the params' backend, torch): auto times the installed "
+                   "runtimes on a few frames (cached per CPU model and weights) and says which it chose")
+    i.add_argument("--onnx-dir", type=Path, help="objdepth export output for the ONNX backends (default: export "
+                   "into ~/.cache/objdepth_ros/onnx)")
     i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
     i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth_colormap")
     i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
@@ -219,9 +224,16 @@ def _infer(args: argparse.Namespace) -> int:
             values["precision"] = args.precision
         if args.no_objects:
             values["perception.objects"] = False
-        perception = Perception.from_checkpoint(args.checkpoint, perception_config(values))
+        if args.backend:
+            values["backend"] = args.backend
+        if args.onnx_dir:
+            values["onnx_dir"] = str(args.onnx_dir)
+        perception = Perception.from_checkpoint(args.checkpoint, perception_config(values),
+                                                log=lambda text: print(f"objdepth infer: {text}", file=sys.stderr))
         c = perception.precision_choice
         print(f"objdepth infer: precision {c.precision} ({c.reason})", file=sys.stderr)
+        b = perception.backend_choice
+        print(f"objdepth infer: backend {b.backend} ({b.reason})", file=sys.stderr)
         frames = {**defaults(), **values}
         n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite,
                       odom_frame=frames["odom_frame"], base_frame=frames["base_frame"],

@@ -42,6 +42,7 @@ from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
 from ..runtime.adapter import OnlineAdapter
+from ..runtime.backends import BackendError
 from ..runtime.perception import Perception, PerceptionResult, colorize_depth
 from .factory import can_publish_live, message_class, rclpy_builder
 from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
@@ -149,9 +150,11 @@ class PerceptionCore:
         if perception is None:
             if not p["checkpoint"]:
                 raise ValueError("parameter 'checkpoint' is empty: give the model file, e.g. -p checkpoint:=model.pt")
-            perception = Perception.from_checkpoint(p["checkpoint"], perception_config(p))
+            perception = self._load_perception(p)
         c = perception.precision_choice
         self.get_logger().info(f"precision {c.precision} ({c.reason})")
+        b = perception.backend_choice
+        self.get_logger().info(f"backend {b.backend} ({b.reason})")
         if p["warmup"]:
             self.get_logger().info(f"networks warmed up in {perception.warm_up():.1f} s")
         self.build = rclpy_builder()
@@ -186,6 +189,19 @@ class PerceptionCore:
                                       T_base_camera=self.mount.T)
             self.recorder.__enter__()
         self.perception = perception
+
+    def _load_perception(self, p: dict) -> Perception:
+        """The checkpoint's Perception on the configured backend; one that cannot run here (not installed, ONNX
+        files of other weights or size) falls back to torch with a warning rather than not starting."""
+        config = perception_config(p)
+        try:
+            return Perception.from_checkpoint(p["checkpoint"], config, log=self.get_logger().info)
+        except BackendError as exc:
+            if config.backend == "torch":
+                raise
+            self.get_logger().warning(f"backend {config.backend} cannot run ({exc}); running on torch instead")
+            config.backend = "torch"
+            return Perception.from_checkpoint(p["checkpoint"], config)
 
     def _activate(self, worker_thread: bool) -> None:
         p = self.params

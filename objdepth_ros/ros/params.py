@@ -46,6 +46,12 @@ PARAMS: tuple[Param, ...] = (
     Param("device", "cpu", "cpu | cuda | auto (cuda when available)"),
     Param("precision", "auto", "auto | fp32 | bf16; auto: bf16 only where the CPU/GPU computes it natively and faster;"
           " empty = the checkpoint's setting"),
+    Param("backend", "torch",
+          "torch | onnxruntime | openvino | auto: what runs the networks; auto times the installed ones on a few "
+          "frames at start-up (cached per CPU model and weights) and logs its choice; a backend that cannot run "
+          "falls back to torch with a warning"),
+    Param("onnx_dir", "", "objdepth export output for the onnxruntime / openvino backends; empty = export into "
+          "~/.cache/objdepth_ros/onnx at start-up"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
     Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
@@ -175,6 +181,8 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
     return PerceptionConfig.from_dict({
         **sub,
         "device": str(v["device"]),
+        "backend": str(v["backend"]),
+        "onnx_dir": str(v["onnx_dir"]) or None,
         "precision": str(v["precision"]) or None,
         "channels_last": None if not memory else memory == "channels_last",
         "score_threshold": None if score < 0 else score,

@@ -103,7 +103,7 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
         raise BackendError(str(exc)) from exc
     threads = torch.get_num_threads()
     if backend != "auto":
-        return BackendChoice(backend, f"as configured ({threads} threads, fp32, files {folder})"), \
+        return BackendChoice(backend, f"as configured (fp32, {threads} thread(s), files {folder})"), \
             OnnxEngine(backend, folder, manifest, threads)
     cpu = cpu_model()
     key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads)
@@ -126,7 +126,7 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
     text = ", ".join(f"{n}{' ' + p.precision if n == 'torch' else ''} {ms:.0f} ms" for n, ms in timings.items())
     summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
     write_cached_choice(key, {"backend": chosen, "timings": summary, "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
-    return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} threads: {summary}"), engines.get(chosen)
+    return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} thread(s): {summary}"), engines.get(chosen)
 
 
 def reexport(p: Perception) -> OnnxEngine:
