@@ -7,7 +7,8 @@ adds PyTorch bf16 channels-last), ONNX Runtime (CPU provider) and OpenVINO (CPU,
 interleaved, one call each in turn, so machine load hits them alike; the table gives medians. "pipeline"
 is `Perception.process` on real synthetic frames (resize, networks, decoding with NMS at score threshold
 0.5, tracking, scale correction). FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); the share
-of peak is against `--peak` GFLOP/s (default 190: the fp32 FMA peak of 2 AVX2 cores at ~3 GHz).
+of peak is against `--core-peak` GFLOP/s times the threads (default 95 per core: 2 AVX2 cores ~ 190 GFLOP/s
+fp32 FMA).
 
     PYTHONPATH=. OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/bench_backends.py --threads 2 --repeats 7
 
@@ -144,7 +145,7 @@ def bench_model(label: str, config: ModelConfig, args: argparse.Namespace, drive
             row[f"{part}_ms"] = ms
             if part in flops:
                 row[f"{part}_gflop"] = flops[part]
-                row[f"{part}_peak"] = flops[part] / (ms / 1e3) / args.peak
+                row[f"{part}_peak"] = flops[part] / (ms / 1e3) / (args.core_peak * args.threads)
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows
@@ -161,7 +162,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=2, help="intra-op threads of every backend (default 2)")
     parser.add_argument("--repeats", type=int, default=7, help="timed calls per backend and part (default 7)")
-    parser.add_argument("--peak", type=float, default=190.0, help="fp32 peak GFLOP/s for the share (default 190)")
+    parser.add_argument("--core-peak", type=float, default=95.0,
+                        help="fp32 peak GFLOP/s of one core, for the share of peak (default 95: AVX2 FMA, ~3 GHz)")
     parser.add_argument("--bf16", action="store_true", help="also PyTorch bf16 channels-last (slow where emulated)")
     parser.add_argument("--models", nargs="+", default=["paper", "lite"], choices=("paper", "lite"))
     parser.add_argument("--json", type=Path, help="also write the rows here")
@@ -194,7 +196,7 @@ def main() -> int:
         f"{r['objects_gflop']:.1f}" for r in rows if r["backend"] == "torch fp32"))
     if args.json:
         args.json.write_text(json.dumps({"cpu": cpu_model(), "capability": cap, "threads": args.threads,
-                                         "load_average": load, "peak": args.peak, "rows": rows}, indent=1))
+                                         "load_average": load, "core_peak": args.core_peak, "rows": rows}, indent=1))
     return 0
 
 

@@ -35,6 +35,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "the checkpoint's (its anchors are sized for it)")
     p.add_argument("--no-objects", action="store_true", help="export DepthNet and PoseNet only")
     p.add_argument("--no-check", action="store_true", help="skip the comparison with PyTorch")
+    p.add_argument("--int8", action="store_true",
+                   help="also int8 DepthNet and PoseNet (ONNX Runtime static quantization), kept only if abs rel on "
+                   "--heldout worsens by at most 2 %% relative (use them with int8: true / objdepth infer --int8)")
+    p.add_argument("--calib", type=Path, metavar="BAG", help="with --int8: calibration frames (>= 16) from this bag")
+    p.add_argument("--heldout", type=Path, metavar="BAG",
+                   help="with --int8: a drive with ground-truth depth, other than the calibration one "
+                   "(objdepth synth --seed N)")
+    p.add_argument("--force-int8", action="store_true", help="keep the int8 files whatever their accuracy cost")
     p.set_defaults(func=_run)
 
 
@@ -45,10 +53,11 @@ def _run(args: argparse.Namespace) -> int:
         print("objdepth export: the onnx package is not installed: pip install onnx (or pip install -e '.[onnx]')",
               file=sys.stderr)
         return 2
-    import torch
-
+    if args.int8 and (args.calib is None or args.heldout is None):
+        print("objdepth export: --int8 needs --calib BAG (calibration frames) and --heldout BAG (a drive with "
+              "ground-truth depth to measure the accuracy cost on)", file=sys.stderr)
+        return 2
     from ..model.checkpoint import CheckpointError, load_checkpoint
-    from ..runtime.backends import OnnxEngine, available
     from ..runtime.onnx_export import ExportError, export_onnx
 
     try:
@@ -61,13 +70,46 @@ def _run(args: argparse.Namespace) -> int:
     w, h = manifest["input_size"]
     print(f"objdepth export: wrote {', '.join(e['file'] for e in manifest['files'].values())} and manifest.json "
           f"to {args.out} ({w}x{h}, opset {manifest['opset']})", file=sys.stderr)
-    if args.no_check:
-        return 0
+    if not args.no_check:
+        _check(args, models, manifest)
+    if args.int8:
+        return _int8(args)
+    return 0
+
+
+def _int8(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..data.bag import BagSchemaError
+    from ..runtime.backends import BackendError
+    from ..runtime.int8 import Int8Error, quantize_export
+
+    try:
+        r = quantize_export(args.out, args.calib, args.heldout, threads=torch.get_num_threads(),
+                            force=args.force_int8)
+    except (Int8Error, BackendError, BagSchemaError, FileNotFoundError, ValueError) as exc:
+        print(f"objdepth export: {exc}", file=sys.stderr)
+        return 1
+    print(f"objdepth export: int8 depth/pose kept (calibrated on {r['calibration_frames']} frames in "
+          f"{r['quantize_s']:.0f} s): abs rel {r['abs_rel_fp32']:.4f} fp32 -> {r['abs_rel_int8']:.4f} int8 "
+          f"({100 * r['abs_rel_change']:+.1f} %) on {r['heldout_frames']} held-out frames, pose max |diff| "
+          f"{r['pose_max_abs_diff']:.2g}; DepthNet {r['depth_ms']['fp32']:.0f} -> {r['depth_ms']['int8']:.0f} ms, "
+          f"PoseNet {r['pose_ms']['fp32']:.0f} -> {r['pose_ms']['int8']:.0f} ms ({r['threads']} thread(s))",
+          file=sys.stderr)
+    return 0
+
+
+def _check(args: argparse.Namespace, models, manifest: dict) -> None:
+    import torch
+
+    from ..runtime.backends import OnnxEngine, available
+
+    w, h = manifest["input_size"]
     backend = next((b for b in ("onnxruntime", "openvino") if available(b)), None)
     if backend is None:
         print("objdepth export: no runtime to check the files with (pip install onnxruntime); not checked",
               file=sys.stderr)
-        return 0
+        return
     from ..runtime.backend_select import compare_with_torch
 
     engine = OnnxEngine(backend, args.out, manifest, torch.get_num_threads())
@@ -79,4 +121,3 @@ def _run(args: argparse.Namespace) -> int:
     print(f"objdepth export: {backend} vs PyTorch on random frames: disparity max |diff| {d['disp']:.2g}, pose "
           f"{d['pose']:.2g} (of {d['pose_scale']:.2g}), object scores {d['scores']:.2g}, boxes {d['boxes']:.2g} "
           f"(of {d['boxes_scale']:.2g})", file=sys.stderr)
-    return 0

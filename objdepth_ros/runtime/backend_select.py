@@ -84,6 +84,8 @@ def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
 def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
     """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
     backend = p.config.backend
+    if p.config.int8 and backend == "torch":
+        raise BackendError("int8 runs on the ONNX backends only: set backend onnxruntime, openvino or auto")
     if p.device.type != "cpu":
         if backend == "auto":
             why = f"auto: the networks run on {p.device} (the ONNX backends are CPU-only)"
@@ -99,14 +101,19 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
     weights = weights_sha256(p.models)
     try:
         folder, manifest = onnx_files(p, weights, log)
+        if p.config.int8:
+            from .int8 import int8_manifest
+
+            manifest = int8_manifest(manifest, folder)
     except ExportError as exc:
         raise BackendError(str(exc)) from exc
     threads = torch.get_num_threads()
     if backend != "auto":
-        return BackendChoice(backend, f"as configured (fp32, {threads} thread(s), files {folder})"), \
-            OnnxEngine(backend, folder, manifest, threads)
+        arithmetic = "int8 depth/pose" if p.config.int8 else "fp32"
+        why = f"as configured ({arithmetic}, {threads} thread(s), files {folder})"
+        return BackendChoice(backend, why), OnnxEngine(backend, folder, manifest, threads)
     cpu = cpu_model()
-    key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads)
+    key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads) + ("|int8" if p.config.int8 else "")
     cache = cache_root()
     cached = read_cached_choice(key, cache)
     if cached and cached.get("backend") in ("torch", *candidates):

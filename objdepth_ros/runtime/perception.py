@@ -76,6 +76,7 @@ class PerceptionConfig:
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
     backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
     onnx_dir: str | None = None  # `objdepth export` output for the ONNX backends; None = export into the cache
+    int8: bool = False  # ONNX backends: DepthNet and PoseNet from the export's accepted int8 files (runtime.int8)
 
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
