@@ -13,6 +13,7 @@ objdepth:
     precision: "auto"                       # auto | fp32 | bf16 (auto: bf16 only where native and faster); empty = the checkpoint's
     backend: "torch"                        # torch | onnxruntime | openvino | auto (times the installed ones at start-up)
     onnx_dir: ""                            # objdepth export output for the ONNX backends; empty = export into ~/.cache/objdepth_ros
+    int8: false                             # ONNX backends: int8 DepthNet/PoseNet of objdepth export --int8
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
     threads: 0                              # torch intra-op threads for inference; 0 = torch's default
     warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up

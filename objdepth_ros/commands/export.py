@@ -93,7 +93,8 @@ def _int8(args: argparse.Namespace) -> int:
     print(f"objdepth export: int8 depth/pose kept (calibrated on {r['calibration_frames']} frames in "
           f"{r['quantize_s']:.0f} s): abs rel {r['abs_rel_fp32']:.4f} fp32 -> {r['abs_rel_int8']:.4f} int8 "
           f"({100 * r['abs_rel_change']:+.1f} %) on {r['heldout_frames']} held-out frames, pose max |diff| "
-          f"{r['pose_max_abs_diff']:.2g}; DepthNet {r['depth_ms']['fp32']:.0f} -> {r['depth_ms']['int8']:.0f} ms, "
+          f"{r['pose_max_abs_diff']:.2g} (of {r['pose_max_abs']:.2g}); DepthNet {r['depth_ms']['fp32']:.0f} -> "
+          f"{r['depth_ms']['int8']:.0f} ms, "
           f"PoseNet {r['pose_ms']['fp32']:.0f} -> {r['pose_ms']['int8']:.0f} ms ({r['threads']} thread(s))",
           file=sys.stderr)
     return 0
@@ -118,6 +119,6 @@ def _check(args: argparse.Namespace, models, manifest: dict) -> None:
     ow, oh = manifest["objects_input_size"]
     obj = [torch.rand(1, 3, oh, ow, generator=g)] if "objects" in manifest["files"] else None
     d = compare_with_torch(models, engine, frames, obj)
+    objects = f", object scores {d['scores']:.2g}, boxes {d['boxes']:.2g} (of {d['boxes_scale']:.2g})" if obj else ""
     print(f"objdepth export: {backend} vs PyTorch on random frames: disparity max |diff| {d['disp']:.2g}, pose "
-          f"{d['pose']:.2g} (of {d['pose_scale']:.2g}), object scores {d['scores']:.2g}, boxes {d['boxes']:.2g} "
-          f"(of {d['boxes_scale']:.2g})", file=sys.stderr)
+          f"{d['pose']:.2g} (of {d['pose_scale']:.2g}){objects}", file=sys.stderr)

@@ -73,6 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "runtimes on a few frames (cached per CPU model and weights) and says which it chose")
     i.add_argument("--onnx-dir", type=Path, help="objdepth export output for the ONNX backends (default: export "
                    "into ~/.cache/objdepth_ros/onnx)")
+    i.add_argument("--int8", action="store_true", help="ONNX backends: DepthNet and PoseNet from the export's int8 "
+                   "files (objdepth export --int8)")
     i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
     i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth_colormap")
     i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
@@ -228,6 +230,8 @@ def _infer(args: argparse.Namespace) -> int:
             values["backend"] = args.backend
         if args.onnx_dir:
             values["onnx_dir"] = str(args.onnx_dir)
+        if args.int8:
+            values["int8"] = True
         perception = Perception.from_checkpoint(args.checkpoint, perception_config(values),
                                                 log=lambda text: print(f"objdepth infer: {text}", file=sys.stderr))
         c = perception.precision_choice

@@ -52,6 +52,8 @@ PARAMS: tuple[Param, ...] = (
           "falls back to torch with a warning"),
     Param("onnx_dir", "", "objdepth export output for the onnxruntime / openvino backends; empty = export into "
           "~/.cache/objdepth_ros/onnx at start-up"),
+    Param("int8", False, "onnxruntime / openvino: DepthNet and PoseNet from the export's int8 files (objdepth export "
+          "--int8 --calib BAG --heldout BAG); ObjectNet stays fp32"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
     Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
@@ -183,6 +185,7 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
         "device": str(v["device"]),
         "backend": str(v["backend"]),
         "onnx_dir": str(v["onnx_dir"]) or None,
+        "int8": bool(v["int8"]),
         "precision": str(v["precision"]) or None,
         "channels_last": None if not memory else memory == "channels_last",
         "score_threshold": None if score < 0 else score,

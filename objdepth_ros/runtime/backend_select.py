@@ -84,8 +84,6 @@ def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
 def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
     """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
     backend = p.config.backend
-    if p.config.int8 and backend == "torch":
-        raise BackendError("int8 runs on the ONNX backends only: set backend onnxruntime, openvino or auto")
     if p.device.type != "cpu":
         if backend == "auto":
             why = f"auto: the networks run on {p.device} (the ONNX backends are CPU-only)"

@@ -62,15 +62,19 @@ class _Reader:
 
 def _quantize(src: Path, dst: Path, feeds: list[dict[str, np.ndarray]]) -> None:
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
 
     reader = type("Reader", (_Reader, CalibrationDataReader), {})(feeds)
     tmp = dst.with_name(f".{dst.name}.partial")
+    pre = dst.with_name(f".{dst.name}.pre.onnx")
     try:
-        quantize_static(str(src), str(tmp), reader, quant_format=QuantFormat.QDQ, per_channel=True,
+        quant_pre_process(str(src), str(pre))  # shape inference and graph fusions, as onnxruntime recommends
+        quantize_static(str(pre), str(tmp), reader, quant_format=QuantFormat.QDQ, per_channel=True,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
         tmp.replace(dst)
     finally:
         tmp.unlink(missing_ok=True)
+        pre.unlink(missing_ok=True)
 
 
 def abs_rel(pred: np.ndarray, gt: np.ndarray, max_depth: float = 80.0) -> tuple[float, int]:
@@ -109,7 +113,7 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
     lo, hi = manifest["min_depth"], manifest["max_depth"]
     a, b = 1.0 / lo - 1.0 / hi, 1.0 / hi
     sums = {"fp32": [0.0, 0], "int8": [0.0, 0]}
-    pose_diff = 0.0
+    pose_diff = pose_scale = 0.0
     for i, (x, frame) in enumerate(heldout):
         gt = frame.depth
         for name, engine in (("fp32", fp32), ("int8", int8)):
@@ -120,14 +124,16 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
             sums[name][1] += n
         if i:
             prev = heldout[i - 1][0]
-            pose_diff = max(pose_diff, float(np.abs(int8.pose(prev, x) - fp32.pose(prev, x)).max()))
+            ref = fp32.pose(prev, x)
+            pose_diff = max(pose_diff, float(np.abs(int8.pose(prev, x) - ref).max()))
+            pose_scale = max(pose_scale, float(np.abs(ref).max()))
     rel = {k: s / max(n, 1) for k, (s, n) in sums.items()}
     x = heldout[0][0]
     report = {
         "calibration_bag": str(calib_bag), "calibration_frames": len(calib), "heldout_bag": str(heldout_bag),
         "heldout_frames": len(heldout), "abs_rel_fp32": rel["fp32"], "abs_rel_int8": rel["int8"],
         "abs_rel_change": rel["int8"] / rel["fp32"] - 1 if rel["fp32"] > 0 else 0.0,
-        "pose_max_abs_diff": pose_diff, "quantize_s": seconds, "threads": threads,
+        "pose_max_abs_diff": pose_diff, "pose_max_abs": pose_scale, "quantize_s": seconds, "threads": threads,
         "depth_ms": {"fp32": time_frames(lambda: fp32.depth_disp(x)), "int8": time_frames(lambda: int8.depth_disp(x))},
         "pose_ms": {"fp32": time_frames(lambda: fp32.pose(x, x)), "int8": time_frames(lambda: int8.pose(x, x))},
         "accepted": False,

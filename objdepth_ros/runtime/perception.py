@@ -85,6 +85,9 @@ class PerceptionConfig:
             raise ValueError(f"perception.precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"perception.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.int8 and self.backend == "torch":
+            raise ValueError("perception.int8 runs on the ONNX backends only: set backend onnxruntime, openvino or "
+                             "auto, or int8 false")
         if self.window < 2:
             raise ValueError(f"perception.window must be >= 2 frames, got {self.window}")
         for name in ("scale_filter", "speed_filter"):
