@@ -174,3 +174,52 @@ def test_export_command_refuses_bad_input(exported, tmp_path, capsys):
     assert main(["export", "--checkpoint", str(ckpt), "--out", str(tmp_path / "x"), "--size", "100x64"]) == 1
     assert "multiples of 32" in capsys.readouterr().err
     assert main(["export", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(tmp_path / "y")]) == 1
+
+
+def _bag(path, frames, seed):
+    from test_train_helpers import write_drive
+
+    return write_drive(path, frames, seed, size=(320, 96))
+
+
+def test_int8_needs_16_calibration_frames(exported, tmp_path, capsys):
+    pytest.importorskip("onnxruntime.quantization")
+    ckpt, _ = exported
+    small, held = _bag(tmp_path / "calib", 8, 11), _bag(tmp_path / "held", 3, 12)
+    out = tmp_path / "q"
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(out), "--no-check", "--int8", "--calib",
+                 str(small), "--heldout", str(held)]) == 1
+    err = capsys.readouterr().err
+    assert "has 8 frames; int8 calibration needs at least 16" in err and "objdepth synth --frames 32" in err
+    assert "int8" not in read_manifest(out) and not (out / "depth.int8.onnx").exists()
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(out), "--int8"]) == 2
+
+
+def test_int8_is_measured_kept_or_refused_and_runs(exported, models, drive, tmp_path, monkeypatch):
+    pytest.importorskip("onnxruntime.quantization")
+    import shutil
+
+    from objdepth_ros.runtime import int8
+
+    _, fp32 = exported
+    folder = tmp_path / "q"
+    shutil.copytree(fp32, folder)
+    calib, held = _bag(tmp_path / "calib", 16, 11), _bag(tmp_path / "held", 3, 12)
+    monkeypatch.setattr(int8, "MAX_ABS_REL_LOSS", -1.0)  # any cost at all is too much: refused
+    with pytest.raises(int8.Int8Error, match=r"int8 worsens abs rel .* limit .*not kept"):
+        int8.quantize_export(folder, calib, held)
+    assert not (folder / "depth.int8.onnx").exists() and "int8" not in read_manifest(folder)
+    with pytest.raises(BackendError, match="holds no accepted int8 models; objdepth export"):
+        Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", onnx_dir=str(folder), int8=True))
+    report = int8.quantize_export(folder, calib, held, force=True)
+    assert report["accepted"] and report["calibration_frames"] == 16 and report["heldout_frames"] == 3
+    assert report["abs_rel_fp32"] > 0 and report["abs_rel_int8"] > 0 and report["pose_max_abs_diff"] >= 0
+    assert set(read_manifest(folder)["int8"]["files"]) == {"depth", "pose"}
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", onnx_dir=str(folder), int8=True))
+    assert "int8" in p.backend_choice.reason
+    ref = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"))
+    f = drive[0]
+    d8, d32 = (q.process(f.stamp_ns, f.image, f.K, f.frame_id).prediction.depth for q in (p, ref))
+    assert np.median(np.abs(d8 - d32) / d32) < 0.05  # int8, not equal, but the same depth map
+    with pytest.raises(ValueError, match="int8 runs on the ONNX backends only"):
+        PerceptionConfig(int8=True).validate()
