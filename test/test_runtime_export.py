@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -158,8 +159,11 @@ def test_weight_swap_reexports_the_onnx_networks(models, drive):
     new = copy.deepcopy(models)
     with torch.no_grad():
         new.depth.decoder.disp[0].conv.bias += 0.5
+    t0 = time.perf_counter()
     p.load_weights({"depth": new.depth.state_dict()})
-    assert p.last_swap_s is not None and p.last_swap_s > 0
+    assert time.perf_counter() - t0 < 1.0 and p.swaps == 0  # the re-export runs in the background
+    p.finish_swaps()
+    assert p.swaps == 1 and p.last_swap_s > 0
     p.reset()
     after = p.process(f.stamp_ns + 10**8, f.image, f.K, f.frame_id).prediction.depth
     ref = Perception(new, PerceptionConfig(precision="fp32")).process(f.stamp_ns, f.image, f.K, f.frame_id)

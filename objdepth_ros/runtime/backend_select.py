@@ -7,10 +7,12 @@ exported once into ~/.cache/objdepth_ros/onnx/<weights>-<WxH>/ and reused by lat
 
 from __future__ import annotations
 
+import copy
 import shutil
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,7 +57,7 @@ def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = N
     except ExportError:
         pass
     t0 = time.perf_counter()
-    export_onnx(p.models, folder, p.input_size, checkpoint=p.checkpoint, objects=objects)
+    export_onnx(p.export_models, folder, p.input_size, checkpoint=p.checkpoint, objects=objects)
     _say(log, f"exported the networks to ONNX in {time.perf_counter() - t0:.1f} s ({folder})")
     return folder, check_manifest(folder, weights, p.input_size, objects)
 
@@ -96,7 +98,7 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
     if not candidates:
         return BackendChoice("torch", "auto: neither onnxruntime nor openvino is installed "
                                       "(pip install -e '.[onnx]' or '.[openvino]')"), None
-    weights = weights_sha256(p.models)
+    weights = weights_sha256(p.export_models)
     try:
         folder, manifest = onnx_files(p, weights, log)
         if p.config.int8:
@@ -134,18 +136,28 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
     return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} thread(s): {summary}"), engines.get(chosen)
 
 
-def reexport(p: Perception) -> OnnxEngine:
-    """A new engine on `p`'s current weights (online fine-tuning swaps): exported into a temporary folder that
-    replaces the previous swap's folder (the runtimes hold the models in memory once loaded)."""
+def start_reexport(p: Perception) -> Future:
+    """Export `p`'s current weights and load them on its backend in a background thread (online fine-tuning
+    swaps), so that no frame waits: the future gives (engine, seconds). The weights are copied now, in the
+    caller's thread; the files go to a temporary folder, removed once the runtime holds the model in memory."""
     assert p.engine is not None
-    folder = Path(tempfile.mkdtemp(prefix="objdepth_onnx_"))
-    try:
-        export_onnx(p.models, folder, p.input_size, objects=p.config.objects)
-        engine = OnnxEngine(p.engine.backend, folder, check_manifest(folder, weights_sha256(p.models), p.input_size,
-                                                                      p.config.objects), p.engine.threads)
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
-    return engine
+    models = copy.deepcopy(p.export_models)
+    backend, threads, size, objects = p.engine.backend, p.engine.threads, p.input_size, p.config.objects
+    if p._swapper is None:
+        p._swapper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="objdepth_onnx_swap")
+
+    def job() -> tuple[OnnxEngine, float]:
+        t0 = time.perf_counter()
+        folder = Path(tempfile.mkdtemp(prefix="objdepth_onnx_"))
+        try:
+            export_onnx(models, folder, size, objects=objects)
+            manifest = check_manifest(folder, weights_sha256(models), size, objects)
+            engine = OnnxEngine(backend, folder, manifest, threads)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        return engine, time.perf_counter() - t0
+
+    return p._swapper.submit(job)
 
 
 def compare_with_torch(models: Any, engine: OnnxEngine, depth_frames: list[torch.Tensor],

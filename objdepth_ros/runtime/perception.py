@@ -27,6 +27,7 @@ than `max_gap_s` resets the window and tracks (the motion across it is unknown) 
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import deque
@@ -195,7 +196,10 @@ class Perception:
                 "train ObjectNet first, or set perception.objects false to run depth and ego-motion only"
             )
         self.models = models.to(self.device).eval()
-        bf16 = self.precision == "bf16"  # weights stored in bf16 too: autocast need not cast them every call
+        bf16 = self.precision == "bf16"
+        # what the ONNX backends export: the fp32 weights (bf16-stored ones would round them)
+        self.export_models = copy.deepcopy(self.models).cpu() if bf16 and self.config.backend != "torch" \
+            else self.models  # weights stored in bf16 too: autocast need not cast them every call
         for net in (self.models.depth, self.models.pose, self.models.objects):
             prepare_module(net, self.channels_last, bf16_weights=bf16)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
@@ -209,7 +213,10 @@ class Perception:
         self._last_size: tuple[int, int] | None = None
         self.checkpoint = checkpoint
         self.engine: OnnxEngine | None = None  # the exported networks, for a backend other than torch
-        self.last_swap_s: float | None = None  # how long the last weight swap (re-export) took
+        self.last_swap_s: float | None = None  # how long the last weight swap (re-export in the background) took
+        self._swaps: list[Any] = []  # futures of background re-exports, oldest first
+        self._swapper: Any = None  # their one worker thread
+        self.swaps = 0  # re-exported engines put in
         self.backend_choice = BackendChoice("torch", "as configured")
         if self.config.backend != "torch":
             from .backend_select import select_backend
@@ -236,12 +243,22 @@ class Perception:
         """Swap in new network weights ({'depth': ..., 'pose': ..., 'objects': ...}) between two frames."""
         for name, sd in state.items():
             getattr(self.models, name).load_state_dict(sd)
-        if self.engine is not None:  # the exported files must follow the new weights
-            from .backend_select import reexport
+            if self.export_models is not self.models:
+                getattr(self.export_models, name).load_state_dict(sd)
+        if self.engine is not None:  # the exported networks follow, re-exported in the background
+            from .backend_select import start_reexport
 
-            t0 = time.perf_counter()
-            self.engine = reexport(self)
-            self.last_swap_s = time.perf_counter() - t0
+            self._swaps.append(start_reexport(self))
+
+    def _take_swaps(self, wait: bool = False) -> None:
+        """Put in the newest re-exported engine that is ready (all of them with `wait`); errors are raised."""
+        while self._swaps and (wait or self._swaps[0].done()):
+            self.engine, self.last_swap_s = self._swaps.pop(0).result()
+            self.swaps += 1
+
+    def finish_swaps(self) -> None:
+        """Wait for the background re-exports in flight and use the last (tests, shutdown)."""
+        self._take_swaps(wait=True)
 
     def warm_up(self) -> float:
         """Run every network once on a grey frame (no state change), so that the first camera frames do not
@@ -309,6 +326,8 @@ class Perception:
     def process(self, stamp_ns: int, image: np.ndarray, K: np.ndarray, frame_id: str) -> PerceptionResult:
         """Run the pipeline on one frame (RGB uint8 (H, W, 3), K of that image); see the module docstring."""
         t0 = time.perf_counter()
+        if self._swaps:
+            self._take_swaps()
         image, K = check_input(image, K)
         stamp_ns = int(stamp_ns)
         reset = self._check_time(stamp_ns)
