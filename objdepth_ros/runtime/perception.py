@@ -196,10 +196,10 @@ class Perception:
                 "train ObjectNet first, or set perception.objects false to run depth and ego-motion only"
             )
         self.models = models.to(self.device).eval()
-        bf16 = self.precision == "bf16"
+        bf16 = self.precision == "bf16"  # weights stored in bf16 too: autocast need not cast them every call
         # what the ONNX backends export: the fp32 weights (bf16-stored ones would round them)
         self.export_models = copy.deepcopy(self.models).cpu() if bf16 and self.config.backend != "torch" \
-            else self.models  # weights stored in bf16 too: autocast need not cast them every call
+            else self.models
         for net in (self.models.depth, self.models.pose, self.models.objects):
             prepare_module(net, self.channels_last, bf16_weights=bf16)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
