@@ -41,19 +41,22 @@ from objdepth_ros.runtime.perception import Perception, PerceptionConfig
 
 STAGES = ("prepare", "depth", "pose", "objects", "tracking", "total")
 VARIANTS = {"fp32_nchw": ("fp32", False), "bf16_channels_last": ("bf16", True)}
+ONNX_VARIANTS = ("onnxruntime", "openvino")  # --backends: the exported networks (fp32) on these runtimes
 
 
 def median(xs):
     return float(statistics.median(xs)) if xs else float("nan")
 
 
-def stage_latency(models, frames, repeats: int) -> dict:
-    """Median ms per stage for each variant; the variants alternate frame by frame."""
+def stage_latency(models, frames, repeats: int, backends: tuple[str, ...] = ()) -> dict:
+    """Median ms per stage for each variant (and each of `backends`); they alternate frame by frame."""
     pipes = {name: Perception(copy.deepcopy(models), PerceptionConfig(precision=p, channels_last=cl))
              for name, (p, cl) in VARIANTS.items()}  # each converts its own copy in place
+    for backend in backends:  # exported into the cache (~/.cache/objdepth_ros/onnx) once
+        pipes[backend] = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32", backend=backend))
     for pipe in pipes.values():
         pipe.warm_up()
-    times = {name: {s: [] for s in STAGES} for name in VARIANTS}
+    times = {name: {s: [] for s in STAGES} for name in pipes}
     for r in range(repeats):
         for k, frame in enumerate(frames):
             for name, pipe in pipes.items():
@@ -64,7 +67,7 @@ def stage_latency(models, frames, repeats: int) -> dict:
                 for s in STAGES:
                     times[name][s].append(res.timings[s])
     out = {}
-    for name in VARIANTS:
+    for name in pipes:
         med = {s: median(v) for s, v in times[name].items()}
         med["depth_pose_hz"] = 1e3 / (med["prepare"] + med["depth"] + med["pose"] + med["tracking"])
         med["full_hz"] = 1e3 / med["total"]
@@ -185,6 +188,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=15.0, help="length of the 10 Hz run")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-node", action="store_true", help="stage latency only")
+    ap.add_argument("--backends", nargs="+", default=[], choices=ONNX_VARIANTS,
+                    help="also the stage latency on these backends (exported networks, fp32; needs the extras)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -199,7 +204,7 @@ def main() -> int:
     result = {"config": args.config, "size": [w, h], "threads": args.threads, "torch": torch.__version__,
               "cpu_count": os.cpu_count(), "load_average_start": os.getloadavg()}
     print(f"stage latency, {args.config} networks at {w}x{h}, {args.threads} threads ...", file=sys.stderr)
-    result["stages_ms"] = stage_latency(models, frames, args.repeats)
+    result["stages_ms"] = stage_latency(models, frames, args.repeats, tuple(args.backends))
     print(json.dumps(result["stages_ms"], indent=1), file=sys.stderr)
     if not args.no_node:
         with tempfile.TemporaryDirectory() as tmp:
