@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import time
 
 import numpy as np
 import pytest
@@ -159,9 +158,8 @@ def test_weight_swap_reexports_the_onnx_networks(models, drive):
     new = copy.deepcopy(models)
     with torch.no_grad():
         new.depth.decoder.disp[0].conv.bias += 0.5
-    t0 = time.perf_counter()
     p.load_weights({"depth": new.depth.state_dict()})
-    assert time.perf_counter() - t0 < 1.0 and p.swaps == 0  # the re-export runs in the background
+    assert p.swaps == 0 and len(p._swaps) == 1  # the re-export runs in the background; frames go on meanwhile
     p.finish_swaps()
     assert p.swaps == 1 and p.last_swap_s > 0
     p.reset()
