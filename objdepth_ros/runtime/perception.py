@@ -27,6 +27,7 @@ than `max_gap_s` resets the window and tracks (the motion across it is unknown) 
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import deque
@@ -41,13 +42,16 @@ import torch
 from ..config_io import dataclass_from_dict
 from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
-from ..geometry.se3 import matrix_to_axis_angle
+from ..geometry.se3 import invert_transform, matrix_to_axis_angle, transform_from_parameters
+from ..model.anchors import STRIDE
 from ..model.checkpoint import load_checkpoint
 from ..model.config import PRECISION_CHOICES
 from ..model.networks import Models
+from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
+from .backends import BACKENDS, BackendChoice, OnnxEngine
 
 DEVICES = ("cpu", "cuda", "auto")
 
@@ -71,12 +75,20 @@ class PerceptionConfig:
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
+    backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
+    onnx_dir: str | None = None  # `objdepth export` output for the ONNX backends; None = export into the cache
+    int8: bool = False  # ONNX backends: DepthNet and PoseNet from the export's accepted int8 files (runtime.int8)
 
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
             raise ValueError(f"perception.device must be one of {DEVICES}, got {self.device!r}")
         if self.precision not in (None, *PRECISION_CHOICES):
             raise ValueError(f"perception.precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"perception.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.int8 and self.backend == "torch":
+            raise ValueError("perception.int8 runs on the ONNX backends only: set backend onnxruntime, openvino or "
+                             "auto, or int8 false")
         if self.window < 2:
             raise ValueError(f"perception.window must be >= 2 frames, got {self.window}")
         for name in ("scale_filter", "speed_filter"):
@@ -168,7 +180,8 @@ class Perception:
     bf16 weights), so give it its own copy (`from_checkpoint` does) and never train those modules.
     """
 
-    def __init__(self, models: Models, config: PerceptionConfig | None = None) -> None:
+    def __init__(self, models: Models, config: PerceptionConfig | None = None, *,
+                 checkpoint: str | Path | None = None, log: Any = None) -> None:
         self.config = (config or PerceptionConfig()).validate()
         self.device = resolve_device(self.config.device)
         mc = models.config
@@ -184,6 +197,9 @@ class Perception:
             )
         self.models = models.to(self.device).eval()
         bf16 = self.precision == "bf16"  # weights stored in bf16 too: autocast need not cast them every call
+        # what the ONNX backends export: the fp32 weights (bf16-stored ones would round them)
+        self.export_models = copy.deepcopy(self.models).cpu() if bf16 and self.config.backend != "torch" \
+            else self.models
         for net in (self.models.depth, self.models.pose, self.models.objects):
             prepare_module(net, self.channels_last, bf16_weights=bf16)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
@@ -195,12 +211,24 @@ class Perception:
         self._T_odom = np.eye(4)
         self._last_stamp: int | None = None
         self._last_size: tuple[int, int] | None = None
+        self.checkpoint = checkpoint
+        self.engine: OnnxEngine | None = None  # the exported networks, for a backend other than torch
+        self.last_swap_s: float | None = None  # how long the last weight swap (re-export in the background) took
+        self._swaps: list[Any] = []  # futures of background re-exports, oldest first
+        self._swapper: Any = None  # their one worker thread
+        self.swaps = 0  # re-exported engines put in
+        self.backend_choice = BackendChoice("torch", "as configured")
+        if self.config.backend != "torch":
+            from .backend_select import select_backend
+
+            self.backend_choice, self.engine = select_backend(self, log)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None) -> Perception:
+    def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None, log: Any = None) -> Perception:
+        """Load `path`; `log(text)` hears the steps of the backend choice (export, measurements)."""
         config = (config or PerceptionConfig()).validate()
         models, _ = load_checkpoint(path, device=resolve_device(config.device))
-        return cls(models, config)
+        return cls(models, config, checkpoint=path, log=log)
 
     # ------------------------------------------------------------------------------------------ state
 
@@ -215,6 +243,22 @@ class Perception:
         """Swap in new network weights ({'depth': ..., 'pose': ..., 'objects': ...}) between two frames."""
         for name, sd in state.items():
             getattr(self.models, name).load_state_dict(sd)
+            if self.export_models is not self.models:
+                getattr(self.export_models, name).load_state_dict(sd)
+        if self.engine is not None:  # the exported networks follow, re-exported in the background
+            from .backend_select import start_reexport
+
+            self._swaps.append(start_reexport(self))
+
+    def _take_swaps(self, wait: bool = False) -> None:
+        """Put in the newest re-exported engine that is ready (all of them with `wait`); errors are raised."""
+        while self._swaps and (wait or self._swaps[0].done()):
+            self.engine, self.last_swap_s = self._swaps.pop(0).result()
+            self.swaps += 1
+
+    def finish_swaps(self) -> None:
+        """Wait for the background re-exports in flight and use the last (tests, shutdown)."""
+        self._take_swaps(wait=True)
 
     def warm_up(self) -> float:
         """Run every network once on a grey frame (no state change), so that the first camera frames do not
@@ -234,12 +278,18 @@ class Perception:
     # ---------------------------------------------------------------------------------------- networks
 
     def _depth(self, x: torch.Tensor) -> np.ndarray:
+        if self.engine is not None:
+            disp = torch.from_numpy(self.engine.depth_disp(x.cpu().numpy()))
+            return self.models.depth.to_depth(disp)[0, 0].numpy()
         with inference(self.precision, self.device):
             depth = self.models.depth.depth(prepare_input(x, self.channels_last))
         return depth[0, 0].float().cpu().numpy()
 
     def _pose(self, previous: torch.Tensor, current: torch.Tensor) -> np.ndarray:
         """T_t->s from the current (target) frame to the previous (source) frame."""
+        if self.engine is not None:  # PoseNet(earlier=previous, later=current), inverted (PoseNet.target_to_source)
+            out = torch.from_numpy(self.engine.pose(previous.cpu().numpy(), current.cpu().numpy()))
+            return invert_transform(transform_from_parameters(out[:, :3], out[:, 3:]))[0].double().numpy()
         with inference(self.precision, self.device):
             T = self.models.pose.target_to_source(
                 prepare_input(current, self.channels_last), prepare_input(previous, self.channels_last),
@@ -250,8 +300,13 @@ class Perception:
     def _objects(self, image: np.ndarray, K: np.ndarray) -> list[ObjectBox]:
         """Cuboids in the camera frame; box2d in pixels of `image` (the camera image as received)."""
         x = image_to_tensor(image, self.objects_input_size, self.device)
-        with inference(self.precision, self.device):
-            out = self.models.objects(prepare_input(x, self.channels_last))
+        if self.engine is not None:
+            cls, box2d, box3d = (torch.from_numpy(a) for a in self.engine.objects(x.cpu().numpy()))
+            ow, oh = self.objects_input_size
+            out = ObjectOutputs(cls, box2d, box3d, (oh // STRIDE, ow // STRIDE), (ow, oh))
+        else:
+            with inference(self.precision, self.device):
+                out = self.models.objects(prepare_input(x, self.channels_last))
         size = (image.shape[1], image.shape[0])
         objects = self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
         return self._valid_objects(objects)
@@ -271,6 +326,8 @@ class Perception:
     def process(self, stamp_ns: int, image: np.ndarray, K: np.ndarray, frame_id: str) -> PerceptionResult:
         """Run the pipeline on one frame (RGB uint8 (H, W, 3), K of that image); see the module docstring."""
         t0 = time.perf_counter()
+        if self._swaps:
+            self._take_swaps()
         image, K = check_input(image, K)
         stamp_ns = int(stamp_ns)
         reset = self._check_time(stamp_ns)

@@ -1,0 +1,190 @@
+"""Choosing and loading the inference backend of a `runtime.Perception` (perception.backend).
+
+Kept apart from `perception.py` so that the torch-only path imports nothing of ONNX. The exported files come
+from `perception.onnx_dir` (checked against the weights and input size) or, where that is empty, are
+exported once into ~/.cache/objdepth_ros/onnx/<weights>-<WxH>/ and reused by later starts.
+"""
+
+from __future__ import annotations
+
+import copy
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from .backends import (
+    ONNX_BACKENDS,
+    BackendChoice,
+    BackendError,
+    OnnxEngine,
+    _choice_key,
+    available,
+    cpu_model,
+    read_cached_choice,
+    require,
+    time_frames,
+    write_cached_choice,
+)
+from .onnx_export import ExportError, cache_root, check_manifest, export_onnx, weights_sha256
+
+if TYPE_CHECKING:
+    from .perception import Perception
+
+AUTO_FRAMES = 3  # timed frames per candidate (after one warm-up frame)
+
+
+def _say(log: Callable[[str], Any] | None, text: str) -> None:
+    if log is not None:
+        log(text)
+
+
+def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = None) -> tuple[Path, dict]:
+    """The folder of exported files for `p`'s weights and input size, and its manifest (exported if needed)."""
+    objects = p.config.objects
+    if p.config.onnx_dir:
+        folder = Path(p.config.onnx_dir)
+        return folder, check_manifest(folder, weights, p.input_size, objects)
+    folder = cache_root() / "onnx" / f"{weights[:16]}-{p.input_size[0]}x{p.input_size[1]}"
+    try:
+        return folder, check_manifest(folder, weights, p.input_size, objects)
+    except ExportError:
+        pass
+    t0 = time.perf_counter()
+    export_onnx(p.export_models, folder, p.input_size, checkpoint=p.checkpoint, objects=objects)
+    _say(log, f"exported the networks to ONNX in {time.perf_counter() - t0:.1f} s ({folder})")
+    return folder, check_manifest(folder, weights, p.input_size, objects)
+
+
+def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
+    """One frame's network work (depth, pose, objects when on) on `engine` (None: torch)."""
+    w, h = p.input_size
+    x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
+    ow, oh = p.objects_input_size
+    image = (np.random.default_rng(0).random((oh, ow, 3)) * 255).astype(np.uint8)
+    K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
+
+    def step() -> None:
+        saved, p.engine = p.engine, engine
+        try:
+            p._depth(x)
+            p._pose(x, x)
+            if p.config.objects:
+                p._objects(image, K)
+        finally:
+            p.engine = saved
+
+    return step
+
+
+def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
+    """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
+    backend = p.config.backend
+    if p.device.type != "cpu":
+        if backend == "auto":
+            why = f"auto: the networks run on {p.device} (the ONNX backends are CPU-only)"
+            return BackendChoice("torch", why), None
+        raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {p.device}; "
+                           "use device cpu, or backend torch")
+    if backend != "auto":
+        require(backend)
+    candidates = [backend] if backend != "auto" else [b for b in ONNX_BACKENDS if available(b)]
+    if not candidates:
+        return BackendChoice("torch", "auto: neither onnxruntime nor openvino is installed "
+                                      "(pip install -e '.[onnx]' or '.[openvino]')"), None
+    weights = weights_sha256(p.export_models)
+    try:
+        folder, manifest = onnx_files(p, weights, log)
+        if p.config.int8:
+            from .int8 import int8_manifest
+
+            manifest = int8_manifest(manifest, folder)
+    except ExportError as exc:
+        raise BackendError(str(exc)) from exc
+    threads = torch.get_num_threads()
+    if backend != "auto":
+        arithmetic = "int8 depth/pose" if p.config.int8 else "fp32"
+        why = f"as configured ({arithmetic}, {threads} thread(s), files {folder})"
+        return BackendChoice(backend, why), OnnxEngine(backend, folder, manifest, threads)
+    cpu = cpu_model()
+    key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads) + ("|int8" if p.config.int8 else "")
+    cache = cache_root()
+    cached = read_cached_choice(key, cache)
+    if cached and cached.get("backend") in ("torch", *candidates):
+        chosen = cached["backend"]
+        why = f"auto: cached choice for {cpu} and these weights ({cached.get('timings', '')})"
+        engine = None if chosen == "torch" else OnnxEngine(chosen, folder, manifest, threads)
+        return BackendChoice(chosen, why), engine
+    timings: dict[str, float] = {}
+    engines: dict[str, OnnxEngine] = {}
+    for name in ("torch", *candidates):
+        engine = None
+        if name != "torch":
+            engine = engines[name] = OnnxEngine(name, folder, manifest, threads)
+        timings[name] = time_frames(_frame(p, engine), AUTO_FRAMES)
+    chosen = min(timings, key=timings.get)
+    what = "depth + pose" + (" + objects" if p.config.objects else "")
+    text = ", ".join(f"{n}{' ' + p.precision if n == 'torch' else ''} {ms:.0f} ms" for n, ms in timings.items())
+    summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
+    write_cached_choice(key, {"backend": chosen, "timings": summary, "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
+    return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} thread(s): {summary}"), engines.get(chosen)
+
+
+def start_reexport(p: Perception) -> Future:
+    """Export `p`'s current weights and load them on its backend in a background thread (online fine-tuning
+    swaps), so that no frame waits: the future gives (engine, seconds). The weights are copied now, in the
+    caller's thread; the files go to a temporary folder, removed once the runtime holds the model in memory."""
+    assert p.engine is not None
+    models = copy.deepcopy(p.export_models)
+    backend, threads, size, objects = p.engine.backend, p.engine.threads, p.input_size, p.config.objects
+    if p._swapper is None:
+        p._swapper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="objdepth_onnx_swap")
+
+    def job() -> tuple[OnnxEngine, float]:
+        t0 = time.perf_counter()
+        folder = Path(tempfile.mkdtemp(prefix="objdepth_onnx_"))
+        try:
+            export_onnx(models, folder, size, objects=objects)
+            manifest = check_manifest(folder, weights_sha256(models), size, objects)
+            engine = OnnxEngine(backend, folder, manifest, threads)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        return engine, time.perf_counter() - t0
+
+    return p._swapper.submit(job)
+
+
+def compare_with_torch(models: Any, engine: OnnxEngine, depth_frames: list[torch.Tensor],
+                       objects_frames: list[torch.Tensor] | None = None) -> dict[str, float]:
+    """Largest absolute differences between `engine` and the fp32 PyTorch networks on the frames given (RGB
+    (1, 3, H, W) in [0, 1]): sigmoid disparity, the 6 pose parameters (consecutive frames), ObjectNet class
+    scores (softmax) and raw box outputs; with the largest magnitudes of the PyTorch values, for a relative view."""
+    from .onnx_export import _fp32_copy
+
+    depth, pose, objects = (_fp32_copy(getattr(models, n)) for n in ("depth", "pose", "objects"))
+    diff = {"disp": 0.0, "pose": 0.0, "pose_scale": 0.0, "scores": 0.0, "boxes": 0.0, "boxes_scale": 0.0}
+    with torch.no_grad():
+        for i, x in enumerate(depth_frames):
+            ref = depth(x)[0].numpy()
+            diff["disp"] = max(diff["disp"], float(np.abs(engine.depth_disp(x.numpy()) - ref).max()))
+            if i:
+                prev = depth_frames[i - 1]
+                out = pose(prev, x)
+                ref = torch.cat([out.axis_angle, out.translation], 1).numpy()
+                diff["pose"] = max(diff["pose"], float(np.abs(engine.pose(prev.numpy(), x.numpy()) - ref).max()))
+                diff["pose_scale"] = max(diff["pose_scale"], float(np.abs(ref).max()))
+        for x in objects_frames or []:
+            out = objects(x)
+            cls, box2d, box3d = engine.objects(x.numpy())
+            scores = torch.softmax(torch.from_numpy(cls), -1) - torch.softmax(out.cls_logits, -1)
+            diff["scores"] = max(diff["scores"], float(scores.abs().max()))
+            for mine, ref in ((box2d, out.box2d), (box3d, out.box3d)):
+                diff["boxes"] = max(diff["boxes"], float(np.abs(mine - ref.numpy()).max()))
+                diff["boxes_scale"] = max(diff["boxes_scale"], float(ref.abs().max()))
+    return diff
