@@ -45,7 +45,7 @@ setup(
             "ros-jazzy-common-interfaces",
             "ros-jazzy-rmw-fastrtps-cpp",
         ],
-        "test": ["pytest>=8", "ruff>=0.5"],
+        "test": ["pytest>=8", "ruff>=0.5", "onnx>=1.16", "onnxruntime>=1.18"],  # the export tests run in CI
         # optional inference backends (objdepth export, backend: onnxruntime | openvino | auto)
         "onnx": ["onnx>=1.16", "onnxruntime>=1.18"],
         "openvino": ["onnx>=1.16", "openvino>=2024.0"],
