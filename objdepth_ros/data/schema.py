@@ -1,4 +1,5 @@
-"""The bag schema (DESIGN.md section 4) as data: which topics a bag holds, their types and encodings.
+"""The bag schema (docs/architecture.md, "Bag schema") as data: which topics a bag holds, their types and
+encodings.
 
 Ground-truth topics (what `Frame` carries; synthetic drives and converted KITTI):
 

@@ -3,8 +3,9 @@
 Frame order (as Monodepth2): the network always sees the two frames in temporal order,
 `forward(earlier, later)`, and its output `T` maps points from the earlier camera frame to the later one
 (`p_later = T p_earlier`). `target_to_source(target, source, source_is_later)` orders the inputs that way
-and inverts when the source is the earlier frame, so it returns `T_t->s` (DESIGN.md section 3: maps
-target camera coordinates to source camera coordinates) for either neighbour with one output direction.
+and inverts when the source is the earlier frame, so it returns `T_t->s` (docs/architecture.md,
+"Conventions": maps target camera coordinates to source camera coordinates) for either neighbour with one
+output direction.
 
 `pose.forward_init` starts the translation forward along the optical axis instead of at about zero
 (Monodepth2). From scratch, Monodepth2's PoseNet settles within ~200 steps on a lateral shift that
