@@ -37,6 +37,7 @@ setup(
         "tqdm>=4.66",
         "pyyaml>=6",
         "matplotlib>=3.8",
+        "imageio-ffmpeg>=0.5",  # H.264 video (objdepth viz --video, the demo)
         "tensorboard>=2.15",
     ],
     extras_require={

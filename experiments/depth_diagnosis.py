@@ -85,7 +85,7 @@ def evaluate(models, test: WindowDataset, frames: int) -> dict[str, float]:
 @torch.no_grad()
 def depth_strip(models, test: WindowDataset, step: int) -> np.ndarray:
     """Image | predicted depth | true depth (log colour scale, 1-80 m; the prediction median-scaled)."""
-    from objdepth_ros.runtime.perception import colorize_depth
+    from objdepth_ros.viz.colormaps import colorize_depth
 
     models.eval()
     item = test[len(test) // 3]

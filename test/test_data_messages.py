@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from objdepth_ros.class_colours import class_colour
 from objdepth_ros.data.convert import object_from_detection3d, point_cloud2_to_arrays, pose_to_matrix
 from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.data.messages import (
-    CLASS_COLORS,
     MARKER_DELETEALL,
     MARKER_LINE_LIST,
     MARKER_TEXT_VIEW_FACING,
@@ -86,7 +86,9 @@ def test_marker_array_clears_then_draws_each_cuboid_and_label():
         assert cuboid.pose.orientation.w == 1.0
         assert label.type == MARKER_TEXT_VIEW_FACING
         assert label.pose.position.y < obj.center[1] - obj.size[1] / 2  # above the box (y points down)
-    assert CLASS_COLORS["Car"] == pytest.approx((markers[1].color.r, markers[1].color.g, markers[1].color.b))
+    for i, obj in enumerate([CAR, PED, ODD]):  # RViz shows each class in the colour the pictures (viz) draw it in
+        m = markers[1 + 2 * i]
+        assert tuple(round(c * 255) for c in (m.color.r, m.color.g, m.color.b)) == class_colour(obj.class_name)
     assert (markers[1].id, markers[3].id) == (0, 1) and markers[1].ns != markers[2].ns
     assert [markers[i].text for i in (2, 4, 6)] == ["Car #3 moving 4.2 m/s", "Pedestrian #11 static", "Misc #0"]
 

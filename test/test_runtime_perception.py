@@ -20,7 +20,8 @@ from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
-from objdepth_ros.runtime.perception import Perception, PerceptionConfig, colorize_depth
+from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.viz.colormaps import colorize_depth
 
 # the lite networks at a smaller input size still, so the suite stays fast on a shared 2-core machine
 LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()

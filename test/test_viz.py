@@ -6,26 +6,16 @@ import cv2
 import numpy as np
 import pytest
 
+from objdepth_ros.class_colours import CLASS_COLOURS, class_colour
 from objdepth_ros.cli import main
 from objdepth_ros.data.bag import BagWriter
 from objdepth_ros.data.frame import Frame, ObjectBox, Prediction
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.geometry.cuboid import BOX_EDGES, box_corners, project_points
-from objdepth_ros.viz import (
-    _DIVERGING,
-    _MAGMA_LUT,
-    BAND,
-    CLASS_COLOURS,
-    BevView,
-    birds_eye_view,
-    class_colour,
-    colorize_depth,
-    colorize_error,
-    contact_sheet,
-    depth_error,
-    draw_cuboids,
-    render_panel,
-)
+from objdepth_ros.viz.colormaps import colorize_depth, colorize_error, depth_lut, error_lut
+from objdepth_ros.viz.cuboids import draw_cuboids
+from objdepth_ros.viz.panels import BAND, contact_sheet, depth_error, render_panel
+from objdepth_ros.viz.topview import BevView, birds_eye_view
 
 W, H = 96, 64
 K = np.array([[60.0, 0, 47.5], [0, 60.0, 31.5], [0, 0, 1]])
@@ -102,7 +92,8 @@ def test_depth_colormap_near_is_warm_and_legend_runs_far_to_near():
     rgb = colorize_depth(depth).astype(int)
     near, far = rgb[0, 0], rgb[0, -1]
     assert near[0] > near[2] and near.sum() > far.sum() + 200, (near, far)
-    assert _MAGMA_LUT[-1].sum() > _MAGMA_LUT[0].sum() + 300 and _MAGMA_LUT[-1][0] > _MAGMA_LUT[-1][2]
+    lut = depth_lut(80.0)
+    assert lut[-1].sum() > lut[0].sum() + 300 and lut[-1][0] > lut[-1][2]
 
 
 def test_error_map_is_signed_relative_error_with_a_diverging_map():
@@ -114,7 +105,7 @@ def test_error_map_is_signed_relative_error_with_a_diverging_map():
     rgb = colorize_error(np.array([[-0.5, 0.0, 0.5, np.nan]], np.float32), max_rel=0.5)
     blue, white, red, none = rgb[0].astype(int)
     assert blue[2] > blue[0] + 50 and red[0] > red[2] + 50 and min(white) > 200 and not none.any()
-    assert tuple(colorize_error(np.array([[0.25]]), 0.5)[0, 0]) == tuple(_DIVERGING[191])
+    assert tuple(colorize_error(np.array([[0.25]]), 0.5)[0, 0]) == tuple(error_lut()[191])
 
 
 def test_birds_eye_view_puts_boxes_and_the_path_where_they_are():
@@ -238,3 +229,45 @@ def test_render_panel_without_camera_image_draws_on_the_depth():
     car = pred.objects[0]
     u, v = project_points(box_corners(car.center, car.size, car.rotation_y), K)[0]
     assert tuple(panel[BAND + int(round(v)), int(round(u))]) == CAR
+
+
+def test_video_is_h264_so_browsers_play_it(tmp_path):
+    from objdepth_ros.viz.video import VideoWriter
+
+    writer = VideoWriter(tmp_path / "v.mp4", fps=5)
+    for k in range(3):
+        writer.write(np.full((33, 47, 3), 40 * k, np.uint8))  # odd sizes are padded to even
+    writer.close()
+    assert writer.frames == 3 and not list(tmp_path.glob(".*partial*"))
+    cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
+    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode()
+    size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    cap.release()
+    assert fourcc in ("avc1", "h264") and size == (48, 34)
+    assert b"avc1" in (tmp_path / "v.mp4").read_bytes()  # the H.264 sample entry of the MP4
+
+
+def test_video_without_the_encoder_says_what_to_install(tmp_path, monkeypatch):
+    import builtins
+
+    from objdepth_ros.viz import video
+
+    real_import = builtins.__import__
+
+    def no_ffmpeg(name, *args, **kwargs):
+        if name == "imageio_ffmpeg":
+            raise ImportError("No module named 'imageio_ffmpeg'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ffmpeg)
+    writer = video.VideoWriter(tmp_path / "v.mp4")
+    with pytest.raises(RuntimeError, match="pip install imageio-ffmpeg"):
+        writer.write(np.zeros((8, 8, 3), np.uint8))
+    writer.close()
+    assert not (tmp_path / "v.mp4").exists()
+
+
+def test_unknown_class_keeps_one_colour_in_pictures_and_markers():
+    from objdepth_ros.class_colours import class_colour_unit
+
+    assert tuple(round(c * 255) for c in class_colour_unit("Bus")) == class_colour("Bus")

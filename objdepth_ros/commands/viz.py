@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("bag", type=Path, help="prediction bag (/objdepth/*) or ground-truth bag (/camera/*, /gt/*)")
     p.add_argument("--out", type=Path, required=True, help="output folder (frames/, contact_sheet.png, video.mp4)")
     p.add_argument("--gt", type=Path, help="ground-truth bag to pair with the predictions by stamp")
-    p.add_argument("--video", action="store_true", help="also write OUT/video.mp4 (mp4v)")
+    p.add_argument("--video", action="store_true", help="also write OUT/video.mp4 (H.264)")
     p.add_argument("--every", type=int, default=1, metavar="N", help="draw every N-th frame (default 1)")
     p.add_argument("--sheet", type=int, default=12, metavar="N", help="panels on the contact sheet (default 12)")
     p.add_argument("--max-depth", type=float, default=80.0, help="depth cap in metres for colours and errors (80)")
@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from ..data.bag import BagSchemaError
-    from ..viz import visualize_bag
+    from ..viz.render import visualize_bag
 
     for name, value in (("--every", args.every), ("--sheet", args.sheet)):
         if value < 1:

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 from rosbags.typesys.base import Nodetype
 
+from ..class_colours import class_colour_unit
 from .convert import (
     array_to_compressed_fields,
     array_to_image_fields,
@@ -37,17 +38,6 @@ MARKER_ADD = 0
 MARKER_DELETEALL = 3
 POINTFIELD_FLOAT32 = 7
 
-# Marker colours (r, g, b) by KITTI class; anything else is grey.
-CLASS_COLORS: dict[str, tuple[float, float, float]] = {
-    "Car": (0.2, 0.6, 1.0),
-    "Van": (0.3, 0.9, 0.9),
-    "Truck": (0.2, 0.3, 0.9),
-    "Pedestrian": (1.0, 0.3, 0.3),
-    "Person_sitting": (1.0, 0.5, 0.6),
-    "Cyclist": (1.0, 0.8, 0.1),
-    "Tram": (0.7, 0.4, 1.0),
-}
-DEFAULT_COLOR = (0.7, 0.7, 0.7)
 
 
 class MessageFactory(Protocol):
@@ -239,7 +229,7 @@ class MessageBuilder:
         markers = [self.make("visualization_msgs/msg/Marker", header=header, ns=ns, id=0, action=MARKER_DELETEALL,
                              pose=self.make("geometry_msgs/msg/Pose", orientation=identity))]
         for i, obj in enumerate(objects):
-            r, g, b = CLASS_COLORS.get(obj.class_name, DEFAULT_COLOR)
+            r, g, b = class_colour_unit(obj.class_name)  # the pictures' colours (class_colours)
             corners = box_corners(obj.center, obj.size, obj.rotation_y)
             markers.append(self.make(
                 "visualization_msgs/msg/Marker", header=header, ns=f"{ns}/cuboids", id=i, type=MARKER_LINE_LIST,

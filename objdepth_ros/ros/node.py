@@ -42,7 +42,8 @@ from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
 from ..runtime.adapter import OnlineAdapter
-from ..runtime.perception import Perception, PerceptionResult, colorize_depth
+from ..runtime.perception import Perception, PerceptionResult
+from ..viz.colormaps import colorize_depth
 from .factory import can_publish_live, message_class, rclpy_builder
 from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
 from .params import (

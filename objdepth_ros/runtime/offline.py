@@ -12,7 +12,8 @@ import numpy as np
 from tqdm import tqdm
 
 from ..data.bag import BagWriter, read_frames
-from .perception import Perception, colorize_depth
+from ..viz.colormaps import colorize_depth
+from .perception import Perception
 
 
 def infer_bag(

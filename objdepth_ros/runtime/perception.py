@@ -395,20 +395,3 @@ class Perception:
             old = self._speeds.get(target.track_id)
             self._speeds[target.track_id] = speed if old is None else (1 - w) * old + w * speed
             target.moving = self._speeds[target.track_id] > self.config.static_speed
-
-
-def colorize_depth(depth: np.ndarray, max_depth: float = 80.0) -> np.ndarray:
-    """(h, w, 3) uint8 RGB rendering of metric depth: inverse depth on the magma colormap (near = warm).
-
-    NaN and non-positive depth render black.
-    """
-    depth = np.asarray(depth, dtype=np.float32)
-    valid = np.isfinite(depth) & (depth > 0)
-    inv = np.zeros_like(depth)
-    inv[valid] = 1.0 / np.maximum(depth[valid], 1e-3)
-    lo = 1.0 / max_depth
-    hi = float(np.percentile(inv[valid], 95)) if valid.any() else 1.0
-    scaled = np.clip((inv - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    rgb = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
-    rgb[~valid] = 0
-    return np.ascontiguousarray(rgb)
