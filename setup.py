@@ -55,8 +55,8 @@ setup(
     entry_points={
         "console_scripts": [
             "objdepth = objdepth_ros.cli:main",
-            "objdepth_node = objdepth_ros.commands.ros:node_main",
-            "objdepth_lifecycle_node = objdepth_ros.commands.ros:lifecycle_main",
+            "objdepth_node = objdepth_ros.ros.main:node_main",
+            "objdepth_lifecycle_node = objdepth_ros.ros.main:lifecycle_main",
         ],
     },
 )

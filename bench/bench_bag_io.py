@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -22,6 +21,8 @@ import numpy as np
 
 from objdepth_ros.data.bag import BagWriter, inspect_bag, read_frames
 from objdepth_ros.data.frame import Frame, ObjectBox
+
+from timing import Timings, timed
 
 
 def make_frames(count: int, width: int, height: int, seed: int = 0) -> list[Frame]:
@@ -59,28 +60,26 @@ def main() -> None:
     variants = {"raw": {"image_format": "raw"}, "png": {"image_format": "png"}, "jpeg": {"image_format": "jpeg"},
                 "raw-nozstd": {"image_format": "raw", "compress": False}}  # the last without chunk compression
     formats = tuple(variants)
-    write_s = dict.fromkeys(formats, 0.0)
-    read_s = dict.fromkeys(formats, 0.0)
+    write, read = Timings(formats), Timings(formats)
+    reports = []
     with tempfile.TemporaryDirectory() as tmp:
         paths = {fmt: Path(tmp) / fmt for fmt in formats}
         writers = {fmt: BagWriter(paths[fmt], **variants[fmt]).__enter__() for fmt in formats}
         for frame in frames:  # interleaved: one frame to each format in turn
             for fmt in formats:
-                start = time.perf_counter()
-                writers[fmt].write_frame(frame)
-                write_s[fmt] += time.perf_counter() - start
+                with write.time(fmt):
+                    writers[fmt].write_frame(frame)
         for fmt in formats:
-            start = time.perf_counter()
-            writers[fmt].__exit__(None, None, None)
-            write_s[fmt] += time.perf_counter() - start
+            with write.time(fmt):
+                writers[fmt].__exit__(None, None, None)
+        write_s = {fmt: write.total(fmt) for fmt in formats}
         for fmt in formats:
-            start = time.perf_counter()
-            count = sum(1 for _ in read_frames(paths[fmt]))
-            read_s[fmt] = time.perf_counter() - start
+            with read.time(fmt):
+                count = sum(1 for _ in read_frames(paths[fmt]))
             assert count == args.frames
-        start = time.perf_counter()
-        report = inspect_bag(paths["raw"])
-        inspect_s = time.perf_counter() - start
+        read_s = {fmt: read.total(fmt) for fmt in formats}
+        inspect_s = timed(lambda: reports.append(inspect_bag(paths["raw"])))
+        report = reports[0]
         assert report.ok, report.violations
         print(f"{args.frames} frames at {width}x{height}, {os.cpu_count()} CPUs")
         print(f"{'format':<10} {'write fps':>10} {'read fps':>10} {'MB/frame':>9}")

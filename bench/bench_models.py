@@ -19,7 +19,6 @@ import json
 import os
 import platform
 import statistics
-import time
 from pathlib import Path
 
 import torch
@@ -31,13 +30,9 @@ from objdepth_ros.model.objects import ObjectNet
 from objdepth_ros.model.pose import PoseNet
 from objdepth_ros.model.precision import inference, prepare_input, prepare_module
 
+from timing import timed
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 def count_flops(fn) -> float:
@@ -68,7 +63,7 @@ class PeakProbe:
 
     def probe(self) -> None:
         for dt, (a, b) in self.mats.items():
-            self.times[dt].append(_timed(lambda a=a, b=b: torch.mm(a, b)))
+            self.times[dt].append(timed(lambda a=a, b=b: torch.mm(a, b)))
 
     def gflops(self, dtype: torch.dtype) -> float:
         return 2 * self.n**3 / statistics.median(self.times[dtype]) / 1e9
@@ -90,9 +85,9 @@ def bench_network(config: ModelConfig, name: str, size: tuple[int, int], repeats
     for _ in range(repeats):
         peak.probe()
         with inference("fp32"):
-            t_ref.append(_timed(run_ref))
+            t_ref.append(timed(run_ref))
         with inference("bf16"):
-            t_fast.append(_timed(run_fast))
+            t_fast.append(timed(run_fast))
     row = {
         "network": name,
         "size": f"{size[0]}x{size[1]}",

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 
@@ -20,6 +19,8 @@ from objdepth_ros.geometry.cuboid import object_pose
 from objdepth_ros.geometry.se3 import transform_from_parameters
 from objdepth_ros.selfsup.losses import PhotometricConfig, photometric_loss
 from objdepth_ros.selfsup.motion import scale_loss, static_test
+
+from timing import interleaved
 
 
 def make_inputs(height: int, width: int, objects: int, device: str, seed: int = 0) -> dict:
@@ -85,16 +86,10 @@ def main() -> None:
         "object-aware forward+backward": lambda: loss_once(x, True, True),
         "static test + scale loss (1 source)": lambda: static_and_scale_once(x),
     }
-    for fn in variants.values():  # warm-up
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in variants}
-    for _ in range(args.repeats):  # interleaved: every repeat runs every variant once
-        for name, fn in variants.items():
-            sync()
-            t0 = time.perf_counter()
-            fn()
-            sync()
-            times[name].append(time.perf_counter() - t0)
+    # warm-up round, then interleaved: every repeat runs every variant once
+    timings = interleaved({k: (lambda _i, fn=fn: fn()) for k, fn in variants.items()}, args.repeats, warmup=1,
+                          sync=sync)
+    times = timings.wall
     print(f"{args.width}x{args.height}, 1 target + 2 sources, 4 scales, {args.objects} objects, "
           f"{args.threads} threads, {args.device}, {args.repeats} repeats (median, min) in ms:")
     med = {k: statistics.median(v) for k, v in times.items()}

@@ -104,7 +104,7 @@ def main() -> int:
     frames = list(generate_drive(config_from_dict({"frames": 20, "camera": {"width": 640, "height": 192}}), 5))
     checkpoint = args.checkpoint or make_checkpoint(tmp, frames)
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), OMP_NUM_THREADS=str(args.threads))
-    node_cmd = [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "-p", f"checkpoint:={checkpoint}",
+    node_cmd = [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "-p", f"checkpoint:={checkpoint}",
                 "-p", "precision:=fp32", "-p", f"threads:={args.threads}", "-p", "status_period_s:=2.0",
                 "-r", "image:=/soak/image_raw", "-r", "camera_info:=/soak/camera_info", *args.node_arg]
     node = subprocess.Popen(node_cmd, env=env, stderr=subprocess.PIPE, text=True)

@@ -38,6 +38,8 @@ import torch
 from objdepth_ros.data.bag import BagWriter
 from objdepth_ros.data.synth import SynthWorld, generate_drive, load_config
 
+from timing import Timings
+
 SETTINGS = {"point-sampled": {"filter_px": 0.0}, "filtered": {}, "anisotropic": {"max_taps": 8}}
 
 
@@ -70,19 +72,18 @@ def stream_case(size: str, frames: int, seed: int) -> dict:
 def speed(size: str, frames: int, seed: int) -> None:
     worlds = {name: SynthWorld(config_for(size, frames, tx), seed) for name, tx in SETTINGS.items()}
     worlds["filtered + bag"] = SynthWorld(config_for(size, frames), seed)
-    totals = {name: [0.0, 0.0] for name in worlds}
+    timings = Timings(worlds)
     for world in worlds.values():
         world.render(0)  # warm-up: caches, first allocations
     load = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory() as tmp, BagWriter(Path(tmp) / "drive") as writer:
         for k in range(frames):
             for name, world in worlds.items():
-                w, c = time.perf_counter(), time.process_time()
-                frame = world.render(k)
-                if name.endswith("bag"):
-                    writer.write_frame(frame)
-                totals[name][0] += time.perf_counter() - w
-                totals[name][1] += time.process_time() - c
+                with timings.time(name):
+                    frame = world.render(k)
+                    if name.endswith("bag"):
+                        writer.write_frame(frame)
+    totals = {name: [timings.total(name), timings.cpu_total(name)] for name in worlds}
     load.append(os.getloadavg()[0])
     print(f"speed at {size}, {frames} frames, seed {seed}, {os.cpu_count()} cores, torch threads "
           f"{torch.get_num_threads()}, 1-min load {load[0]:.1f} -> {load[1]:.1f}")

@@ -25,15 +25,16 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from objdepth_ros.data.windows import collate_windows
+from objdepth_ros.model.checkpoint import save_checkpoint
+from objdepth_ros.model.config import ModelConfig
+from objdepth_ros.model.networks import build_models
+from objdepth_ros.train.config import TrainConfig
+from objdepth_ros.train.trainer import Trainer
 
-from objdepth_ros.data.windows import collate_windows  # noqa: E402
-from objdepth_ros.model.checkpoint import save_checkpoint  # noqa: E402
-from objdepth_ros.model.config import ModelConfig  # noqa: E402
-from objdepth_ros.model.networks import build_models  # noqa: E402
-from objdepth_ros.train.config import TrainConfig  # noqa: E402
-from objdepth_ros.train.trainer import Trainer  # noqa: E402
+from timing import interleaved
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _rss_mb() -> float:
@@ -73,15 +74,17 @@ def speed(args, tmp: Path) -> list[dict]:
                 tr = make_trainer(model, mode, precision, args.batch, args.bag, tmp, 0)
                 variants.append({"model": model, "mode": mode, "precision": precision, "trainer": tr, "times": []})
     ds = variants[0]["trainer"].dataset
-    for i in range(args.warmup + args.steps):
-        for v in variants:
-            tr = v["trainer"]
-            batch = collate_windows([tr.dataset[(i * args.batch + k) % len(ds)] for k in range(args.batch)])
-            t = time.perf_counter()
-            tr.train_step(batch)
-            if i >= args.warmup:
-                v["times"].append(time.perf_counter() - t)
-        print(f"step {i + 1}/{args.warmup + args.steps}", flush=True)
+
+    def batch_for(name: str, i: int) -> dict:  # built outside the timed part
+        tr = by_name[name]["trainer"]
+        return collate_windows([tr.dataset[(i * args.batch + k) % len(ds)] for k in range(args.batch)])
+
+    by_name = {f"{v['model']}/{v['mode']}/{v['precision']}": v for v in variants}
+    timings = interleaved({n: v["trainer"].train_step for n, v in by_name.items()}, args.steps, warmup=args.warmup,
+                          prepare=batch_for,
+                          after_round=lambda i: print(f"step {i + 1}/{args.warmup + args.steps}", flush=True))
+    for n, v in by_name.items():
+        v["times"] = timings.wall[n]
     rows = []
     for v in variants:
         med = statistics.median(v["times"])

@@ -9,7 +9,7 @@ import cv2
 import pytest
 
 from objdepth_ros.cli import main
-from objdepth_ros.demo import QUICK
+from objdepth_ros.demo.pipeline import QUICK
 
 
 @pytest.fixture(scope="module")
@@ -77,3 +77,24 @@ def test_reuse_keeps_finished_steps_and_a_second_plain_run_is_refused(demo, caps
     for name, st in status.items():
         expected = "ran" if name.startswith(("evaluation", "live replay", "visualization")) else "reused"
         assert st == expected, (name, st)
+
+
+def test_compare_recordings_pairs_by_stamp_and_reports_the_largest_depth_difference(tmp_path):
+    import numpy as np
+
+    from objdepth_ros.data.bag import BagWriter
+    from objdepth_ros.data.frame import Prediction
+    from objdepth_ros.demo.replay import compare_recordings
+
+    K = np.array([[50.0, 0, 16], [0, 50.0, 8], [0, 0, 1]])
+
+    def bag(path, depths: dict[int, float]):
+        with BagWriter(path) as w:
+            for stamp, d in depths.items():
+                w.write_prediction(Prediction(stamp, "camera", np.full((16, 32), d, np.float32), K, [], np.eye(4)))
+        return path
+
+    offline = bag(tmp_path / "offline", {10: 5.0, 20: 6.0, 30: 7.0})
+    live = bag(tmp_path / "live", {20: 6.25, 30: 7.0, 40: 1.0})  # 40 was never inferred offline
+    got = compare_recordings(live, offline)
+    assert got == {"live_frames": 3, "offline_frames": 3, "common_frames": 2, "max_abs_depth_difference_m": 0.25}

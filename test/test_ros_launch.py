@@ -39,7 +39,7 @@ def test_launch_arguments_name_real_node_parameters_and_inputs():
     assert set(remaps.values()) == {IMAGE_INPUT, CAMERA_INFO_INPUT}  # each remaps a real input name
     assert _constant(tree, "NODE_NAME") == NODE_NAME
     setup = (ROOT / "setup.py").read_text()
-    assert re.search(rf'"{_constant(tree, "EXECUTABLE")} = objdepth_ros\.commands\.ros:node_main"', setup)
+    assert re.search(rf'"{_constant(tree, "EXECUTABLE")} = objdepth_ros\.ros\.main:node_main"', setup)
     assert 'f"share/{PACKAGE}/launch", glob("launch/*.launch.py")' in setup  # installed to share/
     assert "/config/objdepth_node.yaml" in LAUNCH.read_text() and (ROOT / "config" / "objdepth_node.yaml").is_file()
 

@@ -342,7 +342,7 @@ def test_node_process_with_params_file_records_and_stops_cleanly_on_ctrl_c(check
     text = text.replace('checkpoint: ""', f'checkpoint: "{checkpoint}"').replace('path: ""', f'path: "{rec}"')
     params.write_text(text.replace("status_period_s: 5.0", "status_period_s: 0.5"))
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
-    cmd = [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "--params-file", str(params),
+    cmd = [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "--params-file", str(params),
            "-p", "perception.score_threshold:=0.5", *REMAPS[1:]]
     proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:

@@ -73,7 +73,7 @@ def test_every_parameter_is_declared_with_a_description_and_params_files_apply(t
 
 
 def test_node_help_lists_every_parameter(capsys):
-    from objdepth_ros.commands.ros import node_main
+    from objdepth_ros.ros.main import node_main
 
     assert node_main(["--help"]) == 0
     text = capsys.readouterr().out

@@ -81,7 +81,7 @@ def test_replay_through_the_live_node_evaluates_like_offline_inference(setup):
     rec = tmp / "recording"
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
     node = subprocess.Popen(
-        [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "--params-file", str(params),
+        [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "--params-file", str(params),
          "-p", f"checkpoint:={ckpt}", "-p", f"record.path:={rec}", "-p", "queue_size:=100",
          "-p", "input_reliability:=reliable",
          "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info",

@@ -49,7 +49,7 @@ def _runner(subparsers: argparse._SubParsersAction):
 def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> int:
     from dataclasses import replace
 
-    from ..demo import QUICK, DemoError, DemoSettings, run_demo
+    from ..demo.pipeline import QUICK, DemoError, DemoSettings, run_demo
 
     settings = QUICK if args.quick else DemoSettings()
     for name in ("objects_steps", "depth_steps"):

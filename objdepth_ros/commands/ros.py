@@ -1,4 +1,5 @@
-"""`objdepth play`, `record`, `infer`, `share`, `build-interfaces` and the `objdepth_node` entry points.
+"""`objdepth play`, `record`, `infer`, `share` and `build-interfaces` (the `objdepth_node` entry points are
+`ros.main`).
 
 play/record move bags to live topics and back; infer runs the node's pipeline offline over a bag (no ROS);
 share prints where the installed config and launch files are. rclpy is imported only when a ROS command
@@ -8,12 +9,12 @@ runs, so the rest of `objdepth` works without the ROS wheels.
 from __future__ import annotations
 
 import argparse
-import gc
-import os
 import signal
 import sys
 import time
 from pathlib import Path
+
+from ..ros.main import raise_interrupt
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -100,10 +101,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     b.set_defaults(func=_build_interfaces)
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def _play(args: argparse.Namespace) -> int:
     from ..ros.player import BagPlayer
     from ..ros.session import RosSession
@@ -111,7 +108,7 @@ def _play(args: argparse.Namespace) -> int:
     if not args.bag.exists():
         print(f"objdepth play: bag {args.bag} does not exist (give a rosbag2 folder or a .mcap file)", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGTERM, raise_interrupt)
     with RosSession(threads=1) as ros:
         node = ros.node("objdepth_player")
         try:
@@ -154,7 +151,7 @@ def _record(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         print(f"objdepth record: --duration must be positive seconds, got {args.duration}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGTERM, raise_interrupt)
     with RosSession(threads=1) as ros:
         node = ros.node("objdepth_recorder")
         try:
@@ -237,83 +234,3 @@ def _infer(args: argparse.Namespace) -> int:
 # OpenMP's idle threads busy-wait by default (GNU libgomp spins before it sleeps). Beside a camera driver, DDS and
 # the executor on a small CPU they take the cores the working thread needs, and a frame that takes 130 ms idle took
 # seconds (docs/node.md, "Latency under load"). Passive waiting must be chosen before torch loads its OpenMP runtime.
-OMP_WAIT_POLICY = "PASSIVE"
-
-
-def _passive_openmp() -> str | None:
-    """Make OpenMP wait passively unless the environment says otherwise; a warning if it is too late for that."""
-    if "torch" not in sys.modules:
-        os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
-        return None
-    if os.environ.get("OMP_WAIT_POLICY", "").upper() != OMP_WAIT_POLICY:
-        return ("torch was imported before objdepth_node could set OMP_WAIT_POLICY=PASSIVE: under CPU load frames may "
-                "take seconds (set OMP_WAIT_POLICY=PASSIVE in the environment)")
-    return None
-
-
-def node_main(argv: list[str] | None = None, *, lifecycle: bool = False) -> int:
-    """The `objdepth_node` console script: `objdepth_node --ros-args --params-file config/objdepth_node.yaml`.
-
-    With `lifecycle` (the `objdepth_lifecycle_node` script) the node is a managed node that starts
-    unconfigured (`ros2 lifecycle set /objdepth configure`, then `activate`; ros.lifecycle).
-    """
-    omp_warning = _passive_openmp()
-    from ..model.checkpoint import CheckpointError
-    from ..ros.session import RosSession
-
-    if lifecycle:
-        from ..ros.lifecycle import LifecyclePerceptionNode as NodeClass
-    else:
-        from ..ros.node import PerceptionNode as NodeClass
-
-    args = sys.argv[1:] if argv is None else argv
-    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
-    if "-h" in own or "--help" in own:
-        from ..ros.params import PARAMS
-
-        print("usage: objdepth_node --ros-args [--params-file config/objdepth_node.yaml] [-p NAME:=VALUE ...]\n"
-              "                     [-r image:=/camera/image_raw] [-r camera_info:=/camera/camera_info]\n\n"
-              "The objdepth ROS 2 node (docs/node.md). Inputs: 'image' and 'camera_info' (relative names: remap "
-              "them with -r).\nParameters (default: meaning; [live] ones change with ros2 param set):")
-        for p in PARAMS:
-            print(f"  {p.name} ({p.default!r}){' [live]' if p.live else ''}: {p.description}")
-        return 0
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    with RosSession([sys.argv[0], *args], threads=2) as ros:
-        try:
-            node = NodeClass(context=ros.context, worker_thread=False)
-        except (CheckpointError, FileNotFoundError, FileExistsError, ValueError, RuntimeError) as exc:
-            print(f"objdepth_node: {exc}", file=sys.stderr)
-            return 2
-        ros.add(node)
-        # What is loaded now (torch, rclpy, the networks: ~10^6 objects) stays for the process's life: out of the
-        # collector's generations, a full collection no longer walks it (gen-2 pauses of 0.1-0.3 s under load
-        # were seen in the soak). Only here: a process that makes several nodes (tests) must not freeze garbage.
-        gc.collect()
-        gc.freeze()
-        if omp_warning:
-            node.get_logger().warning(omp_warning)
-        node.get_logger().info(f"OpenMP wait policy {os.environ.get('OMP_WAIT_POLICY', 'default (active)')}")
-
-        def finish_frame_then_stop(signum, frame) -> None:  # Ctrl-C never cuts a frame (or its recording) in two
-            node.get_logger().info("shutting down")
-            node.stop()
-
-        signal.signal(signal.SIGINT, finish_frame_then_stop)
-        signal.signal(signal.SIGTERM, finish_frame_then_stop)
-        try:
-            node.run()  # inference in the main thread (see ros.node)
-        finally:
-            node.close()
-    return 0
-
-
-def lifecycle_main(argv: list[str] | None = None) -> int:
-    """The `objdepth_lifecycle_node` console script (see `node_main`)."""
-    return node_main(argv, lifecycle=True)
-
-
-if __name__ == "__main__":  # python -m objdepth_ros.commands.ros [--lifecycle] --ros-args ...
-    if sys.argv[1:2] == ["--lifecycle"]:
-        sys.exit(lifecycle_main(sys.argv[2:]))
-    sys.exit(node_main())

@@ -14,7 +14,7 @@ ignore regions: in training (neither foreground nor background) and in testing (
 2D IoU >= 0.5, is neither a true nor a false positive). Matching is greedy, best score first, one
 detection per car.
 
-    .venv/bin/python bench/bench_objectnet_synth.py --minutes 8 --json runs/bench_objectnet/result.json
+    .venv/bin/python experiments/objectnet_synth.py --minutes 8 --json runs/bench_objectnet/result.json
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import atomic_path, write_text
+from ..atomic import atomic_path, write_text
 
 DEPTH_COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 LABELS = {"baseline": "baseline (Monodepth2)", "full": "full (objects + scale loss + joint)"}
@@ -104,7 +104,7 @@ def scale_curve(runs: dict[str, Path], path: Path) -> dict[str, float | None]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .train.run import RunFolder
+    from ..train.run import RunFolder
 
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     last: dict[str, float | None] = {}
@@ -175,7 +175,7 @@ def _objects_table(doc: Doc, result: dict) -> None:
 
 def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     """Write report.md, report.html, demo.json and the scale figure into `lay.report`; returns report.md."""
-    from .evaluation import report as tables
+    from ..evaluation import report as tables
 
     root = lay.report
     doc = Doc(root)

@@ -25,9 +25,10 @@ from typing import Any
 
 import yaml
 
-from .atomic import write_text
-from .demo_report import write_report
-from .resources import config_file
+from ..atomic import write_text
+from ..resources import config_file
+from .replay import compare_recordings, replay_through_node
+from .report import write_report
 
 TRAIN_CONFIG = "train_synth_cpu.yaml"  # in the installed share/objdepth_ros/config (resources.config_file)
 NODE_PARAMS = "objdepth_node.yaml"
@@ -136,7 +137,7 @@ def test_drive_config(path: Path, index: int) -> Path:
     The test drives are evaluated together and predictions pair with ground truth by stamp, so no two
     drives may share stamps (every synthetic drive otherwise starts at the same default epoch).
     """
-    from .data.synth_config import SynthConfig
+    from ..data.synth_config import SynthConfig
 
     stamp = SynthConfig().start_stamp_ns + (index + 1) * 1000 * 10**9
     return write_text(path, f"# written by objdepth demo: held-out drive {index} starts at its own time\n"
@@ -209,7 +210,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
 
 def _checkpoint_step(path: Path) -> tuple[int, int] | None:
     """(step, total_steps) of a training checkpoint, or None when it cannot be read."""
-    from .model.checkpoint import CheckpointError, read_checkpoint
+    from ..model.checkpoint import CheckpointError, read_checkpoint
 
     try:
         state = read_checkpoint(path).get("extra", {}).get("train", {})
@@ -268,75 +269,6 @@ def _say(text: str) -> None:
 def _domain_id() -> int:
     env = os.environ.get("ROS_DOMAIN_ID", "")
     return int(env) if env.isdigit() else 100 + os.getpid() % 100  # away from the default domain 0
-
-
-def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: float, queue: int, domain_id: int,
-                        device: str = "cpu", timeout_s: float = 600.0) -> dict[str, Any]:
-    """Play `bag`'s camera topics live into the objdepth node (recording to `record`); returns counters.
-
-    Everything runs in this process on ROS domain `domain_id`: the node as `objdepth_node` runs it, the
-    player as `objdepth play` does. Waits until the node has handled every played image.
-    """
-    from rclpy.parameter import Parameter
-
-    from .ros.node import PerceptionNode
-    from .ros.player import BagPlayer
-    from .ros.session import RosSession
-
-    if record.exists():
-        shutil.rmtree(record) if record.is_dir() else record.unlink()
-    topics = ["/camera/image_raw", "/camera/camera_info"]
-    params = {"checkpoint": str(checkpoint), "record.path": str(record), "queue_size": queue, "status_period_s": 0.0,
-              "device": device}
-    with RosSession(domain_id=domain_id, threads=3) as ros:
-        overrides = [Parameter(k, value=v) for k, v in params.items()]
-        node = PerceptionNode(context=ros.context, parameter_overrides=overrides, cli_args=[
-            "--ros-args", "-r", f"image:={topics[0]}", "-r", f"camera_info:={topics[1]}"])
-        ros.add(node)
-        player = BagPlayer(ros.node("objdepth_player"), bag, rate=rate, topics=topics)
-        try:
-            matched = player.wait_for_subscribers(20.0, topics)
-            stats = player.play()
-        finally:
-            player.close()
-        images = stats.published["/camera/image_raw"]
-        deadline = time.monotonic() + timeout_s
-        c = node.counters
-        seen, since = -1, time.monotonic()
-        while time.monotonic() < deadline:
-            handled = c["processed"] + c["bad_input"] + c["errors"] + c["dropped_queue"]
-            if handled >= images:
-                break
-            if c["images"] != seen:
-                seen, since = c["images"], time.monotonic()
-            elif handled >= seen and time.monotonic() - since > 5.0:
-                break  # nothing waits in the node and nothing arrives: the rest was lost on the way
-            time.sleep(0.1)
-        status = node.status()
-        node.close()
-    return {"played_images": images, "subscribers_matched": matched, "received_images": status["images"],
-            "processed": status["processed"], "recorded": status["recorded"], "dropped_queue": status["dropped_queue"],
-            "bad_input": status["bad_input"], "errors": status["errors"],
-            "latency_ms_mean": status["latency_ms_mean"], "scale": status["scale"]}
-
-
-def compare_recordings(live: Path, offline: Path) -> dict[str, Any]:
-    """How far the live node's recorded depth is from offline inference of the same frames (per stamp)."""
-    import numpy as np
-
-    from .data.bag import read_predictions
-
-    ref = {p.stamp_ns: p.depth for p in read_predictions(offline)}
-    diffs, common, count = [], 0, 0
-    for p in read_predictions(live):
-        count += 1
-        if p.stamp_ns in ref:
-            common += 1
-            a, b = ref[p.stamp_ns], p.depth
-            ok = np.isfinite(a) & np.isfinite(b) & (a > 0)
-            diffs.append(float(np.abs(a[ok] - b[ok]).max()) if ok.any() else 0.0)
-    return {"live_frames": count, "offline_frames": len(ref), "common_frames": common,
-            "max_abs_depth_difference_m": max(diffs) if diffs else None}
 
 
 def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool = False,
