@@ -11,8 +11,8 @@ import pytest
 from objdepth_ros.cli import main
 from objdepth_ros.data import kitti
 from objdepth_ros.data.bag import read_frames
-from objdepth_ros.data.kitti_convert import ConvertOptions, convert_raw, read_kitti_object, read_split
-from objdepth_ros.evaluation.depth import split_key
+from objdepth_ros.data.kitti_convert import ConvertOptions, convert_raw, raw_split_selection, read_kitti_object
+from objdepth_ros.data.kitti_splits import split_key
 
 W, H = 20, 10
 K = np.array([[100.0, 0, 10], [0, 100, 5], [0, 0, 1]])
@@ -151,7 +151,7 @@ def test_split_file_selects_frames_and_cameras(tmp_path):
     split = tmp_path / "split.txt"
     split.write_text("2011_09_26/2011_09_26_drive_0001_sync 0000000002 l\n"
                      "2011_09_26/2011_09_26_drive_0001_sync 4 r\n2011_09_26/2011_09_26_drive_0099_sync 1 l\n")
-    selection = read_split(split)
+    selection = raw_split_selection(split)
     assert {ref.name: cams for ref, cams in selection.items()} == {
         "2011_09_26_drive_0001_sync": {2: {2}, 3: {4}}, "2011_09_26_drive_0099_sync": {2: {1}}}
     outcomes = convert_raw(tmp_path / "raw", tmp_path / "out", split=split,
@@ -171,7 +171,7 @@ def test_split_file_selects_frames_and_cameras(tmp_path):
         split_key("2011_09_26_drive_0001_sync", "l"), split_key("2011_09_26_drive_0001_sync", "r")}
     (tmp_path / "odom.txt").write_text("9 0 l\n")
     with pytest.raises(ValueError, match="line 1 is not 'YYYY_MM_DD/<drive>_sync FRAME l|r'"):
-        read_split(tmp_path / "odom.txt")
+        raw_split_selection(tmp_path / "odom.txt")
 
 
 def test_velodyne_depth_option_stores_velodyne_x(tmp_path):

@@ -10,6 +10,7 @@ import pytest
 
 from objdepth_ros.data import kitti
 from objdepth_ros.data.frame import ObjectBox
+from objdepth_ros.geometry.angles import wrap_angle
 from objdepth_ros.geometry.cuboid import box_corners, rotation_y
 
 # KITTI's axes: velodyne x forward / y left / z up; camera x right / y down / z forward.
@@ -261,7 +262,7 @@ def test_tracklet_direction_follows_a_tilted_calibration_exactly():
         d = R @ [math.cos(rz), math.sin(rz), 0]
         heading = np.array([math.cos(ry), 0, -math.sin(ry)])
         np.testing.assert_allclose(heading, np.array([d[0], 0, d[2]]) / math.hypot(d[0], d[2]), atol=1e-12)
-        assert abs(kitti.wrap_angle(ry - (-rz - math.pi / 2))) < 0.02  # close to the axis-permutation rule
+        assert abs(wrap_angle(ry - (-rz - math.pi / 2))) < 0.02  # close to the axis-permutation rule
         np.testing.assert_allclose(kitti.camera_to_tracklet(center, R_co, 1.5, T_cam_velo), pose, atol=1e-12)
     # a box tilted in the camera (as the synthetic world's pitching camera sees cars) survives the round trip
     tilt = np.array([[1, 0, 0], [0, math.cos(0.01), -math.sin(0.01)], [0, math.sin(0.01), math.cos(0.01)]])

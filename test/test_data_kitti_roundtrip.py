@@ -12,6 +12,7 @@ from objdepth_ros.data.bag import BagWriter, read_frames
 from objdepth_ros.data.kitti_write import LidarConfig, write_kitti_raw, write_synth_kitti_raw
 from objdepth_ros.data.synth import SynthConfig, generate_drive
 from objdepth_ros.data.synth_config import CameraConfig
+from objdepth_ros.geometry.angles import wrap_angle
 
 SEED = 3
 LIDAR = LidarConfig(beams=64, azimuth_steps=1000)
@@ -90,7 +91,7 @@ def assert_boxes_equal(a_objects, b_objects, exact=True):
     for a, b in zip(a_objects, b_objects):
         np.testing.assert_allclose(b.center, a.center, atol=1e-9)
         np.testing.assert_allclose(b.size, a.size, rtol=1e-15)
-        assert abs(kitti.wrap_angle(b.rotation_y - a.rotation_y)) < 1e-7
+        assert abs(wrap_angle(b.rotation_y - a.rotation_y)) < 1e-7
         np.testing.assert_allclose(b.box2d, a.box2d, atol=1e-5 if exact else 1.0)
         assert abs(b.truncation - a.truncation) < (1e-6 if exact else 0.01)
         assert b.occlusion == a.occlusion

@@ -8,18 +8,15 @@ import numpy as np
 import pytest
 
 from objdepth_ros.data.frame import ObjectBox
+from objdepth_ros.data.kitti_splits import bag_drive_name, read_split, same_drive, split_key
 from objdepth_ros.evaluation.depth import (
     DepthEvaluator,
-    bag_drive_name,
     compute_errors,
     evaluation_mask,
     garg_crop,
     median_ratio,
     motion_masks,
-    read_split,
     resize_depth,
-    same_drive,
-    split_key,
 )
 from objdepth_ros.evaluation.report import depth_table
 
@@ -163,6 +160,11 @@ def test_split_lists_and_frame_identity(tmp_path):
     bad.write_text("2011_09_26/2011_09_26_drive_0002_sync 69 l\n2011_09_26_drive_0002_sync x l\n")
     with pytest.raises(ValueError, match="bad.txt:2"):
         read_split(bad)
+    with pytest.raises(FileNotFoundError, match="cannot read split file"):
+        read_split(tmp_path / "missing.txt")
+    empty = tmp_path / "empty.txt"
+    empty.write_text("\n")
+    assert read_split(empty) == []
 
 
 def test_spread_flags_a_constant_prediction_next_to_the_ground_truths():

@@ -35,3 +35,22 @@ def test_object_pose_batched_and_differentiable():
     assert torch.autograd.gradcheck(cuboid.object_pose, (center, ry))
     L = cuboid.object_pose(center, 0.25)  # scalar angle broadcast over the batch
     assert L.shape == (2, 3, 4, 4) and L.dtype == torch.float64
+
+
+def test_wrap_angle_is_one_rule_for_floats_arrays_and_tensors():
+    import math
+
+    import pytest
+
+    from objdepth_ros.geometry.angles import wrap_angle
+
+    values = [-3 * math.pi, -math.pi, -0.5, 0.0, math.pi - 1e-9, math.pi, 2.5 * math.pi]
+    want = [-math.pi, -math.pi, -0.5, 0.0, math.pi - 1e-9, -math.pi, 0.5 * math.pi]
+    for v, w in zip(values, want):
+        assert isinstance(wrap_angle(v), float) and wrap_angle(v) == pytest.approx(w, abs=1e-12)
+    np.testing.assert_allclose(wrap_angle(np.array(values)), want, atol=1e-12)
+    t = wrap_angle(torch.tensor(values, dtype=torch.float64))
+    assert isinstance(t, torch.Tensor)
+    np.testing.assert_allclose(t.numpy(), want, atol=1e-12)
+    # torch's % is torch.remainder (the sign of the divisor), as the anchors' old torch-only copy used
+    assert torch.equal(t, torch.remainder(torch.tensor(values, dtype=torch.float64) + math.pi, 2 * math.pi) - math.pi)

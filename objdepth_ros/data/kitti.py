@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry.angles import wrap_angle
 from ..geometry.cuboid import BOX_CORNER_SIGNS, BOX_EDGES
 from .frame import ObjectBox
 
@@ -466,7 +467,7 @@ def tracklet_to_camera(pose: np.ndarray, h: float, T_cam_velo: np.ndarray) -> tu
     R_vo = tracklet_rotation(pose)
     center = T_cam_velo[:3, :3] @ (pose[:3] + R_vo[:, 2] * (h / 2.0)) + T_cam_velo[:3, 3]
     R_co = T_cam_velo[:3, :3] @ R_vo @ KITTI_TO_TRACKLET_AXES
-    return center, wrap_angle(math.atan2(-R_co[2, 0], R_co[0, 0])), R_co
+    return center, float(wrap_angle(math.atan2(-R_co[2, 0], R_co[0, 0]))), R_co
 
 
 def camera_to_tracklet(center: np.ndarray, R_camera_object: np.ndarray, h: float, T_cam_velo: np.ndarray
@@ -498,11 +499,6 @@ def tracklet_corners(pose: np.ndarray, size: np.ndarray, T_cam_velo: np.ndarray)
     velo = (local + [0.0, -h / 2.0, 0.0]) @ KITTI_TO_TRACKLET_AXES.T  # bottom-centred tracklet axes
     points = velo @ tracklet_rotation(pose).T + pose[:3]
     return points @ T_cam_velo[:3, :3].T + T_cam_velo[:3, 3]
-
-
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return float((a + math.pi) % (2 * math.pi) - math.pi)
 
 
 def cuboid_image_box(corners: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, float] | None:
@@ -643,7 +639,7 @@ def format_label_line(box: ObjectBox, offset: np.ndarray | None = None, with_sco
     offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=np.float64)
     l, h, w = (float(x) for x in box.size)
     location = np.asarray(box.center, dtype=np.float64) + np.array([0.0, h / 2.0, 0.0]) + offset
-    alpha = wrap_angle(box.rotation_y - math.atan2(location[0], location[2]))
+    alpha = float(wrap_angle(box.rotation_y - math.atan2(location[0], location[2])))
     fields = [box.class_name, f"{box.truncation:.2f}", str(int(box.occlusion)), f"{alpha:.2f}",
               *(f"{x:.2f}" for x in box.box2d), f"{h:.2f}", f"{w:.2f}", f"{l:.2f}",
               *(f"{x:.2f}" for x in location), f"{box.rotation_y:.2f}"]

@@ -25,10 +25,10 @@ from tqdm import tqdm
 from . import kitti
 from .bag import BagWriter
 from .frame import Frame
+from .kitti_splits import read_split
 
 COLOUR_CAMERAS = (2, 3)
 CAMERA_FRAME_IDS = {2: "camera_color_left", 3: "camera_color_right"}  # kitti2bag / kitti2mcap names
-SIDES = {"l": 2, "r": 3}  # split files: l = image_02, r = image_03
 _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
 
 
@@ -45,7 +45,7 @@ class DriveRef:
         return f"{self.date}/{self.name}"
 
     def bag_name(self, camera: int) -> str:
-        """`<drive>` for camera 2, `<drive>_image_03` for camera 3 (evaluation.depth.split_key's rule)."""
+        """`<drive>` for camera 2, `<drive>_image_03` for camera 3 (kitti_splits.split_key's rule)."""
         return self.name if camera == 2 else f"{self.name}_image_0{camera}"
 
 
@@ -70,30 +70,23 @@ def parse_drive_name(text: str) -> DriveRef:
     return DriveRef(date, name)
 
 
-def read_split(path: Path | str) -> dict[DriveRef, dict[int, set[int]]]:
-    """Frames a split file selects: drive -> camera -> frame indices.
+def raw_split_selection(path: Path | str) -> dict[DriveRef, dict[int, set[int]]]:
+    """Frames a split file selects (`kitti_splits.read_split`): drive -> camera -> frame indices.
 
-    Lines are `YYYY_MM_DD/<drive>_sync FRAME SIDE` (Monodepth2's format: `../shared/data/kitti_splits/`),
-    FRAME with or without leading zeros, SIDE `l` (image_02) or `r` (image_03).
+    Every entry must name a raw drive, `YYYY_MM_DD/<drive>_sync` (Monodepth2's format:
+    `../shared/data/kitti_splits/`); FRAME with or without leading zeros, SIDE `l` (image_02) or `r` (image_03).
     """
-    path = Path(path)
     selection: dict[DriveRef, dict[int, set[int]]] = {}
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise FileNotFoundError(f"cannot read split file {path}: {exc}") from None
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        parts = line.split()
+    for e in read_split(path):
         try:
-            if len(parts) != 3 or "/" not in parts[0] or parts[2] not in SIDES:
+            if "/" not in e.folder:
                 raise ValueError
-            ref, frame = parse_drive_name(parts[0]), int(parts[1])
+            ref = parse_drive_name(e.folder)
         except ValueError:
-            raise ValueError(f"{path}: line {number} is not 'YYYY_MM_DD/<drive>_sync FRAME l|r': {line.strip()!r} "
-                             "(odometry splits such as '9 0 l' name odometry sequences, not raw drives)") from None
-        selection.setdefault(ref, {}).setdefault(SIDES[parts[2]], set()).add(frame)
+            raise ValueError(f"{path}: line {e.line} is not 'YYYY_MM_DD/<drive>_sync FRAME l|r': "
+                             f"'{e.folder} {e.frame} {e.side}' (odometry splits such as '9 0 l' name odometry "
+                             "sequences, not raw drives)") from None
+        selection.setdefault(ref, {}).setdefault(e.camera, set()).add(e.frame)
     return selection
 
 
@@ -293,7 +286,7 @@ def convert_raw(root: Path | str, out_dir: Path | str, drives: Sequence[str] | N
     options = options or ConvertOptions()
     root = Path(root)
     refs = [parse_drive_name(d) for d in drives] if drives else find_drives(root)
-    selection = read_split(split) if split is not None else None
+    selection = raw_split_selection(split) if split is not None else None
     if selection is not None and drives:
         selection = {ref: cams for ref, cams in selection.items() if ref in set(refs)}
     jobs: list[tuple[DriveRef, int, set[int] | None]] = []

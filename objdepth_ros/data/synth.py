@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.camera import scale_intrinsics
+from ..geometry.se3 import invert_transform
 from .frame import Frame, ObjectBox
 from .synth_config import SynthConfig, config_from_dict, load_config
 from .synth_render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
@@ -35,13 +36,6 @@ KITTI_K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0
 def synth_intrinsics(width: int, height: int) -> np.ndarray:
     """KITTI P_rect_02 intrinsics scaled to (width, height): fx, cx by width/1242, fy, cy by height/375."""
     return scale_intrinsics(KITTI_K, width / KITTI_SIZE[0], height / KITTI_SIZE[1])
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
 
 
 @dataclass
@@ -61,7 +55,7 @@ class FrameTruth:
     @property
     def T_camera_objects(self) -> np.ndarray:
         """(N, 4, 4) exact object-to-camera poses (with camera pitch/roll, unlike ObjectBox.pose())."""
-        return _rigid_inverse(self.T_world_camera)[None] @ self.T_world_objects
+        return invert_transform(self.T_world_camera)[None] @ self.T_world_objects
 
 
 class SynthWorld:
@@ -79,7 +73,7 @@ class SynthWorld:
         self.textures = NoiseTextures(tex_seed, config.textures.tile_size, config.textures.filter_px > 0)
         self._u = (np.arange(self.width, dtype=np.float64) - self.K[0, 2]) / self.K[0, 0]
         self._v = (np.arange(self.height, dtype=np.float64) - self.K[1, 2]) / self.K[1, 1]
-        self._T_odom_world = _rigid_inverse(self.camera_pose_world(0))
+        self._T_odom_world = invert_transform(self.camera_pose_world(0))
 
     def __len__(self) -> int:
         return self.config.frames
@@ -128,7 +122,7 @@ class SynthWorld:
         T_wc, boxes, n_static, car_idx = self._geometry(k)
         d = self._dirs(T_wc[:3, :3], (u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1])
         cam = self.config.camera
-        extent = project_boxes(boxes, _rigid_inverse(T_wc), self.K, cam.near_m)
+        extent = project_boxes(boxes, invert_transform(T_wc), self.K, cam.near_m)
         t, hit, _ = cast(T_wc[:3, 3], d, boxes, point_regions(extent, u, v), cam.near_m, cam.far_m, extent[:, 4],
                          np.zeros(len(boxes), bool))
         return self._outputs(T_wc, d, t, hit, boxes, n_static, car_idx, shape)
@@ -151,7 +145,7 @@ class SynthWorld:
             raise IndexError(f"frame {k} outside the drive of {self.config.frames} frames")
         cam, W, H = self.config.camera, self.width, self.height
         T_wc, boxes, n_static, car_idx = self._geometry(k)
-        T_cw = _rigid_inverse(T_wc)
+        T_cw = invert_transform(T_wc)
         d = self._dirs(T_wc[:3, :3], self._u[None, :], self._v[:, None])
         extent = project_boxes(boxes, T_cw, self.K, cam.near_m)
         is_car = np.arange(len(boxes)) >= n_static

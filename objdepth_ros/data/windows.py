@@ -37,6 +37,7 @@ from torch.utils.data import Dataset, Sampler
 from tqdm import tqdm
 
 from ..config_io import dataclass_from_dict
+from ..geometry.angles import wrap_angle
 from ..geometry.camera import scale_intrinsics
 from .frame import Frame, ObjectBox
 
@@ -83,11 +84,6 @@ class AugmentConfig:
 # mirroring maps u -> W - 1 - u. A point (X, Y, Z) seen in the mirrored image is (-X, Y, Z), hence
 # fx (-X)/Z + cx' = W - 1 - (fx X/Z + cx) gives cx' = W - 1 - cx.
 # ----------------------------------------------------------------------------------------------------------
-
-
-def wrap_angle(a: np.ndarray | torch.Tensor | float):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def flip_intrinsics(K: np.ndarray | torch.Tensor, width: int):

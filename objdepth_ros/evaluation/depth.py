@@ -19,8 +19,6 @@ in the bag's stamp order (the KITTI frame number); see docs/evaluation.md.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -124,46 +122,6 @@ def motion_masks(instances: np.ndarray, objects: list[ObjectBox]) -> tuple[np.nd
     moving_ids = [o.track_id for o in objects if o.moving is True]
     static_ids = [0] + [o.track_id for o in objects if o.moving is False]
     return np.isin(instances, moving_ids), np.isin(instances, static_ids)
-
-
-@dataclass(frozen=True)
-class SplitEntry:
-    """One line of a KITTI split list: drive folder name, frame number, camera side ('l' or 'r')."""
-
-    drive: str
-    frame: int
-    side: str
-
-
-def read_split(path: str | Path) -> list[SplitEntry]:
-    """Parse a split list ("date/drive_sync frame side" per line, Monodepth2's `splits/*/test_files.txt`)."""
-    entries = []
-    for lineno, line in enumerate(Path(path).read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        parts = line.split()
-        if len(parts) != 3 or not parts[1].isdigit() or parts[2] not in ("l", "r"):
-            raise ValueError(f"{path}:{lineno}: expected 'folder frame side' (side l or r), got {line!r}")
-        entries.append(SplitEntry(parts[0].rstrip("/").split("/")[-1], int(parts[1]), parts[2]))
-    if not entries:
-        raise ValueError(f"{path}: the split list is empty")
-    return entries
-
-
-def bag_drive_name(path: str | Path) -> str:
-    """The drive name a bag stands for: its folder or file name without `.mcap` (and without `_image_03`)."""
-    name = Path(str(path).rstrip("/")).name
-    return name[: -len(".mcap")] if name.endswith(".mcap") else name
-
-
-def split_key(drive: str, side: str = "l") -> str:
-    """Bag name that holds a split entry: the drive name for the left camera, `<drive>_image_03` for 'r'."""
-    return drive if side == "l" else f"{drive}_image_03"
-
-
-def same_drive(a: str, b: str) -> bool:
-    """Drive names match exactly, or as integers for odometry sequences ('9' == '09')."""
-    return a == b or (a.isdigit() and b.isdigit() and int(a) == int(b))
 
 
 class DepthEvaluator:

@@ -16,7 +16,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..data.bag import BagSchemaError, read_frames, read_predictions
-from .depth import bag_drive_name, read_split, same_drive, split_key
+from ..data.kitti_splits import bag_drive_name, read_split, same_drive, split_key
 
 
 def stamps_list(stamps: list[int], limit: int = 8) -> str:
@@ -37,6 +37,8 @@ def split_selection(gt_paths: list[Path], split: Path | None) -> list[set[int] |
     if split is None:
         return [None] * len(gt_paths)
     entries = read_split(split)
+    if not entries:
+        raise ValueError(f"{split}: the split list is empty")
     names = [bag_drive_name(p) for p in gt_paths]
     chosen: list[set[int]] = [set() for _ in gt_paths]
     unmatched = []

@@ -22,7 +22,6 @@ an `IgnoreRule` flags, e.g. cars too small, occluded or truncated for KITTI "har
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -31,6 +30,7 @@ import torch
 from torch import nn
 
 from ..data.frame import ObjectBox
+from ..geometry.angles import wrap_angle
 from ..geometry.camera import scale_intrinsics
 from ..geometry.iou import iou_2d
 from .config import ObjectsConfig
@@ -44,11 +44,6 @@ MIN_STD = 1e-2  # floor of a target's std (a constant target, e.g. identical car
 Sample = tuple[Sequence[ObjectBox], np.ndarray, tuple[int, int]]  # (objects, K, image (width, height))
 # (objects, image (width, height)) -> (n,) bool: True where an object is an ignore region
 IgnoreRule = Callable[[Sequence[ObjectBox], tuple[int, int]], np.ndarray]
-
-
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [-pi, pi)."""
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
 def anchor_shapes(input_height: int, config: ObjectsConfig) -> torch.Tensor:

@@ -21,10 +21,11 @@ from torch import nn
 from torch.nn import functional
 
 from ..data.frame import ObjectBox
+from ..geometry.angles import wrap_angle
 from ..geometry.camera import scale_intrinsics
 from ..geometry.cuboid import box_corners, project_points
 from ..geometry.iou import iou_2d
-from .anchors import NUM_TARGETS, STRIDE, Anchors, wrap_angle
+from .anchors import NUM_TARGETS, STRIDE, Anchors
 from .backbones import DenseNet
 from .config import ModelConfig
 from .depth import check_input_size

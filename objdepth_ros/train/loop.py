@@ -21,9 +21,10 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from ..data.windows import StepSampler
-from ..model.networks import Models
+from ..model.networks import Models, build_models
 from ..model.precision import resolve_precision
 from . import distributed as dist_utils
+from .config import TrainConfig
 from .run import RunFolder, StopFlag, load_weights, rng_state, set_rng_state
 
 INTERRUPTED = 130
@@ -39,17 +40,26 @@ class TrainingLoop(ABC):
     val: Dataset | None = None
     collate: Callable[[list], dict]
 
-    def __init__(self, out: str | Path, resume: bool, device: str, show_progress: bool, seed: int):
+    def __init__(self, config: TrainConfig, out: str | Path, resume: bool, device: str, show_progress: bool):
+        """What both loops share: process group and device, run folder, seeds, threads, the model config and
+        the run section's intervals. `self.cfg` is `config` (a subclass may replace it)."""
+        run = config.run
         self.dist = dist_utils.setup(device)
         self.device = self.dist.device
         self.run_dir = RunFolder(out, write=self.dist.is_main)
-        self.resume, self.show_progress, self.seed = resume, show_progress, seed
+        self.resume, self.show_progress, self.seed = resume, show_progress, run.seed
         self.step = 0
         self.best = math.inf
         self._interval_losses: list[float] = []
         self._last_visuals: dict | None = None
-        torch.manual_seed(seed)
-        np.random.seed(seed % 2**32)
+        torch.manual_seed(run.seed)
+        np.random.seed(run.seed % 2**32)
+        if run.threads > 0:
+            torch.set_num_threads(run.threads)
+        self.cfg = config
+        self.model_cfg = config.model_config()
+        self.log_every, self.image_every, self.num_workers = run.log_every, run.image_every, run.num_workers
+        self.checkpoint_every, self.val_every = run.checkpoint_every, run.val_every
 
     # -- to implement -----------------------------------------------------------------------------------
 
@@ -69,9 +79,9 @@ class TrainingLoop(ABC):
     def validate(self) -> dict[str, float]:
         """Validation scalars; `val/loss/total` decides best.pt."""
 
-    @abstractmethod
     def config_dict(self) -> dict[str, Any]:
-        """The configuration written to RUN_DIR/config.yaml."""
+        """The configuration written to RUN_DIR/config.yaml (with the model config before object scaling)."""
+        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     @abstractmethod
     def before_step(self) -> None:
@@ -101,6 +111,12 @@ class TrainingLoop(ABC):
             return
         for net, report in models.load_imagenet_files(paths).items():
             self.warn(f"ImageNet weights -> {net}: " + report.summary().replace("\n", "; "))
+
+    def build_networks(self) -> Models:
+        """The three networks of `model_cfg`, ImageNet-initialised where configured (new runs), on the device."""
+        models = build_models(self.model_cfg)
+        self.load_imagenet(models, self.model_cfg.imagenet_weights)
+        return models.to(self.device)
 
     def choose_precision(self, configured: str) -> str:
         """fp32 or bf16 for the network forwards; `auto` is resolved here and the choice is logged."""

@@ -39,7 +39,6 @@ from ..evaluation.detection import (
 )
 from ..geometry.iou import iou_2d
 from ..model.anchors import IgnoreRule, Sample, label_targets
-from ..model.networks import build_models
 from ..model.objects_loss import objects_loss
 from ..model.precision import autocast
 from . import distributed as dist_utils
@@ -109,11 +108,7 @@ class ObjectPretrainer(TrainingLoop):
         device: str = "auto",
         show_progress: bool = True,
     ):
-        super().__init__(out, resume, device, show_progress, config.run.seed)
-        if config.run.threads > 0:
-            torch.set_num_threads(config.run.threads)
-        self.cfg = config
-        self.model_cfg = config.model_config()
+        super().__init__(config, out, resume, device, show_progress)
         size = tuple(self.model_cfg.objects_input_size)  # decoded at ObjectNet's size, as `objdepth train` gives them
         p = config.pretrain
 
@@ -124,16 +119,11 @@ class ObjectPretrainer(TrainingLoop):
         if val_bags:
             self.val = FrameDataset(stores(val_bags), 0.0, config.run.seed)
         self.collate = collate_frames
-        r = config.run
         self.batch_size = p.batch_size
         self.total_steps = p.steps if steps is None else int(steps)
         if self.total_steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.total_steps}")
-        self.log_every, self.image_every, self.num_workers = r.log_every, r.image_every, r.num_workers
-        self.checkpoint_every, self.val_every = r.checkpoint_every, r.val_every
-        self.models = build_models(self.model_cfg)
-        self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
-        self.models.to(self.device)
+        self.models = self.build_networks()
         self.net = self.models.objects
         self.ignore = ignore_rule(p.ignore)
         samples = self.dataset.samples()
@@ -147,9 +137,6 @@ class ObjectPretrainer(TrainingLoop):
             self.optimizer = torch.optim.AdamW(self.net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
         self.wrapped = None
         self.precision = self.choose_precision(config.run.precision)
-
-    def config_dict(self) -> dict[str, Any]:
-        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     def before_step(self) -> None:
         if self.wrapped is None:

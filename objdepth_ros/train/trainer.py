@@ -43,7 +43,7 @@ from ..data.windows import (
 )
 from ..geometry.cuboid import object_pose
 from ..model.checkpoint import read_checkpoint
-from ..model.networks import Models, build_models
+from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
@@ -182,10 +182,7 @@ class Trainer(TrainingLoop):
         device: str = "auto",
         show_progress: bool = True,
     ):
-        super().__init__(out, resume, device, show_progress, config.run.seed)
-        if config.run.threads > 0:
-            torch.set_num_threads(config.run.threads)
-        self.model_cfg = config.model_config()
+        super().__init__(config, out, resume, device, show_progress)
         data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
         self.cfg = config = replace(config, data=data_cfg)
 
@@ -209,16 +206,11 @@ class Trainer(TrainingLoop):
             no_aug = replace(config.augment, enabled=False)
             self.val = WindowDataset(stores(val_bags), data_cfg, no_aug, config.run.seed, object_stores(val_bags))
         self.collate = collate_windows
-        r = config.run
         self.batch_size = config.optim.batch_size
-        self.log_every, self.image_every, self.num_workers = r.log_every, r.image_every, r.num_workers
-        self.checkpoint_every, self.val_every = r.checkpoint_every, r.val_every
         self.steps_per_epoch = max(1, len(self.dataset) // self.batch_size)
         self.schedule = Schedule.build(config, self.steps_per_epoch, steps)
         self.total_steps = self.schedule.total
-        self.models = build_models(self.model_cfg)
-        self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
-        self.models.to(self.device)
+        self.models = self.build_networks()
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -229,9 +221,6 @@ class Trainer(TrainingLoop):
         self.nets = StepNetworks(self.models, self.use_objectnet, self.precision)
         self.wrapped: nn.Module = self.nets
         self._wrapped_once = False
-
-    def config_dict(self) -> dict[str, Any]:
-        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     # -- setup ------------------------------------------------------------------------------------------
 
