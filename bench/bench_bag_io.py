@@ -19,8 +19,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from objdepth_ros.data.bag import BagWriter, inspect_bag, read_frames
-from objdepth_ros.data.frame import Frame, ObjectBox
+from objdepth_ros.bag.inspect import inspect_bag
+from objdepth_ros.bag.readers import read_frames
+from objdepth_ros.bag.writer import BagWriter
+from objdepth_ros.records import Frame, ObjectBox
 
 from timing import Timings, timed
 

@@ -23,12 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
+from objdepth_ros.bag.readers import read_frames
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main as objdepth
-from objdepth_ros.data.bag import BagWriter, read_frames
-from objdepth_ros.data.frame import ObjectBox, Prediction
 from objdepth_ros.evaluation.depth import DepthEvaluator
 from objdepth_ros.evaluation.detection import Boxes, evaluate_detection
 from objdepth_ros.geometry.cuboid import box_corners, project_points
+from objdepth_ros.records import ObjectBox, Prediction
 
 K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
 W, H = 1242, 375

@@ -1,4 +1,4 @@
-"""Throughput of `objdepth kitti2mcap` on KITTI-sized input (run by hand; figures go to docs/kitti.md).
+"""Throughput of `objdepth kitti2mcap` on KITTI-sized input (run by hand; figures go to docs/md).
 
     .venv/bin/python bench/bench_kitti.py [--frames 20] [--size 1242x375] [--points 120000] [--repeats 2]
 
@@ -21,19 +21,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from objdepth_ros.data import kitti
-from objdepth_ros.data.bag import BagWriter
-from objdepth_ros.data.kitti_convert import ConvertOptions, convert_drive, drive_frames, find_drives, open_drive
-from objdepth_ros.data.kitti_write import LidarConfig, write_synth_kitti_raw
-from objdepth_ros.data.synth import SynthConfig
-from objdepth_ros.data.synth_config import CameraConfig
+from objdepth_ros.bag.writer import BagWriter
+from objdepth_ros.kitti.convert import ConvertOptions, convert_drive, drive_frames, find_drives, open_drive
+from objdepth_ros.kitti.lidar import lidar_depth_map, read_velodyne
+from objdepth_ros.kitti.raw_writer import LidarConfig, write_synth_kitti_raw
+from objdepth_ros.kitti.tracklets import tracklet_boxes
+from objdepth_ros.synth.config import CameraConfig
+from objdepth_ros.synth.world import SynthConfig
 
 
 def pad_scans(drive: Path, points: int, rng: np.random.Generator) -> float:
     """Fill every scan up to `points` with returns behind the car; returns the mean points in front."""
     front = []
     for path in sorted((drive / "velodyne_points" / "data").glob("*.bin")):
-        scan = kitti.read_velodyne(path)
+        scan = read_velodyne(path)
         front.append(len(scan))
         n = max(points - len(scan), 0)
         azimuth = rng.uniform(np.pi / 2, 3 * np.pi / 2, n)
@@ -54,11 +55,11 @@ def stage_times(root: Path) -> dict[str, float]:
     times = {}
     start = time.perf_counter()
     for i in range(n):
-        kitti.lidar_depth_map(kitti.read_velodyne(drive.velodyne_path(i)), P, size)
+        lidar_depth_map(read_velodyne(drive.velodyne_path(i)), P, size)
     times["lidar read + Eigen projection"] = (time.perf_counter() - start) / n
     start = time.perf_counter()
     for i in range(n):
-        kitti.tracklet_boxes(drive.tracklets, i, calib.T_cam_velo(2), calib.K(2), size)
+        tracklet_boxes(drive.tracklets, i, calib.T_cam_velo(2), calib.K(2), size)
     times["tracklet boxes"] = (time.perf_counter() - start) / n
     start = time.perf_counter()
     for i in range(n):

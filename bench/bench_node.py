@@ -32,12 +32,12 @@ from pathlib import Path
 
 import torch
 
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 STAGES = ("prepare", "depth", "pose", "objects", "tracking", "total")
 VARIANTS = {"fp32_nchw": ("fp32", False), "bf16_channels_last": ("bf16", True)}

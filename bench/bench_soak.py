@@ -39,13 +39,13 @@ import numpy as np
 import torch
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.ros.factory import message_class, rclpy_builder
 from objdepth_ros.ros.session import RosSession
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 

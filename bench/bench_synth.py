@@ -35,8 +35,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from objdepth_ros.data.bag import BagWriter
-from objdepth_ros.data.synth import SynthWorld, generate_drive, load_config
+from objdepth_ros.bag.writer import BagWriter
+from objdepth_ros.synth.world import SynthWorld, generate_drive, load_config
 
 from timing import Timings
 

@@ -25,12 +25,12 @@ from pathlib import Path
 
 import torch
 
-from objdepth_ros.data.windows import collate_windows
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.trainer import Trainer
+from objdepth_ros.train.windows import collate_windows
 
 from timing import interleaved
 
@@ -49,7 +49,8 @@ def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tm
     ckpt = tmp / f"objects_{Path(model).stem}.pt"
     if mode == "full" and not ckpt.exists():
         models = build_models(mcfg)
-        from objdepth_ros.data.windows import FrameDataset, load_bag_store
+        from objdepth_ros.train.frame_cache import load_bag_store
+        from objdepth_ros.train.windows import FrameDataset
 
         store = load_bag_store(bag, tuple(mcfg.input_size))
         models.objects.anchors.fit_anchors(FrameDataset([store]).samples())

@@ -1,5 +1,5 @@
-# Synthetic driving world: scene parameters of `objdepth synth` (objdepth_ros.data.synth).
-# These are the defaults (objdepth_ros/data/synth_config.py defines them; a test keeps this file equal).
+# Synthetic driving world: scene parameters of `objdepth synth` (objdepth_ros.synth).
+# These are the defaults (objdepth_ros/synth/config.py defines them; a test keeps this file equal).
 # A config passed with --config may hold any subset of these keys; missing keys keep their defaults.
 # Units: metres, metres per second, seconds; angles in degrees where the key ends in _deg.
 # Ranges are [low, high] and sampled uniformly per drive, lane, building or car from the drive seed.

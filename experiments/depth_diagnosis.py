@@ -24,10 +24,11 @@ import cv2
 import numpy as np
 import torch
 
-from objdepth_ros.data.windows import AugmentConfig, StepSampler, WindowConfig, WindowDataset, collate_windows
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.selfsup.losses import PhotometricConfig, photometric_loss
+from objdepth_ros.train.augment import AugmentConfig
+from objdepth_ros.train.windows import StepSampler, WindowConfig, WindowDataset, collate_windows
 
 ROOT = Path(__file__).resolve().parents[1]
 

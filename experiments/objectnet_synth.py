@@ -31,8 +31,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from objdepth_ros.data.frame import ObjectBox
-from objdepth_ros.data.synth import SynthWorld, config_from_dict
 from objdepth_ros.evaluation.detection import objects_meet_difficulty
 from objdepth_ros.geometry.iou import iou_2d, iou_bev
 from objdepth_ros.model.anchors import LabelTargets, label_targets
@@ -40,6 +38,8 @@ from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.model.objects_loss import objects_loss
+from objdepth_ros.records import ObjectBox
+from objdepth_ros.synth.world import SynthWorld, config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 

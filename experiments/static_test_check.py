@@ -24,12 +24,14 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from objdepth_ros.data.windows import AugmentConfig, WindowConfig, WindowDataset, collate_windows, load_bag_store
 from objdepth_ros.geometry.cuboid import object_pose
 from objdepth_ros.model.checkpoint import load_checkpoint
 from objdepth_ros.selfsup.motion import StaticTestConfig, masked_median, object_errors, static_rule
 from objdepth_ros.selfsup.warp import relative_object_transforms
+from objdepth_ros.train.augment import AugmentConfig
+from objdepth_ros.train.frame_cache import load_bag_store
 from objdepth_ros.train.objects import FrameObjects, build_object_inputs
+from objdepth_ros.train.windows import WindowConfig, WindowDataset, collate_windows
 
 
 def detect(models, images: torch.Tensor, K: torch.Tensor, size: tuple[int, int]) -> list[FrameObjects]:

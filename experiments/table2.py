@@ -63,10 +63,10 @@ def depth_predictions(checkpoint: Path, bag: str, out: Path) -> None:
     `objdepth infer --no-objects` writes, without running PoseNet (depth is all Table II scores)."""
     import torch
 
-    from objdepth_ros.data.bag import BagWriter
-    from objdepth_ros.data.frame import Prediction
-    from objdepth_ros.data.windows import load_bag_store
+    from objdepth_ros.bag.writer import BagWriter
     from objdepth_ros.model.checkpoint import load_checkpoint
+    from objdepth_ros.records import Prediction
+    from objdepth_ros.train.frame_cache import load_bag_store
 
     models, _ = load_checkpoint(checkpoint)
     store = load_bag_store(bag, tuple(models.config.input_size))

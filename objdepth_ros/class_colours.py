@@ -1,4 +1,4 @@
-"""One colour per object class, shared by the pictures (`viz`) and the RViz markers (`data.messages`), so a
+"""One colour per object class, shared by the pictures (`viz`) and the RViz markers (`msgs.builders`), so a
 class looks the same in a rendered panel and in RViz / Foxglove.
 
 Colours are RGB, 0-255. Unknown classes get a stable colour from a hash of the name.

@@ -10,9 +10,12 @@ import pytest
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.highlevel import AnyReader
 
+from objdepth_ros.bag.inspect import inspect_bag
+from objdepth_ros.bag.readers import read_frames, read_predictions
+from objdepth_ros.bag.schema import BagSchemaError
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagSchemaError, BagWriter, inspect_bag, read_frames, read_predictions
-from objdepth_ros.data.frame import Frame, ObjectBox, Prediction
+from objdepth_ros.records import Frame, ObjectBox, Prediction
 
 H, W = 12, 20
 K = np.array([[30.0, 0.0, 10.5], [0.0, 31.0, 6.25], [0.0, 0.0, 1.0]])

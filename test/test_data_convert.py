@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from objdepth_ros.data.convert import (
+from objdepth_ros.msgs.convert import (
     array_to_compressed_fields,
     array_to_image_fields,
     camera_info_fields,

@@ -8,16 +8,17 @@ import cv2
 import numpy as np
 import pytest
 
+from objdepth_ros.bag.readers import read_frames
 from objdepth_ros.cli import main
-from objdepth_ros.data import kitti
-from objdepth_ros.data.bag import read_frames
-from objdepth_ros.data.kitti_convert import ConvertOptions, convert_raw, raw_split_selection, read_kitti_object
-from objdepth_ros.data.kitti_splits import split_key
+from objdepth_ros.kitti.calib import format_timestamp, parse_timestamp
+from objdepth_ros.kitti.convert import ConvertOptions, convert_raw, raw_split_selection, read_kitti_object
+from objdepth_ros.kitti.oxts import EARTH_RADIUS
+from objdepth_ros.kitti.splits import split_key
 
 W, H = 20, 10
 K = np.array([[100.0, 0, 10], [0, 100, 5], [0, 0, 1]])
 STAMP0 = "2011-09-26 13:02:25.961661696"
-STAMP0_NS = kitti.parse_timestamp(STAMP0)
+STAMP0_NS = parse_timestamp(STAMP0)
 
 
 def write_day(day):
@@ -44,8 +45,8 @@ def write_drive(root, name="2011_09_26_drive_0001_sync", frames=3, cameras=(2, 3
     write_day(day)
     drive = day / name
     lat0, lon0 = 49.0, 8.4
-    north = 180.0 / math.pi / kitti.EARTH_RADIUS  # degrees of latitude per metre at the origin (scale/cos = 1)
-    stamps = "".join(kitti.format_timestamp(STAMP0_NS + i * 100_000_000) + "\n" for i in range(frames))
+    north = 180.0 / math.pi / EARTH_RADIUS  # degrees of latitude per metre at the origin (scale/cos = 1)
+    stamps = "".join(format_timestamp(STAMP0_NS + i * 100_000_000) + "\n" for i in range(frames))
     for sub in ("oxts", "velodyne_points"):
         (drive / sub / "data").mkdir(parents=True)
         (drive / sub / "timestamps.txt").write_text(stamps)

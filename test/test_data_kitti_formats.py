@@ -8,10 +8,37 @@ from datetime import datetime, timezone
 import numpy as np
 import pytest
 
-from objdepth_ros.data import kitti
-from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.geometry.angles import wrap_angle
 from objdepth_ros.geometry.cuboid import box_corners, rotation_y
+from objdepth_ros.kitti.calib import (
+    format_timestamp,
+    parse_timestamp,
+    read_calib_file,
+    read_raw_calibration,
+    read_rigid_calib,
+    read_timestamps,
+)
+from objdepth_ros.kitti.files import KittiFormatError
+from objdepth_ros.kitti.labels import (
+    camera_offset,
+    format_label_line,
+    parse_label_line,
+    read_label_file,
+    read_object_calib,
+)
+from objdepth_ros.kitti.lidar import lidar_depth_map, read_velodyne
+from objdepth_ros.kitti.oxts import EARTH_RADIUS, camera_odometry, oxts_from_poses, oxts_poses, read_oxts
+from objdepth_ros.kitti.tracklets import (
+    Tracklet,
+    camera_to_tracklet,
+    cuboid_image_box,
+    read_tracklets,
+    tracklet_boxes,
+    tracklet_corners,
+    tracklet_speeds,
+    tracklet_to_camera,
+)
+from objdepth_ros.records import ObjectBox
 
 # KITTI's axes: velodyne x forward / y left / z up; camera x right / y down / z forward.
 VELO_TO_CAM_AXES = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -36,7 +63,7 @@ def write_calib(date_dir, P2="700 0 300 70 0 700 100 0 0 0 1 0", R_rect="1 0 0 0
 
 def test_raw_calibration_chain_matches_hand_computed_projection(tmp_path):
     write_calib(tmp_path)
-    calib = kitti.read_raw_calibration(tmp_path)
+    calib = read_raw_calibration(tmp_path)
     np.testing.assert_allclose(calib.K(2), [[700, 0, 300], [0, 700, 100], [0, 0, 1]])
     assert calib.S_rect[2] == (600, 200)
     # camera 2 sits t = K^-1 [70, 0, 0] = (0.1, 0, 0) from the rectified reference camera
@@ -50,13 +77,13 @@ def test_raw_calibration_chain_matches_hand_computed_projection(tmp_path):
     np.testing.assert_allclose(calib.T_velo_imu[:3, 3], [-0.81, 0.32, -0.80])
     T = calib.T_cam_imu(2)  # imu -> velo (translation) -> camera 2
     np.testing.assert_allclose(T @ [0.81, -0.32, 0.80, 1], [0.1, -0.08, -0.27, 1], atol=1e-12)
-    assert kitti.read_calib_file(tmp_path / "calib_cam_to_cam.txt")["calib_time"] == "09-Jan-2012 13:57:47"
+    assert read_calib_file(tmp_path / "calib_cam_to_cam.txt")["calib_time"] == "09-Jan-2012 13:57:47"
 
 
 def test_kitti_published_p_rect_02_offset_is_exact_not_just_x(tmp_path):
     write_calib(tmp_path, P2="7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 0.000000e+00 7.215377e+02 "
                 "1.728540e+02 2.163791e-01 0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03")
-    t = kitti.read_raw_calibration(tmp_path).rect_to_camera(2)[:3, 3]
+    t = read_raw_calibration(tmp_path).rect_to_camera(2)[:3, 3]
     tz = 2.745884e-03
     expected = [(44.85728 - 609.5593 * tz) / 721.5377, (0.2163791 - 172.854 * tz) / 721.5377, tz]
     np.testing.assert_allclose(t, expected, rtol=1e-12)
@@ -65,27 +92,27 @@ def test_kitti_published_p_rect_02_offset_is_exact_not_just_x(tmp_path):
 
 def test_calibration_errors_name_the_file_and_key(tmp_path):
     write_calib(tmp_path, P2="700 0 300 70 0 700 100")
-    with pytest.raises(kitti.KittiFormatError, match=r"calib_cam_to_cam.txt: P_rect_02 needs 12 numbers"):
-        kitti.read_raw_calibration(tmp_path)
+    with pytest.raises(KittiFormatError, match=r"calib_cam_to_cam.txt: P_rect_02 needs 12 numbers"):
+        read_raw_calibration(tmp_path)
     (tmp_path / "calib_velo_to_cam.txt").write_text("R: 1 0 0 0 1 0 0 0 1\n")
-    with pytest.raises(kitti.KittiFormatError, match=r"calib_velo_to_cam.txt: missing key 'T'"):
-        kitti.read_rigid_calib(tmp_path / "calib_velo_to_cam.txt")
-    with pytest.raises(kitti.KittiFormatError, match="file is missing"):
-        kitti.read_rigid_calib(tmp_path / "nope.txt")
+    with pytest.raises(KittiFormatError, match=r"calib_velo_to_cam.txt: missing key 'T'"):
+        read_rigid_calib(tmp_path / "calib_velo_to_cam.txt")
+    with pytest.raises(KittiFormatError, match="file is missing"):
+        read_rigid_calib(tmp_path / "nope.txt")
 
 
 def test_timestamps_keep_all_nine_digits(tmp_path):
     path = tmp_path / "timestamps.txt"
     path.write_text("2011-09-26 13:02:25.961661696\n2011-09-26 13:02:25.961661697\n2011-09-26 13:02:26.5\n\n")
-    stamps = kitti.read_timestamps(path)
+    stamps = read_timestamps(path)
     base = int(datetime(2011, 9, 26, 13, 2, 25, tzinfo=timezone.utc).timestamp()) * 1_000_000_000
     assert stamps.dtype == np.int64
     assert stamps.tolist() == [base + 961661696, base + 961661697, base + 1_500_000_000]
-    assert kitti.format_timestamp(int(stamps[0])) == "2011-09-26 13:02:25.961661696"
-    assert kitti.parse_timestamp(kitti.format_timestamp(1317042145000000001)) == 1317042145000000001
+    assert format_timestamp(int(stamps[0])) == "2011-09-26 13:02:25.961661696"
+    assert parse_timestamp(format_timestamp(1317042145000000001)) == 1317042145000000001
     path.write_text("2011-09-26 13:02:25.961661696\n13:02:26\n")
-    with pytest.raises(kitti.KittiFormatError, match="timestamps.txt: line 2: not a KITTI timestamp"):
-        kitti.read_timestamps(path)
+    with pytest.raises(KittiFormatError, match="timestamps.txt: line 2: not a KITTI timestamp"):
+        read_timestamps(path)
 
 
 def oxts_packet(lat, lon, alt, roll=0.0, pitch=0.0, yaw=0.0):
@@ -95,29 +122,29 @@ def oxts_packet(lat, lon, alt, roll=0.0, pitch=0.0, yaw=0.0):
 def test_oxts_packets_to_poses_pykitti_mercator(tmp_path):
     lat0, lon0 = 49.0, 8.4
     scale = math.cos(math.radians(lat0))
-    dlon = 10.0 * 180.0 / (scale * math.pi * kitti.EARTH_RADIUS)  # 10 m east at the origin's latitude
+    dlon = 10.0 * 180.0 / (scale * math.pi * EARTH_RADIUS)  # 10 m east at the origin's latitude
     packets = [oxts_packet(lat0, lon0, 100.0), oxts_packet(lat0, lon0 + dlon, 102.0, yaw=math.pi / 2),
                oxts_packet(lat0 + 1e-5, lon0, 100.0, roll=0.1, pitch=-0.2, yaw=0.3)]
     for i, p in enumerate(packets):
         (tmp_path / f"{i:010d}.txt").write_text(" ".join(repr(float(v)) for v in p[:25]) + " "
                                                 + " ".join(str(v) for v in p[25:]) + "\n")
-    read = np.stack([kitti.read_oxts(tmp_path / f"{i:010d}.txt") for i in range(3)])
-    poses = kitti.oxts_poses(read)
+    read = np.stack([read_oxts(tmp_path / f"{i:010d}.txt") for i in range(3)])
+    poses = oxts_poses(read)
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)  # origin at the first pose
     np.testing.assert_allclose(poses[1][:3, 3], [10.0, 0.0, 2.0], atol=1e-6)
     np.testing.assert_allclose(poses[1][:3, :3] @ [1, 0, 0], [0, 1, 0], atol=1e-12)  # yaw 90 deg: x faces north
     # 1e-5 deg of latitude north is er * 1e-5 * pi / 180 m (Mercator scale / cos(lat) = 1 at lat0)
-    assert abs(poses[2][1, 3] - kitti.EARTH_RADIUS * math.radians(1e-5)) < 1e-4
+    assert abs(poses[2][1, 3] - EARTH_RADIUS * math.radians(1e-5)) < 1e-4
     c, s = math.cos, math.sin
     Rx = np.array([[1, 0, 0], [0, c(0.1), -s(0.1)], [0, s(0.1), c(0.1)]])
     Ry = np.array([[c(-0.2), 0, s(-0.2)], [0, 1, 0], [-s(-0.2), 0, c(-0.2)]])
     Rz = np.array([[c(0.3), -s(0.3), 0], [s(0.3), c(0.3), 0], [0, 0, 1]])
     np.testing.assert_allclose(poses[2][:3, :3], Rz @ Ry @ Rx, atol=1e-12)
-    back = kitti.oxts_from_poses(poses, lat0, lon0, 100.0)
+    back = oxts_from_poses(poses, lat0, lon0, 100.0)
     np.testing.assert_allclose(back, read[:, :6], rtol=0, atol=1e-9)
     (tmp_path / "bad.txt").write_text("49.0 8.4 100\n")
-    with pytest.raises(kitti.KittiFormatError, match="bad.txt: an OXTS packet has 30 values, found 3"):
-        kitti.read_oxts(tmp_path / "bad.txt")
+    with pytest.raises(KittiFormatError, match="bad.txt: an OXTS packet has 30 values, found 3"):
+        read_oxts(tmp_path / "bad.txt")
 
 
 def test_camera_odometry_starts_at_identity_and_follows_the_imu():
@@ -126,7 +153,7 @@ def test_camera_odometry_starts_at_identity_and_follows_the_imu():
     T_cam_imu[:3, 3] = [0.0, 1.0, -1.5]
     T_w_imu = np.tile(np.eye(4), (2, 1, 1))
     T_w_imu[1, 0, 3] = 2.0  # the vehicle drives 2 m along its x (forward)
-    odom = kitti.camera_odometry(T_w_imu, T_cam_imu)
+    odom = camera_odometry(T_w_imu, T_cam_imu)
     np.testing.assert_allclose(odom[0], np.eye(4), atol=1e-12)
     np.testing.assert_allclose(odom[1][:3, 3], [0, 0, 2.0], atol=1e-12)  # forward is camera z
     np.testing.assert_allclose(odom[1][:3, :3], np.eye(3), atol=1e-12)
@@ -136,25 +163,25 @@ def test_velodyne_bin_and_eigen_depth_projection(tmp_path):
     pts = np.array([[10, 0, 0, 0.5], [5, 0, 0, 0.1], [-10, 0, 0, 0.2], [10, -0.26, 0, 0.3], [0.1, 0, 0, 1]],
                    dtype=np.float32)
     pts.tofile(tmp_path / "0000000000.bin")
-    scan = kitti.read_velodyne(tmp_path / "0000000000.bin")
+    scan = read_velodyne(tmp_path / "0000000000.bin")
     np.testing.assert_array_equal(scan, pts)
     P = np.zeros((3, 4))
     P[:, :3] = np.array([[100, 0, 10], [0, 100, 5], [0, 0, 1]]) @ VELO_TO_CAM_AXES
     P[:, 3] = [100 * 0 + 10 * -0.27, 5 * -0.27, -0.27]  # K @ (0, 0, -0.27): camera 0.27 m ahead of the lidar
-    depth = kitti.lidar_depth_map(scan, P, (20, 10))
+    depth = lidar_depth_map(scan, P, (20, 10))
     # (10,0,0) and (5,0,0) both land on u=10, v=5 -> (9, 4) after round-minus-one; the nearest (z = 5 - 0.27) wins;
     # (10,-0.26,0): camera x = 0.26, z = 9.73, u = 10 + 100*0.26/9.73 = 12.67 -> 13 - 1; x<0 and z<=0 are dropped.
     expected = np.full((10, 20), np.nan, dtype=np.float32)
     expected[4, 9] = 5 - 0.27
     expected[4, 12] = 10 - 0.27
     np.testing.assert_array_equal(depth, expected)
-    exact = kitti.lidar_depth_map(scan, P, (20, 10), eigen_pixel_shift=False)
+    exact = lidar_depth_map(scan, P, (20, 10), eigen_pixel_shift=False)
     assert exact[5, 10] == np.float32(4.73) and exact[5, 13] == np.float32(9.73)
-    velo_x = kitti.lidar_depth_map(scan, P, (20, 10), velodyne_depth=True)
+    velo_x = lidar_depth_map(scan, P, (20, 10), velodyne_depth=True)
     assert velo_x[4, 9] == 5 and velo_x[4, 12] == 10
     (tmp_path / "bad.bin").write_bytes(b"\0" * 10)
-    with pytest.raises(kitti.KittiFormatError, match="not a whole number of 16-byte points"):
-        kitti.read_velodyne(tmp_path / "bad.bin")
+    with pytest.raises(KittiFormatError, match="not a whole number of 16-byte points"):
+        read_velodyne(tmp_path / "bad.bin")
 
 
 TRACKLETS = """<?xml version="1.0" encoding="UTF-8" standalone="yes" ?>
@@ -207,7 +234,7 @@ def test_tracklet_xml_to_camera_boxes_with_the_lidar_to_camera_rotation(tmp_path
     poses = "\n".join([pose_xml(10, 2, -1.7, 0.3, first=True), pose_xml(10, 2, -1.7, -math.pi / 2, occlusion=-1)])
     path = tmp_path / "tracklet_labels.xml"
     path.write_text(TRACKLETS.format(poses=poses, ped=pose_xml(-5, 0, -1.7, 0.0, truncation=99)))
-    tracklets = kitti.read_tracklets(path)
+    tracklets = read_tracklets(path)
     assert [t.object_type for t in tracklets] == ["Car", "Pedestrian"]
     car = tracklets[0]
     assert (car.h, car.w, car.l, car.first_frame, list(car.frames)) == (1.5, 1.6, 4.0, 1, [1, 2])
@@ -217,19 +244,19 @@ def test_tracklet_xml_to_camera_boxes_with_the_lidar_to_camera_rotation(tmp_path
     T_cam_velo = np.eye(4)
     T_cam_velo[:3, :3] = VELO_TO_CAM_AXES
     # bottom centre (10, 2, -1.7) + h/2 up -> (10, 2, -0.95) in the velodyne frame -> camera (-2, 0.95, 10)
-    center, ry, R = kitti.tracklet_to_camera(car.poses[0], car.h, T_cam_velo)
+    center, ry, R = tracklet_to_camera(car.poses[0], car.h, T_cam_velo)
     np.testing.assert_allclose(center, [-2, 0.95, 10], atol=1e-12)
     assert math.isclose(ry, -0.3 - math.pi / 2, abs_tol=1e-12)  # ry = -rz - pi/2 for KITTI's axes
     np.testing.assert_allclose(R, rotation_y(ry), atol=1e-12)  # level with the camera: a pure R_y
-    np.testing.assert_allclose(kitti.camera_to_tracklet(center, R, car.h, T_cam_velo), car.poses[0], atol=1e-12)
+    np.testing.assert_allclose(camera_to_tracklet(center, R, car.h, T_cam_velo), car.poses[0], atol=1e-12)
     # the corners built in the velodyne frame are the camera-frame cuboid of (center, size, ry)
-    np.testing.assert_allclose(kitti.tracklet_corners(car.poses[0], np.array([4.0, 1.5, 1.6]), T_cam_velo),
+    np.testing.assert_allclose(tracklet_corners(car.poses[0], np.array([4.0, 1.5, 1.6]), T_cam_velo),
                                box_corners(center, np.array([4.0, 1.5, 1.6]), ry), atol=1e-12)
 
     # frame 2: rz = -pi/2 (heading to the velodyne's right = camera +x) gives ry = 0, an axis-aligned box:
     # x in [-4, 0], y in [0.2, 1.7], z in [9.2, 10.8]; K f=700, c=(300, 100), image 600x200
     K = np.array([[700.0, 0, 300], [0, 700, 100], [0, 0, 1]])
-    boxes = kitti.tracklet_boxes(tracklets, 2, T_cam_velo, K, (600, 200))
+    boxes = tracklet_boxes(tracklets, 2, T_cam_velo, K, (600, 200))
     assert len(boxes) == 1  # the pedestrian has only frame 0
     car2 = boxes[0]
     assert (car2.class_name, car2.track_id, car2.occlusion) == ("Car", 1, 3)
@@ -239,12 +266,12 @@ def test_tracklet_xml_to_camera_boxes_with_the_lidar_to_camera_rotation(tmp_path
     np.testing.assert_allclose(car2.box2d, [0, top, 300, 199], atol=1e-9)
     np.testing.assert_allclose(car2.truncation, 1 - 300 * (199 - top) / ((right - left) * (bottom - top)))
     # the pedestrian at frame 0 stands 5 m behind the lidar (camera z = -5): not in view, left out
-    assert kitti.tracklet_boxes(tracklets, 0, T_cam_velo, K, (600, 200)) == []
+    assert tracklet_boxes(tracklets, 0, T_cam_velo, K, (600, 200)) == []
     # in front of the camera it is listed while its truncation state is unset (99), and left out when the
     # tracklet marks the pose out of the image (2)
     for truncation, listed in ((99, ["Pedestrian"]), (2, [])):
         path.write_text(TRACKLETS.format(poses=poses, ped=pose_xml(8, 0, -1.7, 0.0, truncation=truncation)))
-        boxes = kitti.tracklet_boxes(kitti.read_tracklets(path), 0, T_cam_velo, K, (600, 200))
+        boxes = tracklet_boxes(read_tracklets(path), 0, T_cam_velo, K, (600, 200))
         assert [b.class_name for b in boxes] == listed
         assert all(b.track_id == 2 for b in boxes)
 
@@ -258,68 +285,68 @@ def test_tracklet_direction_follows_a_tilted_calibration_exactly():
     T_cam_velo[:3, 3] = [-4.069766e-03, -7.631618e-02, -2.717806e-01]
     for rz in np.linspace(-3.1, 3.1, 13):
         pose = np.array([12.0, -3.0, -1.6, 0, 0, rz])
-        center, ry, R_co = kitti.tracklet_to_camera(pose, 1.5, T_cam_velo)
+        center, ry, R_co = tracklet_to_camera(pose, 1.5, T_cam_velo)
         d = R @ [math.cos(rz), math.sin(rz), 0]
         heading = np.array([math.cos(ry), 0, -math.sin(ry)])
         np.testing.assert_allclose(heading, np.array([d[0], 0, d[2]]) / math.hypot(d[0], d[2]), atol=1e-12)
         assert abs(wrap_angle(ry - (-rz - math.pi / 2))) < 0.02  # close to the axis-permutation rule
-        np.testing.assert_allclose(kitti.camera_to_tracklet(center, R_co, 1.5, T_cam_velo), pose, atol=1e-12)
+        np.testing.assert_allclose(camera_to_tracklet(center, R_co, 1.5, T_cam_velo), pose, atol=1e-12)
     # a box tilted in the camera (as the synthetic world's pitching camera sees cars) survives the round trip
     tilt = np.array([[1, 0, 0], [0, math.cos(0.01), -math.sin(0.01)], [0, math.sin(0.01), math.cos(0.01)]])
     R_co = tilt @ rotation_y(0.4)
-    pose = kitti.camera_to_tracklet(np.array([1.0, 0.8, 15.0]), R_co, 1.5, T_cam_velo)
-    center, ry, R_back = kitti.tracklet_to_camera(pose, 1.5, T_cam_velo)
+    pose = camera_to_tracklet(np.array([1.0, 0.8, 15.0]), R_co, 1.5, T_cam_velo)
+    center, ry, R_back = tracklet_to_camera(pose, 1.5, T_cam_velo)
     np.testing.assert_allclose(center, [1.0, 0.8, 15.0], atol=1e-9)
     np.testing.assert_allclose(R_back, R_co, atol=1e-5)  # KITTI prints R with 7 digits: orthonormal to ~1e-6
     assert abs(ry - math.atan2(-R_co[2, 0], R_co[0, 0])) < 1e-5
 
 
 def test_tracklet_speeds_label_parked_and_moving_objects():
-    tracklets = [kitti.Tracklet("Car", 1.5, 1.6, 4.0, 0, np.array([[10.0 - k, 3, -1.7, 0, 0, 0] for k in range(4)]),
+    tracklets = [Tracklet("Car", 1.5, 1.6, 4.0, 0, np.array([[10.0 - k, 3, -1.7, 0, 0, 0] for k in range(4)]),
                                 np.zeros((4, 9))),
-                 kitti.Tracklet("Car", 1.5, 1.6, 4.0, 1, np.array([[20.0, -3, -1.7, 0, 0, 0]] * 3), np.zeros((3, 9))),
-                 kitti.Tracklet("Car", 1.5, 1.6, 4.0, 2, np.array([[5.0, -3, -1.7, 0, 0, 0]]), np.zeros((1, 9)))]
+                 Tracklet("Car", 1.5, 1.6, 4.0, 1, np.array([[20.0, -3, -1.7, 0, 0, 0]] * 3), np.zeros((3, 9))),
+                 Tracklet("Car", 1.5, 1.6, 4.0, 2, np.array([[5.0, -3, -1.7, 0, 0, 0]]), np.zeros((1, 9)))]
     # the lidar drives 1 m per 0.1 s along its x: the first car stands still in odom, the second keeps pace
     T_odom_velo = np.tile(np.eye(4), (4, 1, 1))
     T_odom_velo[:, 0, 3] = np.arange(4.0)
     stamps = np.arange(4) * 100_000_000
-    speeds = kitti.tracklet_speeds(tracklets, T_odom_velo, stamps, window=1)
+    speeds = tracklet_speeds(tracklets, T_odom_velo, stamps, window=1)
     np.testing.assert_allclose(speeds[0], 0.0, atol=1e-12)
     np.testing.assert_allclose(speeds[1], 10.0)
     assert np.isnan(speeds[2]).all()
     T_cam_velo = np.eye(4)
     T_cam_velo[:3, :3] = VELO_TO_CAM_AXES
     K = np.array([[700.0, 0, 300], [0, 700, 100], [0, 0, 1]])
-    boxes = kitti.tracklet_boxes(tracklets, 2, T_cam_velo, K, (600, 200), speeds)
+    boxes = tracklet_boxes(tracklets, 2, T_cam_velo, K, (600, 200), speeds)
     assert [(b.track_id, b.moving) for b in boxes] == [(1, False), (2, True), (3, None)]
 
 
 def test_malformed_tracklets_name_the_problem(tmp_path):
     path = tmp_path / "tracklet_labels.xml"
     path.write_text(TRACKLETS.format(poses=pose_xml(10, 2, -1.7, 0.3), ped=pose_xml(-5, 0, -1.7, 0.0)))
-    with pytest.raises(kitti.KittiFormatError, match=r"tracklet 0: <poses><count> says 2, found 1"):
-        kitti.read_tracklets(path)
+    with pytest.raises(KittiFormatError, match=r"tracklet 0: <poses><count> says 2, found 1"):
+        read_tracklets(path)
     path.write_text(TRACKLETS.format(poses="", ped="")[:400])
-    with pytest.raises(kitti.KittiFormatError, match="tracklet_labels.xml: not well-formed XML"):
-        kitti.read_tracklets(path)
+    with pytest.raises(KittiFormatError, match="tracklet_labels.xml: not well-formed XML"):
+        read_tracklets(path)
 
 
 def test_label_2_lines_to_boxes_and_back():
     line = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59"
-    box = kitti.parse_label_line(line, offset=np.array([0.06, 0.0, 0.0]), track_id=1)
+    box = parse_label_line(line, offset=np.array([0.06, 0.0, 0.0]), track_id=1)
     assert box.class_name == "Car" and box.occlusion == 0 and box.truncation == 0.0 and box.score == 1.0
     np.testing.assert_allclose(box.size, [3.64, 1.65, 1.67])  # (l, h, w) from KITTI's h, w, l
     np.testing.assert_allclose(box.center, [-0.65 - 0.06, 1.71 - 1.65 / 2, 46.70])
     np.testing.assert_allclose(box.box2d, [587.01, 173.33, 614.12, 200.12])
     assert box.rotation_y == -1.59
-    assert kitti.format_label_line(box, offset=np.array([0.06, 0.0, 0.0])) == line
-    dc = kitti.parse_label_line("DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10")
+    assert format_label_line(box, offset=np.array([0.06, 0.0, 0.0])) == line
+    dc = parse_label_line("DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10")
     assert dc.class_name == "DontCare"
     np.testing.assert_allclose(dc.box2d, [503.89, 169.71, 590.61, 190.13])
-    result = kitti.parse_label_line(line + " 0.93")
+    result = parse_label_line(line + " 0.93")
     assert result.score == 0.93
     with pytest.raises(ValueError, match="15 or 16 fields, got 4"):
-        kitti.parse_label_line("Car 0 0 1")
+        parse_label_line("Car 0 0 1")
 
 
 def test_object_calib_and_label_file(tmp_path):
@@ -329,15 +356,15 @@ def test_object_calib_and_label_file(tmp_path):
         "R0_rect: 1 0 0 0 1 0 0 0 1\nTr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n"
         "Tr_imu_to_velo: 1 0 0 -0.81 0 1 0 0.32 0 0 1 -0.8\n\n"
     )
-    calib = kitti.read_object_calib(tmp_path / "calib.txt")
-    np.testing.assert_allclose(kitti.camera_offset(calib["P2"]), [0.06, 0, 0])
+    calib = read_object_calib(tmp_path / "calib.txt")
+    np.testing.assert_allclose(camera_offset(calib["P2"]), [0.06, 0, 0])
     assert calib["Tr_velo_to_cam"].shape == (3, 4)
     (tmp_path / "label.txt").write_text(
         "Pedestrian 0.00 0 -0.20 712.40 143.00 810.73 307.92 1.89 0.48 1.20 1.84 1.47 8.41 0.01\n"
         "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\nbroken line\n"
     )
-    with pytest.raises(kitti.KittiFormatError, match="label.txt: line 3: a KITTI label line has 15 or 16"):
-        kitti.read_label_file(tmp_path / "label.txt")
+    with pytest.raises(KittiFormatError, match="label.txt: line 3: a KITTI label line has 15 or 16"):
+        read_label_file(tmp_path / "label.txt")
 
 
 def test_cuboid_image_box_clips_edges_at_the_near_plane():
@@ -346,6 +373,6 @@ def test_cuboid_image_box_clips_edges_at_the_near_plane():
     box = ObjectBox("Car", 1, np.array([0.0, 0, 1]), np.array([4.0, 1, 1.0]), -math.pi / 2, np.zeros(4))
     corners = box_corners(box.center, box.size, box.rotation_y)
     assert corners[:, 2].min() < 0
-    box2d, truncation = kitti.cuboid_image_box(corners, K, (100, 100))
+    box2d, truncation = cuboid_image_box(corners, K, (100, 100))
     np.testing.assert_allclose(box2d, [0, 0, 99, 99])  # at z = 0.1 the +-0.5 m faces span +-500 px
     assert truncation > 0.9

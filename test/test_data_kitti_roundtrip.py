@@ -6,13 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from objdepth_ros.bag.readers import read_frames
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data import kitti
-from objdepth_ros.data.bag import BagWriter, read_frames
-from objdepth_ros.data.kitti_write import LidarConfig, write_kitti_raw, write_synth_kitti_raw
-from objdepth_ros.data.synth import SynthConfig, generate_drive
-from objdepth_ros.data.synth_config import CameraConfig
 from objdepth_ros.geometry.angles import wrap_angle
+from objdepth_ros.kitti.calib import read_timestamps
+from objdepth_ros.kitti.lidar import read_velodyne
+from objdepth_ros.kitti.oxts import read_oxts
+from objdepth_ros.kitti.raw_writer import LidarConfig, write_kitti_raw, write_synth_kitti_raw
+from objdepth_ros.kitti.tracklets import read_tracklets
+from objdepth_ros.synth.config import CameraConfig
+from objdepth_ros.synth.world import SynthConfig, generate_drive
 
 SEED = 3
 LIDAR = LidarConfig(beams=64, azimuth_steps=1000)
@@ -47,17 +51,17 @@ def test_kitti_raw_layout_is_what_kitti_tools_expect(drives):
         assert (drive.parent / calib).is_file()
     for sub, ext in (("image_02", "png"), ("velodyne_points", "bin"), ("oxts", "txt"), ("instances_02", "png")):
         assert sorted(p.name for p in (drive / sub / "data").iterdir()) == [f"{i:010d}.{ext}" for i in range(n)]
-    stamps = kitti.read_timestamps(drive / "velodyne_points" / "timestamps.txt")
+    stamps = read_timestamps(drive / "velodyne_points" / "timestamps.txt")
     np.testing.assert_array_equal(stamps, [f.stamp_ns for f in drives["direct"]])
-    scan = kitti.read_velodyne(drive / "velodyne_points" / "data" / "0000000003.bin")
+    scan = read_velodyne(drive / "velodyne_points" / "data" / "0000000003.bin")
     assert scan.shape[1] == 4 and len(scan) > 1000 and (scan[:, 0] > 0).all()  # in front, velodyne x forward
     assert ((scan[:, 3] >= 0) & (scan[:, 3] <= 1)).all()
-    packets = np.stack([kitti.read_oxts(p) for p in sorted((drive / "oxts" / "data").iterdir())])
+    packets = np.stack([read_oxts(p) for p in sorted((drive / "oxts" / "data").iterdir())])
     np.testing.assert_allclose(packets[0, 3:5], 0.0, atol=1e-12)  # the IMU starts level
     speed = np.hypot(packets[:, 6], packets[:, 7])
     assert 7 < speed.mean() < 13  # the ego drives about 10 m/s
     np.testing.assert_allclose(packets[:, 13], 9.81, atol=0.5)  # specific force: gravity, up
-    assert len(kitti.read_tracklets(drive / "tracklet_labels.xml")) >= max(
+    assert len(read_tracklets(drive / "tracklet_labels.xml")) >= max(
         o.track_id for f in drives["direct"] for o in f.objects)
 
 

@@ -7,17 +7,17 @@ import pytest
 import torch
 
 from objdepth_ros.class_colours import class_colour
-from objdepth_ros.data.convert import object_from_detection3d, point_cloud2_to_arrays, pose_to_matrix
-from objdepth_ros.data.frame import ObjectBox
-from objdepth_ros.data.messages import (
+from objdepth_ros.geometry.cuboid import BOX_EDGES, box_corners, project_points
+from objdepth_ros.msgs.builders import (
     MARKER_DELETEALL,
     MARKER_LINE_LIST,
     MARKER_TEXT_VIEW_FACING,
     MessageBuilder,
     RosbagsFactory,
 )
-from objdepth_ros.data.typestore import get_typestore
-from objdepth_ros.geometry.cuboid import BOX_EDGES, box_corners, project_points
+from objdepth_ros.msgs.convert import object_from_detection3d, point_cloud2_to_arrays, pose_to_matrix
+from objdepth_ros.msgs.typestore import get_typestore
+from objdepth_ros.records import ObjectBox
 
 STORE = get_typestore()
 B = MessageBuilder()

@@ -10,18 +10,10 @@ import numpy as np
 import pytest
 import yaml
 
-from objdepth_ros.data.synth import (
-    SynthConfig,
-    SynthWorld,
-    config_from_dict,
-    generate_drive,
-    load_config,
-    synth_intrinsics,
-)
-from objdepth_ros.data.synth_config import config_to_dict
-from objdepth_ros.data.synth_render import pixel_footprint
-from objdepth_ros.data.synth_scene import EGO_SPEED, ONCOMING, SAME_DIRECTION
-from objdepth_ros.data.synth_texture import (
+from objdepth_ros.synth.config import config_to_dict
+from objdepth_ros.synth.render import pixel_footprint
+from objdepth_ros.synth.scene import EGO_SPEED, ONCOMING, SAME_DIRECTION
+from objdepth_ros.synth.texture import (
     Coord,
     Footprint,
     NoiseTextures,
@@ -31,6 +23,14 @@ from objdepth_ros.data.synth_texture import (
     make_pyramid,
     make_tiles,
     pulses,
+)
+from objdepth_ros.synth.world import (
+    SynthConfig,
+    SynthWorld,
+    config_from_dict,
+    generate_drive,
+    load_config,
+    synth_intrinsics,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -283,7 +283,7 @@ def test_ego_speed_car_keeps_its_distance_and_parked_cars_stay_put(drive):
 
 def test_occlusion_levels_follow_the_hidden_fraction_of_each_car():
     """Occlusion = 1 - visible pixels / pixels the car covers when rendered alone, thresholds 0.1 and 0.5."""
-    from objdepth_ros.data.synth_render import cast, grid_regions, project_boxes
+    from objdepth_ros.synth.render import cast, grid_regions, project_boxes
 
     world = SynthWorld(tiny(frames=1, width=320, height=96), seed=1)
     f = world.render(0)
@@ -452,8 +452,8 @@ def test_same_seed_same_bytes_different_seed_differs():
 
 
 def test_synth_command_writes_a_bag_that_reads_back(tmp_path, capsys):
+    from objdepth_ros.bag.readers import read_frames
     from objdepth_ros.cli import main
-    from objdepth_ros.data.bag import read_frames
 
     out = tmp_path / "drive"
     assert main(["synth", "--out", str(out), "--frames", "3", "--size", "96x32", "--seed", "4"]) == 0

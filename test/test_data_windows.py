@@ -6,25 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-import objdepth_ros.data.bag as bag_module
-from objdepth_ros.data.frame import Frame, ObjectBox
-from objdepth_ros.data.windows import (
-    AugmentConfig,
-    FrameStore,
-    JitterParams,
+import objdepth_ros.bag.readers as bag_module
+from objdepth_ros.geometry.cuboid import rotation_y
+from objdepth_ros.records import Frame, ObjectBox
+from objdepth_ros.train.augment import AugmentConfig, JitterParams, color_jitter, flip_box, flip_intrinsics, mirror_pose
+from objdepth_ros.train.frame_cache import FrameStore, load_bag_store
+from objdepth_ros.train.windows import (
     StepSampler,
     WindowConfig,
     WindowDataset,
     collate_windows,
-    color_jitter,
-    flip_box,
-    flip_intrinsics,
-    load_bag_store,
-    mirror_pose,
     object_net_inputs,
     select_windows,
 )
-from objdepth_ros.geometry.cuboid import rotation_y
 
 K0 = np.array([[100.0, 0.0, 30.5], [0.0, 100.0, 20.0], [0.0, 0.0, 1.0]])
 

@@ -82,9 +82,9 @@ def test_reuse_keeps_finished_steps_and_a_second_plain_run_is_refused(demo, caps
 def test_compare_recordings_pairs_by_stamp_and_reports_the_largest_depth_difference(tmp_path):
     import numpy as np
 
-    from objdepth_ros.data.bag import BagWriter
-    from objdepth_ros.data.frame import Prediction
+    from objdepth_ros.bag.writer import BagWriter
     from objdepth_ros.demo.replay import compare_recordings
+    from objdepth_ros.records import Prediction
 
     K = np.array([[50.0, 0, 16], [0, 50.0, 8], [0, 0, 1]])
 

@@ -1,4 +1,4 @@
-"""`objdepth eval depth|odom|objects` end to end on small bags written with data.bag.BagWriter."""
+"""`objdepth eval depth|odom|objects` end to end on small bags written with bag.writer.BagWriter."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagWriter
-from objdepth_ros.data.frame import Frame, ObjectBox, Prediction
+from objdepth_ros.records import Frame, ObjectBox, Prediction
 
 H, W = 24, 64
 K = np.array([[50.0, 0, 32], [0, 50.0, 12], [0, 0, 1]])

@@ -7,8 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from objdepth_ros.data.frame import ObjectBox
-from objdepth_ros.data.kitti_splits import bag_drive_name, read_split, same_drive, split_key
 from objdepth_ros.evaluation.depth import (
     DepthEvaluator,
     compute_errors,
@@ -19,6 +17,8 @@ from objdepth_ros.evaluation.depth import (
     resize_depth,
 )
 from objdepth_ros.evaluation.report import depth_table
+from objdepth_ros.kitti.splits import bag_drive_name, read_split, same_drive, split_key
+from objdepth_ros.records import ObjectBox
 
 EIGEN = Path(__file__).resolve().parents[1] / "config" / "kitti_splits" / "eigen" / "test_files.txt"
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.evaluation.detection import (
     LOOSE_OVERLAP,
     MAX_OCCLUSION,
@@ -22,6 +21,7 @@ from objdepth_ros.evaluation.detection import (
     objects_meet_difficulty,
 )
 from objdepth_ros.geometry.iou import box_intersection_2d, iou_2d, iou_3d, iou_bev
+from objdepth_ros.records import ObjectBox
 
 
 def car(x, z, box2d, score=1.0, name="Car", ry=0.0, occ=0, trunc=0.0):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.geometry import cuboid
+from objdepth_ros.records import ObjectBox
 
 
 def test_object_pose_matches_objectbox_and_maps_object_axes():

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from objdepth_ros.data.frame import ObjectBox
 from objdepth_ros.geometry.cuboid import rotation_y
 from objdepth_ros.geometry.iou import iou_2d
 from objdepth_ros.model.anchors import (
@@ -25,6 +24,7 @@ from objdepth_ros.model.anchors import (
 )
 from objdepth_ros.model.config import ModelConfig, ObjectsConfig
 from objdepth_ros.model.objects import ObjectNet, ObjectOutputs
+from objdepth_ros.records import ObjectBox
 
 K_IMAGE = np.array([[200.0, 0.0, 128.0], [0.0, 200.0, 64.0], [0.0, 0.0, 1.0]])  # for a 256x128 image
 

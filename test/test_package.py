@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from objdepth_ros.cli import main
-from objdepth_ros.data.frame import ObjectBox
+from objdepth_ros.records import ObjectBox
 
 ROOT = Path(__file__).resolve().parents[1]
 

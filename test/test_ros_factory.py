@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 
-from objdepth_ros.data.frame import ObjectBox
-from objdepth_ros.data.messages import MessageBuilder
-from objdepth_ros.data.typestore import get_typestore
+from objdepth_ros.msgs.builders import MessageBuilder
+from objdepth_ros.msgs.typestore import get_typestore
+from objdepth_ros.records import ObjectBox
 from objdepth_ros.ros.factory import LiveTypeUnavailableError, can_publish_live, message_class, rclpy_builder
 
 STORE = get_typestore()

@@ -1,6 +1,6 @@
 """REP 103/105 frames: the camera mount, base odometry, /tf lookups, and `objdepth eval odom` on base odometry.
 
-No rclpy needed: the conversions (geometry.frames) and the bag round trip (data.bag) are what the node and
+No rclpy needed: the conversions (geometry.frames) and the bag round trip (bag) are what the node and
 `objdepth infer` write; the live node's side is in test_ros_node_frames.py.
 """
 
@@ -12,11 +12,9 @@ import math
 import numpy as np
 import pytest
 
+from objdepth_ros.bag.readers import read_predictions
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagWriter, read_predictions
-from objdepth_ros.data.frame import Prediction
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.evaluation.odometry import evaluate_odometry
 from objdepth_ros.geometry.frames import (
     KITTI_MOUNT_RPY,
@@ -32,6 +30,9 @@ from objdepth_ros.geometry.frames import (
     rpy_matrix,
 )
 from objdepth_ros.geometry.se3 import matrix_to_quaternion
+from objdepth_ros.records import Prediction
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 M = mount_transform(KITTI_MOUNT_XYZ, KITTI_MOUNT_RPY)
 

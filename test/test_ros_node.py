@@ -23,9 +23,7 @@ import torch
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from objdepth_ros.data.bag import read_predictions
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
+from objdepth_ros.bag.readers import read_predictions
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from objdepth_ros.model.config import ModelConfig
@@ -33,6 +31,8 @@ from objdepth_ros.model.networks import build_models
 from objdepth_ros.ros.factory import message_class, rclpy_builder
 from objdepth_ros.ros.node import PerceptionNode
 from objdepth_ros.ros.session import RosSession
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 DOMAIN = (os.getpid() + 2) % 200 + 20
 NET = (64, 64)

@@ -25,8 +25,6 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from test_ros_node import REMAPS, Camera, Listener, _ns, _overrides
 
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.geometry.frames import KITTI_MOUNT_RPY, KITTI_MOUNT_XYZ, base_odometry, mount_transform
 from objdepth_ros.model.checkpoint import save_checkpoint
@@ -37,6 +35,8 @@ from objdepth_ros.ros.node import PerceptionNode
 from objdepth_ros.ros.params import PARAMS_BY_NAME
 from objdepth_ros.ros.session import RosSession
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 DOMAIN = (os.getpid() + 5) % 200 + 20
 NET = (64, 64)
@@ -292,7 +292,7 @@ LIVE_DETECTIONS = can_publish_live("vision_msgs/msg/Detection3DArray")
 def test_tf_and_detections_are_published_live_where_their_packages_import(system, drive):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from objdepth_ros.data.convert import pose_to_matrix
+    from objdepth_ros.msgs.convert import pose_to_matrix
 
     ros, make, camera, out = system
     node = make()

@@ -15,13 +15,14 @@ import time
 import pytest
 import torch
 
+from objdepth_ros.bag.readers import read_predictions
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagWriter, read_predictions
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 DOMAIN = (os.getpid() + 4) % 200 + 20
 FRAMES = 8

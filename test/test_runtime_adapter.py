@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from objdepth_ros.data.frame import ObjectBox
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.checkpoint import load_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
+from objdepth_ros.records import ObjectBox
 from objdepth_ros.runtime.adapter import AdapterConfig, OnlineAdapter, object_tensors
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig, WindowFrame
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(64, 64)).validate()
 

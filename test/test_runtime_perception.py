@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import torch
 
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 from objdepth_ros.viz.colormaps import colorize_depth
 
 # the lite networks at a smaller input size still, so the suite stays fast on a shared 2-core machine
@@ -167,7 +167,7 @@ def test_colorize_depth_is_warm_near_and_black_where_invalid():
 
 
 def test_objects_that_agree_with_no_camera_scale_leave_the_scale_alone_and_are_moving(models):
-    from objdepth_ros.data.frame import ObjectBox
+    from objdepth_ros.records import ObjectBox
 
     p = Perception(models, PerceptionConfig())
     size, box = np.array([4.0, 1.5, 1.7]), np.array([10.0, 10.0, 50.0, 40.0])
@@ -185,7 +185,7 @@ def test_objects_that_agree_with_no_camera_scale_leave_the_scale_alone_and_are_m
 
 
 def test_detections_with_non_finite_geometry_are_dropped_and_counted(models):
-    from objdepth_ros.data.frame import ObjectBox
+    from objdepth_ros.records import ObjectBox
 
     p = Perception(models, PerceptionConfig())
     good = ObjectBox("Car", -1, np.array([0.0, 1.0, 20.0]), np.array([4.0, 1.5, 1.7]), 0.1, np.array([1.0, 2, 3, 4]))

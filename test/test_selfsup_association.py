@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from objdepth_ros.data.frame import ObjectBox
+from objdepth_ros.records import ObjectBox
 from objdepth_ros.selfsup.association import MIN_SCORE, associate, association_scores, greedy_match
 
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from objdepth_ros.data.synth import SynthConfig, SynthWorld
 from objdepth_ros.selfsup.association import associate
 from objdepth_ros.selfsup.losses import photometric_error
 from objdepth_ros.selfsup.motion import scale_loss, static_test
 from objdepth_ros.selfsup.warp import slot_map_from_instances, synthesize_view
+from objdepth_ros.synth.world import SynthConfig, SynthWorld
 
 SEEDS = (0, 1, 3)
 W, H = 320, 96

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import torch
 
-from objdepth_ros.data.bag import BagWriter
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import SynthConfig
+from objdepth_ros.bag.writer import BagWriter
+from objdepth_ros.synth.config import SynthConfig
+from objdepth_ros.synth.world import generate_drive
 
 # A model small enough for a step to take a fraction of a second at 128x64.
 TINY_MODEL = {
@@ -59,7 +59,8 @@ def tiny_config(mode: str = "baseline", steps: int = 6, **sections) -> dict:
 
 
 def test_tiny_drive_has_what_the_trainer_needs(tmp_path):
-    from objdepth_ros.data.windows import WindowConfig, WindowDataset, load_bag_store
+    from objdepth_ros.train.frame_cache import load_bag_store
+    from objdepth_ros.train.windows import WindowConfig, WindowDataset
 
     store = load_bag_store(write_drive(tmp_path / "d", 4), (128, 64))
     ds = WindowDataset([store], WindowConfig(size=(128, 64)))

@@ -12,15 +12,16 @@ import yaml
 from test_train_helpers import TINY_MODEL, one_thread, tiny_config, write_drive
 
 from objdepth_ros.cli import main
-from objdepth_ros.data.frame import Frame, ObjectBox
-from objdepth_ros.data.windows import FrameDataset, FrameStore
 from objdepth_ros.evaluation.detection import Boxes
 from objdepth_ros.geometry.cuboid import object_pose
 from objdepth_ros.model.checkpoint import load_checkpoint
+from objdepth_ros.records import Frame, ObjectBox
 from objdepth_ros.train.config import TrainConfig
+from objdepth_ros.train.frame_cache import FrameStore
 from objdepth_ros.train.objects import FrameObjects, build_object_inputs, instance_ids_from_masks
 from objdepth_ros.train.pretrain import VAL_AP_KEY, ObjectPretrainer, ignore_rule, validation_ap
 from objdepth_ros.train.run import RunFolder
+from objdepth_ros.train.windows import FrameDataset
 
 _threads = pytest.fixture(scope="module", autouse=True)(one_thread)
 

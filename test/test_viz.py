@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.class_colours import CLASS_COLOURS, class_colour
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagWriter
-from objdepth_ros.data.frame import Frame, ObjectBox, Prediction
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.geometry.cuboid import BOX_EDGES, box_corners, project_points
+from objdepth_ros.records import Frame, ObjectBox, Prediction
 from objdepth_ros.viz.colormaps import colorize_depth, colorize_error, depth_lut, error_lut
 from objdepth_ros.viz.cuboids import draw_cuboids
 from objdepth_ros.viz.panels import BAND, contact_sheet, depth_error, render_panel

@@ -23,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def format_report(report) -> str:
-    """The `bag info` text of a `data.bag.BagReport`: summary lines, a topic table, the schema verdict."""
+    """The `bag info` text of a `bag.inspect.BagReport`: summary lines, a topic table, the schema verdict."""
     lines = [f"bag        {report.path}", f"duration   {report.duration_s:.2f} s",
              f"frames     {report.frames}" + (f"   predictions {report.predictions}" if report.predictions else "")]
     if report.resolution:
@@ -54,7 +54,7 @@ def format_report(report) -> str:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from ..data.bag import inspect_bag
+    from ..bag.inspect import inspect_bag
 
     try:
         report = inspect_bag(args.bag)

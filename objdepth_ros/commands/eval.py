@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..data.bag import BagSchemaError
+    from ..bag.schema import BagSchemaError
     from ..evaluation import bags, report
 
     try:

@@ -60,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..data.kitti_convert import ConvertOptions, convert_object, convert_raw
+    from ..kitti.convert import ConvertOptions, convert_object, convert_raw
 
     if args.raw is None and args.object is None:
         print("objdepth kitti2mcap: give --raw ROOT (KITTI raw drives) and/or --object ROOT (object benchmark)",

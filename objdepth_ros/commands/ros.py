@@ -201,7 +201,7 @@ def _build_interfaces(args: argparse.Namespace) -> int:
 
 
 def _infer(args: argparse.Namespace) -> int:
-    from ..data.bag import BagSchemaError
+    from ..bag.schema import BagSchemaError
     from ..geometry.frames import MountError
     from ..model.checkpoint import CheckpointError
     from ..ros.params import camera_mount, defaults, perception_config, read_params_file

@@ -47,8 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from ..data.bag import BagWriter
-    from ..data.synth import generate_drive, load_config
+    from ..bag.writer import BagWriter
+    from ..synth.world import generate_drive, load_config
 
     try:
         config = load_config(args.config)
@@ -61,7 +61,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"objdepth synth: {err}", file=sys.stderr)
         return 2
     if args.format == "kitti-raw":
-        from ..data.kitti_write import write_synth_kitti_raw
+        from ..kitti.raw_writer import write_synth_kitti_raw
 
         try:
             drive = write_synth_kitti_raw(config, args.seed, args.out, args.date, args.drive, overwrite=args.force)

@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..data.bag import BagSchemaError
+    from ..bag.schema import BagSchemaError
     from ..viz.render import visualize_bag
 
     for name, value in (("--every", args.every), ("--sheet", args.sheet)):

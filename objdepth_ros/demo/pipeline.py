@@ -137,7 +137,7 @@ def test_drive_config(path: Path, index: int) -> Path:
     The test drives are evaluated together and predictions pair with ground truth by stamp, so no two
     drives may share stamps (every synthetic drive otherwise starts at the same default epoch).
     """
-    from ..data.synth_config import SynthConfig
+    from ..synth.config import SynthConfig
 
     stamp = SynthConfig().start_stamp_ns + (index + 1) * 1000 * 10**9
     return write_text(path, f"# written by objdepth demo: held-out drive {index} starts at its own time\n"

@@ -64,7 +64,7 @@ def compare_recordings(live: Path, offline: Path) -> dict[str, Any]:
     """How far the live node's recorded depth is from offline inference of the same frames (per stamp)."""
     import numpy as np
 
-    from ..data.bag import read_predictions
+    from ..bag.readers import read_predictions
 
     ref = {p.stamp_ns: p.depth for p in read_predictions(offline)}
     diffs, common, count = [], 0, 0

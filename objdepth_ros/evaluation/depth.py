@@ -23,7 +23,7 @@ import math
 import cv2
 import numpy as np
 
-from ..data.frame import ObjectBox
+from ..records import ObjectBox
 
 CONSTANT_LOG_STD = 0.05  # a prediction whose log depth varies less than this per image is "constant"
 MIN_DEPTH = 1e-3

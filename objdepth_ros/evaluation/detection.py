@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..data.frame import ObjectBox
 from ..geometry.iou import box_intersection_2d, iou_2d, iou_2d_pairs, iou_3d_pairs, iou_bev_pairs
+from ..records import ObjectBox
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 DIFFICULTIES = ("easy", "moderate", "hard")

@@ -15,8 +15,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..data.bag import BagSchemaError, read_frames, read_predictions
-from ..data.kitti_splits import bag_drive_name, read_split, same_drive, split_key
+from ..bag.readers import read_frames, read_predictions
+from ..bag.schema import BagSchemaError
+from ..kitti.splits import bag_drive_name, read_split, same_drive, split_key
 
 
 def stamps_list(stamps: list[int], limit: int = 8) -> str:

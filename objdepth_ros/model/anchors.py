@@ -29,10 +29,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..data.frame import ObjectBox
 from ..geometry.angles import wrap_angle
 from ..geometry.camera import scale_intrinsics
 from ..geometry.iou import iou_2d
+from ..records import ObjectBox
 from .config import ObjectsConfig
 
 STRIDE = 16

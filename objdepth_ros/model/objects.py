@@ -20,11 +20,11 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from ..data.frame import ObjectBox
 from ..geometry.angles import wrap_angle
 from ..geometry.camera import scale_intrinsics
 from ..geometry.cuboid import box_corners, project_points
 from ..geometry.iou import iou_2d
+from ..records import ObjectBox
 from .anchors import NUM_TARGETS, STRIDE, Anchors
 from .backbones import DenseNet
 from .config import ModelConfig

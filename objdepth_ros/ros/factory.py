@@ -1,6 +1,6 @@
-"""rclpy message classes for the shared builders in `data.messages`, so live topics and bags carry the same content.
+"""rclpy message classes for the shared builders in `msgs.builders`, so live topics and bags carry the same content.
 
-`RclpyFactory` plugs into `data.messages.MessageBuilder`: it finds the rclpy class of a type name by import
+`RclpyFactory` plugs into `msgs.builders.MessageBuilder`: it finds the rclpy class of a type name by import
 and hands byte arrays over as `array.array('B')`, the one form the generated setters take without checking
 every element (a `bytes` image of 640x192 would be checked value by value, tens of milliseconds).
 Types without a pip wheel (vision_msgs, tf2_msgs) cannot be published live; asking for one raises
@@ -15,7 +15,7 @@ from functools import cache
 
 import numpy as np
 
-from ..data.messages import ClassLookupFactory, MessageBuilder
+from ..msgs.builders import ClassLookupFactory, MessageBuilder
 
 # Message packages that rosbags can write into bags but that have no rclpy wheel for pip installs.
 NO_WHEEL_PACKAGES = ("vision_msgs", "tf2_msgs")

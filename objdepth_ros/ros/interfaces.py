@@ -3,7 +3,7 @@
 Neither package has a pip wheel, so a pip install cannot publish /tf or Detection3DArray live. Their message
 definitions build with the rosidl and ament_cmake wheels that pip can install: this module writes an
 ament_cmake package per interface package (tf2_msgs: TFMessage, TF2Error; vision_msgs 4.1.1: the .msg files
-shipped in `data/msgs/vision_msgs`), configures it with CMake against the message packages of the ROS wheels,
+shipped in `msgs/vision_msgs`), configures it with CMake against the message packages of the ROS wheels,
 and builds and installs it into the environment's prefix, where the wheels' loader (ros_wheels_bootstrapper:
 LD_LIBRARY_PATH = <prefix>/lib) and Python (<prefix>/lib/pythonX.Y/site-packages) find it.
 
@@ -105,7 +105,7 @@ def missing_tools() -> list[str]:
 def _messages(name: str) -> dict[str, str]:
     if name == "tf2_msgs":
         return dict(TF2_MSGS)
-    folder = resources.files("objdepth_ros.data").joinpath("msgs/vision_msgs/msg")
+    folder = resources.files("objdepth_ros.msgs").joinpath("vision_msgs/msg")
     return {f.name: f.read_text() for f in folder.iterdir() if f.name.endswith(".msg")}
 
 

@@ -36,11 +36,11 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from ..data.bag import BagWriter
-from ..data.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
+from ..bag.writer import BagWriter
 from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
+from ..msgs.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
 from ..runtime.adapter import OnlineAdapter
 from ..runtime.perception import Perception, PerceptionResult
 from ..viz.colormaps import colorize_depth

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from ..data.typestore import get_typestore
+from ..msgs.typestore import get_typestore
 from .factory import can_publish_live, message_class
 
 IGNORED_TOPICS = ("/rosout", "/parameter_events")

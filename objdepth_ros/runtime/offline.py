@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..data.bag import BagWriter, read_frames
+from ..bag.readers import read_frames
+from ..bag.writer import BagWriter
 from ..viz.colormaps import colorize_depth
 from .perception import Perception
 

@@ -39,13 +39,13 @@ import numpy as np
 import torch
 
 from ..config_io import dataclass_from_dict
-from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import matrix_to_axis_angle
 from ..model.checkpoint import load_checkpoint
 from ..model.config import PRECISION_CHOICES
 from ..model.networks import Models
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
+from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
 

@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from ..data.frame import ObjectBox
 from ..geometry.iou import iou_2d
+from ..records import ObjectBox
 
 Array = np.ndarray | torch.Tensor
 

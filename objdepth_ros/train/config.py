@@ -21,13 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
-from ..data.windows import AugmentConfig, WindowConfig
 from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..resources import ResourceError, config_file
 from ..selfsup.losses import PhotometricConfig
 from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
+from .augment import AugmentConfig
 from .modes import MODES, OBJECT_SOURCES
+from .windows import WindowConfig
 
 PRETRAIN_IGNORE = (*reversed(DIFFICULTIES), "none")  # KITTI difficulties (evaluation.detection), or none
 UNITS = ("epoch", "step")

@@ -2,7 +2,7 @@
 
 `torchrun --nproc_per_node N objdepth train ...` sets RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR; then
 `setup()` joins the process group (NCCL on CUDA, gloo on CPU), every rank trains on its slice of each
-global batch (`data.windows.StepSampler`), DDP averages the gradients, and only rank 0 logs and writes
+global batch (`train.windows.StepSampler`), DDP averages the gradients, and only rank 0 logs and writes
 checkpoints. Without those variables everything runs in one process and these helpers are no-ops.
 
 BatchNorm statistics stay per process (SyncBatchNorm is GPU-only in PyTorch and is used there when

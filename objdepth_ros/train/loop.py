@@ -20,12 +20,12 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from ..data.windows import StepSampler
 from ..model.networks import Models, build_models
 from ..model.precision import resolve_precision
 from . import distributed as dist_utils
 from .config import TrainConfig
 from .run import RunFolder, StopFlag, load_weights, rng_state, set_rng_state
+from .windows import StepSampler
 
 INTERRUPTED = 130
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..data.frame import ObjectBox
+from ..records import ObjectBox
 from ..selfsup.association import association_scores, greedy_match
 from ..selfsup.warp import slot_map_from_instances
 

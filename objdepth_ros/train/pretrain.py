@@ -28,8 +28,6 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from ..data.frame import ObjectBox
-from ..data.windows import FrameDataset, load_bag_store
 from ..evaluation.detection import (
     KITTI_IMAGE_HEIGHT,
     LOOSE_OVERLAP,
@@ -41,9 +39,12 @@ from ..geometry.iou import iou_2d
 from ..model.anchors import IgnoreRule, Sample, label_targets
 from ..model.objects_loss import objects_loss
 from ..model.precision import autocast
+from ..records import ObjectBox
 from . import distributed as dist_utils
 from .config import TrainConfig
+from .frame_cache import load_bag_store
 from .loop import TrainingLoop
+from .windows import FrameDataset
 
 VAL_AP_KEY = "val/ap_bev_r40_moderate"  # the validation score that decides best.pt (percent)
 

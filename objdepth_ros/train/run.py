@@ -9,7 +9,7 @@
 
 Checkpoints carry the trainer state in `extra["train"]`: step, optimizer and scheduler state dicts, the
 RNG states of torch, NumPy and Python, and the best score. Sampling and augmentation are functions of
-(seed, step) (see data.windows.StepSampler), so a resumed run continues with exactly the batches, random
+(seed, step) (see train.windows.StepSampler), so a resumed run continues with exactly the batches, random
 draws and therefore the losses the uninterrupted run would have had.
 
 Ctrl-C (SIGINT) or SIGTERM sets a flag; the loop finishes the current step, saves last.pt and exits

@@ -33,14 +33,6 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from ..data.windows import (
-    WindowDataset,
-    collate_windows,
-    flip_boxes2d,
-    load_bag_store,
-    mirror_pose,
-    object_net_inputs,
-)
 from ..geometry.cuboid import object_pose
 from ..model.checkpoint import read_checkpoint
 from ..model.networks import Models
@@ -49,11 +41,14 @@ from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
 from ..selfsup.motion import scale_loss, static_test
 from . import distributed as dist_utils
+from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
+from .frame_cache import load_bag_store
 from .loop import TrainingLoop
 from .objects import FrameObjects, build_object_inputs
 from .run import load_weights
 from .visual import sample_panel
+from .windows import WindowDataset, collate_windows, object_net_inputs
 
 COLLAPSE_LOG_STD = 0.05  # a batch whose log depth varies less than this is (nearly) one constant depth
 COLLAPSE_SATURATED = 0.5  # ... or one whose disparities sit at the sigmoid's ends for more than this share

@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 
 from ..class_colours import class_colour
-from ..data.frame import ObjectBox
 from ..geometry.cuboid import BOX_EDGES, box_corners
+from ..records import ObjectBox
 
 GT_COLOUR = (255, 255, 255)  # ground-truth boxes when predictions are drawn too
 FONT = cv2.FONT_HERSHEY_SIMPLEX

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 
 from ..atomic import write_bytes
-from ..data.frame import Frame, Prediction
 from ..evaluation.depth import MAX_DEPTH, MIN_DEPTH, evaluation_mask, resize_depth
 from ..geometry.camera import scale_intrinsics
+from ..records import Frame, Prediction
 from .colormaps import colorize_depth, colorize_error, colour_bar, depth_lut, error_lut
 from .cuboids import FONT, GT_COLOUR, draw_cuboids, put_text
 from .topview import BevView, birds_eye_view

@@ -12,10 +12,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from ..data.bag import BagSchemaError, read_frames, read_predictions
-from ..data.frame import Frame, Prediction
-from ..data.schema import prediction_topic
+from ..bag.readers import read_frames, read_predictions
+from ..bag.schema import BagSchemaError, prediction_topic
 from ..evaluation.depth import MAX_DEPTH
+from ..records import Frame, Prediction
 from .panels import contact_sheet, render_panel, write_png
 from .video import VideoWriter
 

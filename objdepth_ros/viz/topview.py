@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 
 from ..class_colours import class_colour
-from ..data.frame import ObjectBox
 from ..geometry.cuboid import box_corners
+from ..records import ObjectBox
 from .cuboids import GT_COLOUR, line, put_text
 
 PRED_PATH_COLOUR = (0, 230, 230)

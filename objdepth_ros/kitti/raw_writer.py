@@ -37,9 +37,12 @@ from tqdm import tqdm
 from ..atomic import write_bytes
 from ..geometry.cuboid import rotation_y
 from ..geometry.se3 import matrix_to_axis_angle
-from . import kitti
-from .frame import Frame
-from .synth import SynthConfig, SynthWorld
+from ..records import Frame
+from ..synth.world import SynthConfig, SynthWorld
+from .calib import format_timestamp, read_raw_calibration
+from .labels import camera_offset
+from .oxts import oxts_from_poses
+from .tracklets import MOTION_WINDOW, TRACKLET_POSE_FIELDS, camera_to_tracklet
 
 # KITTI's published calibration of 2011_09_26 (the day of most Eigen test drives), as printed.
 KITTI_R_RECT_00 = ("9.999239e-01 9.837760e-03 -7.445048e-03 -9.869795e-03 9.999421e-01 -4.278459e-03 "
@@ -125,7 +128,7 @@ def calibration_text(K: np.ndarray, size: tuple[int, int], calib_time: str) -> s
     lines = [f"calib_time: {calib_time}", "corner_dist: 9.950000e-02"]
     for n, printed in KITTI_P_RECT.items():
         P = np.array([float(v) for v in printed.split()]).reshape(3, 4)
-        t = kitti.camera_offset(P)
+        t = camera_offset(P)
         lines += [f"S_0{n}: {w}.0 {h}.0", f"K_0{n}: {_numbers(K.ravel())}", f"D_0{n}: 0.0 0.0 0.0 0.0 0.0",
                   f"R_0{n}: 1.0 0.0 0.0 0.0 1.0 0.0 0.0 0.0 1.0", f"T_0{n}: {_numbers(t)}",
                   f"S_rect_0{n}: {w}.0 {h}.0",
@@ -138,7 +141,7 @@ def _oxts_packets(T_w_imu: np.ndarray, stamps_ns: np.ndarray, origin: tuple[floa
     """(N, 30) OXTS packets: geodetic pose, velocities, specific force and rates from finite differences."""
     n = len(T_w_imu)
     out = np.zeros((n, 30))
-    out[:, :6] = kitti.oxts_from_poses(T_w_imu, *origin)
+    out[:, :6] = oxts_from_poses(T_w_imu, *origin)
     t = (stamps_ns - stamps_ns[0]) * 1e-9
     p = T_w_imu[:, :3, 3]
     v = np.gradient(p, t, axis=0) if n > 1 else np.zeros((n, 3))
@@ -179,7 +182,7 @@ def _hidden_pose(track: _Track, k: int, hidden: dict[int, np.ndarray], odom: dic
     """Tracklet pose of a frame where the track is not listed: from its exact camera pose if known, else
     interpolated in odom between the listed frames around it."""
     if k in hidden:
-        return kitti.camera_to_tracklet(hidden[k][:3, 3], hidden[k][:3, :3], float(track.size[1]), T_cam_velo)
+        return camera_to_tracklet(hidden[k][:3, 3], hidden[k][:3, :3], float(track.size[1]), T_cam_velo)
     before = max(f for f in track.labels if f < k)
     after = min(f for f in track.labels if f > k)
     T_odom_velo = {f: odom[f] @ T_cam_velo for f in (before, after, k)}
@@ -194,7 +197,7 @@ def _span(track: _Track, hidden: dict[int, np.ndarray]) -> range:
     """Frames of a tracklet: its listed span, widened by up to MOTION_WINDOW hidden frames with exact poses
     on each side so that readers can estimate its speed even when it is listed only once."""
     lo, hi = min(track.labels), max(track.labels)
-    for _ in range(kitti.MOTION_WINDOW):
+    for _ in range(MOTION_WINDOW):
         lo -= (lo - 1) in hidden
         hi += (hi + 1) in hidden
     return range(lo, hi + 1)
@@ -234,7 +237,7 @@ def tracklets_xml(tracks: dict[int, _Track], hidden: dict[int, dict[int, np.ndar
             attrs = ' class_id="3" tracking_level="0" version="2"' if first_pose else ""
             first_pose = False
             out.append(f"\t\t\t<item{attrs}>")
-            out += [f"\t\t\t\t<{name}>{value}</{name}>" for name, value in zip(kitti.TRACKLET_POSE_FIELDS, values)]
+            out += [f"\t\t\t\t<{name}>{value}</{name}>" for name, value in zip(TRACKLET_POSE_FIELDS, values)]
             out.append("\t\t\t</item>")
         out += ["\t\t</poses>", "\t\t<finished>1</finished>", "\t</item>"]
     out += ["</tracklets>", "</boost_serialization>"]
@@ -260,7 +263,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
     first = next(frames, None)
     if first is None:
         raise ValueError("write_kitti_raw needs at least one frame")
-    date = date or kitti.format_timestamp(first.stamp_ns)[:10].replace("-", "_")
+    date = date or format_timestamp(first.stamp_ns)[:10].replace("-", "_")
     if len(date) != 10 or not date.replace("_", "").isdigit():
         raise ValueError(f"date must look like 2011_09_26, got {date!r}")
     date_dir = Path(root) / date
@@ -282,7 +285,7 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
     try:
         for name, text in calib_files.items():
             (tmp / name).write_text(text)
-        calib = kitti.read_raw_calibration(tmp)  # the matrices exactly as readers will parse them
+        calib = read_raw_calibration(tmp)  # the matrices exactly as readers will parse them
         T_cam_velo = calib.T_cam_velo(2)
         for sub in ("image_02/data", "velodyne_points/data", "oxts/data"):
             (tmp / sub).mkdir(parents=True)
@@ -314,13 +317,13 @@ def write_kitti_raw(frames: Iterable[Frame], root: Path | str, date: str | None 
         packets = _oxts_packets(T_w_odom @ T_odom @ T_cam_imu, stamps, origin)
         for k, packet in enumerate(packets):
             (tmp / "oxts" / "data" / f"{k:010d}.txt").write_text(_oxts_line(packet))
-        stamp_text = "".join(kitti.format_timestamp(s) + "\n" for s in stamps)
+        stamp_text = "".join(format_timestamp(s) + "\n" for s in stamps)
         (tmp / "image_02" / "timestamps.txt").write_text(stamp_text)
         (tmp / "oxts" / "timestamps.txt").write_text(stamp_text)
         (tmp / "velodyne_points" / "timestamps.txt").write_text(stamp_text)
         half_turn = 50_000_000  # a 10 Hz scan starts and ends half a revolution around the forward firing
         for name, offset in (("timestamps_start.txt", -half_turn), ("timestamps_end.txt", half_turn)):
-            (tmp / "velodyne_points" / name).write_text("".join(kitti.format_timestamp(s + offset) + "\n"
+            (tmp / "velodyne_points" / name).write_text("".join(format_timestamp(s + offset) + "\n"
                                                                 for s in stamps))
         if with_objects:
             (tmp / "tracklet_labels.xml").write_text(tracklets_xml(tracks, hidden, odom, T_cam_velo))
@@ -357,7 +360,7 @@ def _add_objects(tracks: dict[int, _Track], hidden: dict[int, dict[int, np.ndarr
             raise ValueError(f"frame {k}: track id {tid}; KITTI tracklets need ids >= 1")
         R = exact[tid][:3, :3] if tid in exact else rotation_y(box.rotation_y)
         track = tracks.setdefault(tid, _Track(box.class_name, np.asarray(box.size, dtype=np.float64), {}, {}))
-        track.poses[k] = kitti.camera_to_tracklet(box.center, R, float(track.size[1]), T_cam_velo)
+        track.poses[k] = camera_to_tracklet(box.center, R, float(track.size[1]), T_cam_velo)
         occlusion = int(box.occlusion) if int(box.occlusion) in (0, 1, 2) else -1
         track.labels[k] = (occlusion, 1 if box.truncation > 0 else 0)
         listed.add(tid)
@@ -368,7 +371,7 @@ def _add_objects(tracks: dict[int, _Track], hidden: dict[int, dict[int, np.ndarr
 
 def write_synth_kitti_raw(config: SynthConfig, seed: int, root: Path | str, date: str | None = None, drive: int = 1, *,
                           lidar: LidarConfig | None = None, overwrite: bool = False, progress: bool = True) -> Path:
-    """Render a synthetic drive (`data.synth`) straight into the KITTI raw layout, with exact object poses."""
+    """Render a synthetic drive (`synth.world`) straight into the KITTI raw layout, with exact object poses."""
     world = SynthWorld(config, seed)
 
     def poses() -> Iterator[dict[int, np.ndarray]]:

@@ -3,7 +3,7 @@
 A raw drive `ROOT/YYYY_MM_DD/YYYY_MM_DD_drive_NNNN_sync/` becomes one bag per colour camera, named
 `<drive>` for camera 2 (left) and `<drive>_image_03` for camera 3 (right), the names `objdepth eval --split`
 looks for, holding per frame: the rectified image, CameraInfo from P_rect_0N,
-ground-truth depth from the velodyne scan (Monodepth2's Eigen protocol, `kitti.lidar_depth_map`), 3D boxes
+ground-truth depth from the velodyne scan (Monodepth2's Eigen protocol, `lidar_depth_map`), 3D boxes
 from `tracklet_labels.xml` in the camera frame (when the drive has tracklets), the camera pose from OXTS
 (`odom` = the camera frame at the drive's frame 0, whatever frames are selected) and, when the drive has
 the side folder `instances_0N/data/%010d.png` (16-bit track ids; KITTI has none, the synthetic writer
@@ -22,10 +22,15 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from . import kitti
-from .bag import BagWriter
-from .frame import Frame
-from .kitti_splits import read_split
+from ..bag.writer import BagWriter
+from ..records import Frame
+from .calib import RawCalibration, read_raw_calibration, read_timestamps
+from .files import KittiFormatError
+from .labels import camera_offset, read_label_file, read_object_calib
+from .lidar import lidar_depth_map, read_velodyne
+from .oxts import camera_odometry, oxts_poses, read_oxts
+from .splits import read_split
+from .tracklets import Tracklet, read_tracklets, tracklet_boxes, tracklet_speeds
 
 COLOUR_CAMERAS = (2, 3)
 CAMERA_FRAME_IDS = {2: "camera_color_left", 3: "camera_color_right"}  # kitti2bag / kitti2mcap names
@@ -96,10 +101,10 @@ class RawDrive:
 
     ref: DriveRef
     path: Path
-    calib: kitti.RawCalibration
+    calib: RawCalibration
     stamps: dict[int, np.ndarray]  # camera -> (N,) int64 ns
     T_w_imu: np.ndarray  # (N, 4, 4), ENU with the origin at frame 0
-    tracklets: list[kitti.Tracklet] | None  # None: the drive has no tracklet_labels.xml
+    tracklets: list[Tracklet] | None  # None: the drive has no tracklet_labels.xml
 
     @property
     def num_frames(self) -> int:
@@ -130,30 +135,30 @@ def open_drive(root: Path | str, ref: DriveRef, cameras: Sequence[int]) -> RawDr
     date_dir = Path(root) / ref.date
     path = date_dir / ref.name
     if not path.is_dir():
-        raise kitti.KittiFormatError(path, "drive folder is missing")
-    calib = kitti.read_raw_calibration(date_dir)
+        raise KittiFormatError(path, "drive folder is missing")
+    calib = read_raw_calibration(date_dir)
     oxts_dir = path / "oxts" / "data"
     oxts_files = sorted(oxts_dir.glob("*.txt"))
     if not oxts_files:
-        raise kitti.KittiFormatError(oxts_dir, "no OXTS packets (*.txt)")
+        raise KittiFormatError(oxts_dir, "no OXTS packets (*.txt)")
     n = len(oxts_files)
     for i, f in enumerate(oxts_files):
         if f.name != f"{i:010d}.txt":
-            raise kitti.KittiFormatError(f, f"expected {i:010d}.txt here: OXTS packets must be numbered 0..{n - 1}")
-    T_w_imu = kitti.oxts_poses(np.stack([kitti.read_oxts(f) for f in oxts_files]))
+            raise KittiFormatError(f, f"expected {i:010d}.txt here: OXTS packets must be numbered 0..{n - 1}")
+    T_w_imu = oxts_poses(np.stack([read_oxts(f) for f in oxts_files]))
     stamps = {}
     for camera in cameras:
         if camera not in calib.P_rect:
-            raise kitti.KittiFormatError(date_dir / "calib_cam_to_cam.txt", f"missing key 'P_rect_0{camera}'")
+            raise KittiFormatError(date_dir / "calib_cam_to_cam.txt", f"missing key 'P_rect_0{camera}'")
         stamp_path = path / f"image_0{camera}" / "timestamps.txt"
-        stamps[camera] = kitti.read_timestamps(stamp_path)
+        stamps[camera] = read_timestamps(stamp_path)
         if len(stamps[camera]) != n:
-            raise kitti.KittiFormatError(stamp_path, f"has {len(stamps[camera])} stamps, oxts/data has {n} packets")
+            raise KittiFormatError(stamp_path, f"has {len(stamps[camera])} stamps, oxts/data has {n} packets")
     tracklet_path = path / "tracklet_labels.xml"
-    tracklets = kitti.read_tracklets(tracklet_path) if tracklet_path.exists() else None
+    tracklets = read_tracklets(tracklet_path) if tracklet_path.exists() else None
     for i, tr in enumerate(tracklets or []):
         if tr.poses.size and tr.frames[-1] >= n:
-            raise kitti.KittiFormatError(tracklet_path, f"tracklet {i} ({tr.object_type}) reaches frame "
+            raise KittiFormatError(tracklet_path, f"tracklet {i} ({tr.object_type}) reaches frame "
                                          f"{tr.frames[-1]}, the drive has frames 0..{n - 1}")
     return RawDrive(ref, path, calib, stamps, T_w_imu, tracklets)
 
@@ -162,13 +167,13 @@ def check_frames(drive: RawDrive, cameras: Sequence[int], frames: Sequence[int])
     """Raise `KittiFormatError` for the first frame index out of range or per-frame file missing."""
     for frame in frames:
         if not 0 <= frame < drive.num_frames:
-            raise kitti.KittiFormatError(drive.path, f"frame {frame} is selected, the drive has frames "
+            raise KittiFormatError(drive.path, f"frame {frame} is selected, the drive has frames "
                                          f"0..{drive.num_frames - 1}")
         files = [drive.velodyne_path(frame)] + [drive.image_path(c, frame) for c in cameras]
         files += [drive.instances_path(c, frame) for c in cameras if drive.has_instances(c)]
         for f in files:
             if not f.is_file():
-                raise kitti.KittiFormatError(f, "file is missing")
+                raise KittiFormatError(f, "file is missing")
 
 
 def expand_frames(frames: Iterable[int], neighbors: int, num_frames: int) -> list[int]:
@@ -181,14 +186,14 @@ def expand_frames(frames: Iterable[int], neighbors: int, num_frames: int) -> lis
 def _read_png(path: Path, colour: bool, size: tuple[int, int]) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise kitti.KittiFormatError(path, "cannot be decoded as an image")
+        raise KittiFormatError(path, "cannot be decoded as an image")
     if colour and (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8):
-        raise kitti.KittiFormatError(path, f"expected an 8-bit colour image, got shape {image.shape} {image.dtype}")
+        raise KittiFormatError(path, f"expected an 8-bit colour image, got shape {image.shape} {image.dtype}")
     if not colour and (image.ndim != 2 or image.dtype != np.uint16):
-        raise kitti.KittiFormatError(path, f"expected a 16-bit single-channel PNG, got shape {image.shape} "
+        raise KittiFormatError(path, f"expected a 16-bit single-channel PNG, got shape {image.shape} "
                                      f"{image.dtype}")
     if (image.shape[1], image.shape[0]) != size:
-        raise kitti.KittiFormatError(path, f"is {image.shape[1]}x{image.shape[0]}, S_rect says {size[0]}x{size[1]}")
+        raise KittiFormatError(path, f"is {image.shape[1]}x{image.shape[0]}, S_rect says {size[0]}x{size[1]}")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if colour else image
 
 
@@ -197,28 +202,28 @@ def drive_frames(drive: RawDrive, camera: int, frames: Iterable[int] | None = No
                  ) -> Iterator[Frame]:
     """Stream the `Frame`s of one camera of an opened drive (all frames, or the given indices in order).
 
-    Depth options are those of `kitti.lidar_depth_map` (defaults: camera z, Eigen pixel shift).
+    Depth options are those of `lidar_depth_map` (defaults: camera z, Eigen pixel shift).
     """
     calib = drive.calib
     K = calib.K(camera)
     size = calib.S_rect[camera]
     P = calib.P_velo_to_image(camera)
     T_cam_velo = calib.T_cam_velo(camera)
-    odom = kitti.camera_odometry(drive.T_w_imu, calib.T_cam_imu(camera))
+    odom = camera_odometry(drive.T_w_imu, calib.T_cam_imu(camera))
     instances = drive.has_instances(camera)
     frame_id = frame_id or CAMERA_FRAME_IDS[camera]
     tracklets = drive.tracklets
-    speeds = None if tracklets is None else kitti.tracklet_speeds(tracklets, odom @ T_cam_velo, drive.stamps[camera])
+    speeds = None if tracklets is None else tracklet_speeds(tracklets, odom @ T_cam_velo, drive.stamps[camera])
     for i in range(drive.num_frames) if frames is None else sorted(set(frames)):
-        scan = kitti.read_velodyne(drive.velodyne_path(i))
+        scan = read_velodyne(drive.velodyne_path(i))
         yield Frame(
             stamp_ns=int(drive.stamps[camera][i]),
             frame_id=frame_id,
             image=_read_png(drive.image_path(camera, i), True, size),
             K=K.copy(),
-            depth=kitti.lidar_depth_map(scan, P, size, velodyne_depth, eigen_pixel_shift),
+            depth=lidar_depth_map(scan, P, size, velodyne_depth, eigen_pixel_shift),
             instances=_read_png(drive.instances_path(camera, i), False, size) if instances else None,
-            objects=None if tracklets is None else kitti.tracklet_boxes(tracklets, i, T_cam_velo, K, size, speeds),
+            objects=None if tracklets is None else tracklet_boxes(tracklets, i, T_cam_velo, K, size, speeds),
             T_odom_camera=odom[i].copy(),
         )
 
@@ -271,7 +276,7 @@ def convert_drive(root: Path | str, ref: DriveRef, camera: int, out_dir: Path | 
                               disable=not options.progress, leave=False):
                 writer.write_frame(frame)
                 count += 1
-    except (kitti.KittiFormatError, ValueError, OSError) as exc:
+    except (KittiFormatError, ValueError, OSError) as exc:
         return DriveOutcome(ref.key, camera, "failed", out, message=str(exc))
     return DriveOutcome(ref.key, camera, "written", out, count)
 
@@ -323,8 +328,8 @@ def read_kitti_object(root: Path | str, split: Path | str | Iterable[int | str] 
     """Frames of the KITTI object benchmark (`ROOT/training/{image_2,label_2,calib}`), all or a split's ids.
 
     Boxes (DontCare kept, class "DontCare") are moved from the rectified reference frame of the labels into
-    camera 2's frame (`kitti.camera_offset(P2)`, about 6 cm), so that K = P2[:, :3] projects them; write
-    results back with `kitti.format_label_line(box, offset)`. Track ids are the label line numbers.
+    camera 2's frame (`camera_offset(P2)`, about 6 cm), so that K = P2[:, :3] projects them; write
+    results back with `format_label_line(box, offset)`. Track ids are the label line numbers.
     `stamp_ns` is id x 0.1 s so that ids survive a bag round trip. `subset="testing"` has no labels
     (objects None).
     """
@@ -334,14 +339,14 @@ def read_kitti_object(root: Path | str, split: Path | str | Iterable[int | str] 
         raise FileNotFoundError(f"{image_dir} is missing; expected the KITTI object layout ROOT/{subset}/image_2")
     ids = sorted(int(p.stem) for p in image_dir.glob("*.png")) if split is None else read_ids(split)
     for i in ids:
-        calib = kitti.read_object_calib(base / "calib" / f"{i:06d}.txt")
+        calib = read_object_calib(base / "calib" / f"{i:06d}.txt")
         P2 = calib["P2"]
         image_path = image_dir / f"{i:06d}.png"
         image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
         if image is None:
-            raise kitti.KittiFormatError(image_path, "is missing or cannot be decoded as an image")
+            raise KittiFormatError(image_path, "is missing or cannot be decoded as an image")
         label = base / "label_2" / f"{i:06d}.txt"
-        objects = kitti.read_label_file(label, kitti.camera_offset(P2)) if subset == "training" else None
+        objects = read_label_file(label, camera_offset(P2)) if subset == "training" else None
         yield Frame(stamp_ns=i * 100_000_000, frame_id=CAMERA_FRAME_IDS[2],
                     image=cv2.cvtColor(image, cv2.COLOR_BGR2RGB), K=P2[:, :3].copy(), objects=objects)
 
@@ -361,6 +366,6 @@ def convert_object(root: Path | str, out: Path | str, split: Path | str | Iterab
                               disable=not options.progress):
                 writer.write_frame(frame)
                 count += 1
-    except (kitti.KittiFormatError, ValueError, OSError) as exc:
+    except (KittiFormatError, ValueError, OSError) as exc:
         return DriveOutcome("object", 2, "failed", out, message=str(exc))
     return DriveOutcome("object", 2, "written", out, count)

@@ -54,10 +54,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from .frame import ObjectBox
-
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -131,40 +127,6 @@ def prediction_topic(part: str) -> TopicSpec:
         if spec.part == part:
             return spec
     raise KeyError(f"no prediction topic for {part!r}; parts: {[s.part for s in PREDICTION_TOPICS]}")
-
-
-# Detection3D KITTI extras inside results[0].pose.covariance (see the module docstring).
-COV_BOX2D = slice(0, 4)
-COV_TRUNCATION = 4
-COV_OCCLUSION = 5
-COV_MOVING = 6
-
-
-def encode_object_extras(obj: ObjectBox) -> np.ndarray:
-    """The 36 covariance doubles that carry an object's 2D box, truncation, occlusion and moving flag."""
-    box2d = np.asarray(obj.box2d, dtype=np.float64).reshape(-1)
-    if box2d.size != 4:
-        raise ValueError(f"ObjectBox.box2d of track {obj.track_id} must be (left, top, right, bottom), got {box2d}")
-    cov = np.zeros(36)
-    cov[COV_BOX2D] = box2d
-    cov[COV_TRUNCATION] = float(obj.truncation)
-    cov[COV_OCCLUSION] = float(obj.occlusion)
-    cov[COV_MOVING] = -1.0 if obj.moving is None else float(bool(obj.moving))
-    return cov
-
-
-def decode_object_extras(covariance) -> dict:
-    """Inverse of `encode_object_extras`: box2d, truncation, occlusion, moving (True/False/None)."""
-    cov = np.asarray(covariance, dtype=np.float64).reshape(-1)
-    if cov.size != 36:
-        raise ValueError(f"ObjectHypothesisWithPose.pose.covariance must have 36 values, got {cov.size}")
-    flag = cov[COV_MOVING]
-    return {
-        "box2d": cov[COV_BOX2D].copy(),
-        "truncation": float(cov[COV_TRUNCATION]),
-        "occlusion": int(round(cov[COV_OCCLUSION])),
-        "moving": None if flag < -0.5 else bool(flag > 0.5),
-    }
 
 
 # ---------------------------------------------------------------------------------------------- validation

@@ -1,6 +1,6 @@
 """In-memory records that every layer exchanges: one camera frame with its ground truth, one prediction.
 
-These are the Python side of the bag schema (README "Bag schema"): `data.bag` writes and reads them,
+These are the Python side of the bag schema (README "Bag schema"): `bag` writes and reads them,
 the synthetic world and the KITTI converter produce `Frame`s, inference produces `Prediction`s, and
 evaluation compares the two by `stamp_ns`. Units: metres, radians, integer nanoseconds; geometry in the
 camera optical frame (x right, y down, z forward).

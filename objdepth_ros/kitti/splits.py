@@ -3,7 +3,7 @@ and the rule that names the bag holding a split entry.
 
 A line is `FOLDER FRAME SIDE`: FOLDER a raw drive (`2011_09_26/2011_09_26_drive_0002_sync`) or an odometry
 sequence (`9`), FRAME the 0-based frame number (leading zeros allowed), SIDE `l` (image_02) or `r`
-(image_03). The converter further requires raw drives (`data.kitti_convert.raw_split_selection`); the
+(image_03). The converter further requires raw drives (`kitti.convert.raw_split_selection`); the
 evaluation matches entries to bags by name (`split_key`, `same_drive`).
 """
 

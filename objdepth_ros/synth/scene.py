@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.cuboid import rotation_y
-from .synth_config import SynthConfig
+from .config import SynthConfig
 
 # Box materials (static world and cars); the renderer picks textures and patterns by these ids.
 SIDEWALK, BUILDING, POLE, CAR = 1, 2, 3, 4

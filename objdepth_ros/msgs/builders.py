@@ -18,17 +18,17 @@ import numpy as np
 from rosbags.typesys.base import Nodetype
 
 from ..class_colours import class_colour_unit
+from ..records import ObjectBox
 from .convert import (
     array_to_compressed_fields,
     array_to_image_fields,
     camera_info_fields,
+    encode_object_extras,
     matrix_to_translation_quaternion,
     scale_camera_info,
     split_stamp,
     y_rotation_quaternion,
 )
-from .frame import ObjectBox
-from .schema import encode_object_extras
 from .typestore import get_typestore
 
 # visualization_msgs/Marker and sensor_msgs/PointField constants (fixed by the message definitions).
@@ -87,7 +87,7 @@ _NUMPY_TYPES = {
 
 
 class RosbagsFactory:
-    """Factory for rosbags message dataclasses from a type store (default: `data.typestore.get_typestore()`)."""
+    """Factory for rosbags message dataclasses from a type store (default: `msgs.typestore.get_typestore()`)."""
 
     def __init__(self, typestore=None):
         self.store = typestore if typestore is not None else get_typestore()
@@ -191,7 +191,7 @@ class MessageBuilder:
     # ----------------------------------------------------------------------------------- objects
 
     def detection3d(self, obj: ObjectBox, header: Any) -> Any:
-        """vision_msgs/Detection3D in the project's encoding (data.schema docstring)."""
+        """vision_msgs/Detection3D in the project's encoding (bag.schema docstring)."""
         hypothesis = self.make("vision_msgs/msg/ObjectHypothesis", class_id=str(obj.class_name), score=float(obj.score))
         pose_cov = self.make("geometry_msgs/msg/PoseWithCovariance", pose=self._object_pose(obj),
                              covariance=self.make.float64_array(encode_object_extras(obj)))
@@ -222,7 +222,7 @@ class MessageBuilder:
         The label reads "<class> #<track id>", plus "moving"/"static" when known and "<v> m/s" when
         `speeds` (track id -> metres per second) has the object.
         """
-        from ..geometry.cuboid import BOX_EDGES, box_corners  # torch-backed: imported on use
+        from ..geometry.cuboid import BOX_EDGES, box_corners
 
         speeds = speeds or {}
         identity = self._quaternion((0.0, 0.0, 0.0, 1.0))

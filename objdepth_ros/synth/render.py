@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .synth_config import SynthConfig
-from .synth_scene import BUILDING, CAR, POLE, SIDEWALK, Boxes, RoadCurve
-from .synth_texture import Coord, NoiseTextures, band, disc, footprint, pick, pulses
+from .config import SynthConfig
+from .scene import BUILDING, CAR, POLE, SIDEWALK, Boxes, RoadCurve
+from .texture import Coord, NoiseTextures, band, disc, footprint, pick, pulses
 
 SKY, GROUND = -2, -1  # hit ids below 0; ids >= 0 index the boxes of the frame
 

@@ -20,11 +20,11 @@ import numpy as np
 
 from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import invert_transform
-from .frame import Frame, ObjectBox
-from .synth_config import SynthConfig, config_from_dict, load_config
-from .synth_render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
-from .synth_scene import PARKED, Boxes, Scene
-from .synth_texture import NoiseTextures
+from ..records import Frame, ObjectBox
+from .config import SynthConfig, config_from_dict, load_config
+from .render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
+from .scene import PARKED, Boxes, Scene
+from .texture import NoiseTextures
 
 __all__ = ["GROUND", "KITTI_K", "SKY", "KITTI_SIZE", "FrameTruth", "SynthConfig", "SynthWorld", "config_from_dict",
            "generate_drive", "load_config", "synth_intrinsics"]

@@ -3,7 +3,7 @@
 Pure NumPy/OpenCV, no rclpy. Readers are duck-typed: they only use field names, so they work on rosbags
 message objects (primitive arrays are NumPy arrays) and rclpy ones (array.array / bytes / lists) alike.
 Writers return plain dicts of field values (NumPy arrays for primitive arrays) that
-`data.messages.MessageBuilder` turns into messages of either kind.
+`msgs.builders.MessageBuilder` turns into messages of either kind.
 
 Every error says which message field is wrong and what was expected.
 """
@@ -16,8 +16,7 @@ import cv2
 import numpy as np
 
 from ..geometry.intrinsics import scale_intrinsics
-from .frame import ObjectBox
-from .schema import decode_object_extras
+from ..records import ObjectBox
 
 # encoding -> (element dtype, channels). The ROS names of sensor_msgs/image_encodings.hpp.
 IMAGE_ENCODINGS: dict[str, tuple[str, int]] = {
@@ -279,7 +278,7 @@ def stamp_to_ns(stamp: Any) -> int:
 
 def pose_to_matrix(pose: Any) -> np.ndarray:
     """4x4 transform of a geometry_msgs/Pose (or Transform: translation/rotation)."""
-    from ..geometry.se3 import quaternion_to_matrix  # torch-backed: imported on use, so bag tools start fast
+    from ..geometry.se3 import quaternion_to_matrix
 
     p = pose.position if hasattr(pose, "position") else pose.translation
     q = pose.orientation if hasattr(pose, "orientation") else pose.rotation
@@ -323,7 +322,7 @@ def rotation_y_of_quaternion(q: Any) -> float:
 
 
 def object_from_detection3d(det: Any) -> ObjectBox:
-    """Invert the project's Detection3D encoding (data.schema docstring) into an ObjectBox."""
+    """Invert the project's Detection3D encoding (bag.schema docstring) into an ObjectBox."""
     try:
         track_id = int(str(det.id))
     except ValueError:
@@ -383,3 +382,37 @@ def point_cloud2_to_arrays(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     packed = column("rgb", "u4")
     rgb = np.stack([(packed >> 16) & 255, (packed >> 8) & 255, packed & 255], axis=1).astype(np.uint8)
     return xyz, rgb
+
+
+# Detection3D KITTI extras inside results[0].pose.covariance (the layout: bag.schema's module docstring).
+COV_BOX2D = slice(0, 4)
+COV_TRUNCATION = 4
+COV_OCCLUSION = 5
+COV_MOVING = 6
+
+
+def encode_object_extras(obj: ObjectBox) -> np.ndarray:
+    """The 36 covariance doubles that carry an object's 2D box, truncation, occlusion and moving flag."""
+    box2d = np.asarray(obj.box2d, dtype=np.float64).reshape(-1)
+    if box2d.size != 4:
+        raise ValueError(f"ObjectBox.box2d of track {obj.track_id} must be (left, top, right, bottom), got {box2d}")
+    cov = np.zeros(36)
+    cov[COV_BOX2D] = box2d
+    cov[COV_TRUNCATION] = float(obj.truncation)
+    cov[COV_OCCLUSION] = float(obj.occlusion)
+    cov[COV_MOVING] = -1.0 if obj.moving is None else float(bool(obj.moving))
+    return cov
+
+
+def decode_object_extras(covariance) -> dict:
+    """Inverse of `encode_object_extras`: box2d, truncation, occlusion, moving (True/False/None)."""
+    cov = np.asarray(covariance, dtype=np.float64).reshape(-1)
+    if cov.size != 36:
+        raise ValueError(f"ObjectHypothesisWithPose.pose.covariance must have 36 values, got {cov.size}")
+    flag = cov[COV_MOVING]
+    return {
+        "box2d": cov[COV_BOX2D].copy(),
+        "truncation": float(cov[COV_TRUNCATION]),
+        "occlusion": int(round(cov[COV_OCCLUSION])),
+        "moving": None if flag < -0.5 else bool(flag > 0.5),
+    }

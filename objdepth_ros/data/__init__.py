@@ -1,1 +1,0 @@
-"""Bag schema and I/O, message <-> array conversion, the synthetic world, KITTI, training windows."""
