@@ -18,7 +18,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
-    package_data={PACKAGE: ["data/msgs/vision_msgs/LICENSE", "data/msgs/vision_msgs/msg/*.msg"]},
+    package_data={PACKAGE: ["msgs/vision_msgs/LICENSE", "msgs/vision_msgs/msg/*.msg"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -37,6 +37,7 @@ setup(
         "tqdm>=4.66",
         "pyyaml>=6",
         "matplotlib>=3.8",
+        "imageio-ffmpeg>=0.5",  # H.264 video (objdepth viz --video, the demo)
         "tensorboard>=2.15",
     ],
     extras_require={
@@ -57,8 +58,8 @@ setup(
     entry_points={
         "console_scripts": [
             "objdepth = objdepth_ros.cli:main",
-            "objdepth_node = objdepth_ros.commands.ros:node_main",
-            "objdepth_lifecycle_node = objdepth_ros.commands.ros:lifecycle_main",
+            "objdepth_node = objdepth_ros.ros.main:node_main",
+            "objdepth_lifecycle_node = objdepth_ros.ros.main:lifecycle_main",
         ],
     },
 )

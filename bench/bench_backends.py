@@ -36,14 +36,14 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.model.precision import inference, prepare_input, prepare_module
 from objdepth_ros.runtime.backends import OnnxEngine, available, cpu_model
 from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("depth", "pose", "objects", "depth+pose", "pipeline")

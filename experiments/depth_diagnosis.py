@@ -24,10 +24,11 @@ import cv2
 import numpy as np
 import torch
 
-from objdepth_ros.data.windows import AugmentConfig, StepSampler, WindowConfig, WindowDataset, collate_windows
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.selfsup.losses import PhotometricConfig, photometric_loss
+from objdepth_ros.train.augment import AugmentConfig
+from objdepth_ros.train.windows import StepSampler, WindowConfig, WindowDataset, collate_windows
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +86,7 @@ def evaluate(models, test: WindowDataset, frames: int) -> dict[str, float]:
 @torch.no_grad()
 def depth_strip(models, test: WindowDataset, step: int) -> np.ndarray:
     """Image | predicted depth | true depth (log colour scale, 1-80 m; the prediction median-scaled)."""
-    from objdepth_ros.runtime.perception import colorize_depth
+    from objdepth_ros.viz.colormaps import colorize_depth
 
     models.eval()
     item = test[len(test) // 3]

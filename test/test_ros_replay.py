@@ -15,13 +15,14 @@ import time
 import pytest
 import torch
 
+from objdepth_ros.bag.readers import read_predictions
+from objdepth_ros.bag.writer import BagWriter
 from objdepth_ros.cli import main
-from objdepth_ros.data.bag import BagWriter, read_predictions
-from objdepth_ros.data.synth import generate_drive
-from objdepth_ros.data.synth_config import config_from_dict
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 DOMAIN = (os.getpid() + 4) % 200 + 20
 FRAMES = 8
@@ -81,7 +82,7 @@ def test_replay_through_the_live_node_evaluates_like_offline_inference(setup):
     rec = tmp / "recording"
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
     node = subprocess.Popen(
-        [sys.executable, "-m", "objdepth_ros.commands.ros", "--ros-args", "--params-file", str(params),
+        [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "--params-file", str(params),
          "-p", f"checkpoint:={ckpt}", "-p", f"record.path:={rec}", "-p", "queue_size:=100",
          "-p", "input_reliability:=reliable",
          "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info",

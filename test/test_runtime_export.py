@@ -18,8 +18,6 @@ pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
 from objdepth_ros.cli import main  # noqa: E402
-from objdepth_ros.data.synth import generate_drive  # noqa: E402
-from objdepth_ros.data.synth_config import config_from_dict  # noqa: E402
 from objdepth_ros.model.checkpoint import save_checkpoint  # noqa: E402
 from objdepth_ros.model.config import ModelConfig  # noqa: E402
 from objdepth_ros.model.networks import build_models  # noqa: E402
@@ -28,6 +26,8 @@ from objdepth_ros.runtime.backend_select import compare_with_torch  # noqa: E402
 from objdepth_ros.runtime.backends import BackendError, OnnxEngine  # noqa: E402
 from objdepth_ros.runtime.onnx_export import file_sha256, read_manifest, weights_sha256  # noqa: E402
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig, image_to_tensor  # noqa: E402
+from objdepth_ros.synth.config import config_from_dict  # noqa: E402
+from objdepth_ros.synth.world import generate_drive  # noqa: E402
 
 LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
 TOL = 1e-4

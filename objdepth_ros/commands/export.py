@@ -80,7 +80,7 @@ def _run(args: argparse.Namespace) -> int:
 def _int8(args: argparse.Namespace) -> int:
     import torch
 
-    from ..data.bag import BagSchemaError
+    from ..bag.schema import BagSchemaError
     from ..runtime.backends import BackendError
     from ..runtime.int8 import Int8Error, quantize_export
 

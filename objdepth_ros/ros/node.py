@@ -36,14 +36,15 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from ..data.bag import BagWriter
-from ..data.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
+from ..bag.writer import BagWriter
 from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
+from ..msgs.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
 from ..runtime.adapter import OnlineAdapter
 from ..runtime.backends import BackendError
-from ..runtime.perception import Perception, PerceptionResult, colorize_depth
+from ..runtime.perception import Perception, PerceptionResult
+from ..viz.colormaps import colorize_depth
 from .factory import can_publish_live, message_class, rclpy_builder
 from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
 from .params import (

@@ -34,7 +34,7 @@ def bag_tensors(bag: str | Path, size: tuple[int, int], limit: int | None = None
     """(1, 3, h, w) float32 RGB in [0, 1] at `size` = (w, h) of each frame of `bag`, with the frame."""
     import cv2
 
-    from ..data.bag import read_frames
+    from ..bag.readers import read_frames
 
     out = []
     for frame in read_frames(bag):

@@ -40,7 +40,6 @@ import numpy as np
 import torch
 
 from ..config_io import dataclass_from_dict
-from ..data.frame import ObjectBox, Prediction
 from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import invert_transform, matrix_to_axis_angle, transform_from_parameters
 from ..model.anchors import STRIDE
@@ -49,6 +48,7 @@ from ..model.config import PRECISION_CHOICES
 from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
+from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
 from .backends import BACKENDS, BackendChoice, OnnxEngine
@@ -452,20 +452,3 @@ class Perception:
             old = self._speeds.get(target.track_id)
             self._speeds[target.track_id] = speed if old is None else (1 - w) * old + w * speed
             target.moving = self._speeds[target.track_id] > self.config.static_speed
-
-
-def colorize_depth(depth: np.ndarray, max_depth: float = 80.0) -> np.ndarray:
-    """(h, w, 3) uint8 RGB rendering of metric depth: inverse depth on the magma colormap (near = warm).
-
-    NaN and non-positive depth render black.
-    """
-    depth = np.asarray(depth, dtype=np.float32)
-    valid = np.isfinite(depth) & (depth > 0)
-    inv = np.zeros_like(depth)
-    inv[valid] = 1.0 / np.maximum(depth[valid], 1e-3)
-    lo = 1.0 / max_depth
-    hi = float(np.percentile(inv[valid], 95)) if valid.any() else 1.0
-    scaled = np.clip((inv - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    rgb = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
-    rgb[~valid] = 0
-    return np.ascontiguousarray(rgb)

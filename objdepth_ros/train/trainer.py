@@ -33,27 +33,22 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from ..data.windows import (
-    WindowDataset,
-    collate_windows,
-    flip_boxes2d,
-    load_bag_store,
-    mirror_pose,
-    object_net_inputs,
-)
 from ..geometry.cuboid import object_pose
 from ..model.checkpoint import read_checkpoint
-from ..model.networks import Models, build_models
+from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
 from ..selfsup.motion import scale_loss, static_test
 from . import distributed as dist_utils
+from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
+from .frame_cache import load_bag_store
 from .loop import TrainingLoop
 from .objects import FrameObjects, build_object_inputs
 from .run import load_weights
 from .visual import sample_panel
+from .windows import WindowDataset, collate_windows, object_net_inputs
 
 COLLAPSE_LOG_STD = 0.05  # a batch whose log depth varies less than this is (nearly) one constant depth
 COLLAPSE_SATURATED = 0.5  # ... or one whose disparities sit at the sigmoid's ends for more than this share
@@ -182,10 +177,7 @@ class Trainer(TrainingLoop):
         device: str = "auto",
         show_progress: bool = True,
     ):
-        super().__init__(out, resume, device, show_progress, config.run.seed)
-        if config.run.threads > 0:
-            torch.set_num_threads(config.run.threads)
-        self.model_cfg = config.model_config()
+        super().__init__(config, out, resume, device, show_progress)
         data_cfg = replace(config.data, size=tuple(self.model_cfg.input_size))
         self.cfg = config = replace(config, data=data_cfg)
 
@@ -209,16 +201,11 @@ class Trainer(TrainingLoop):
             no_aug = replace(config.augment, enabled=False)
             self.val = WindowDataset(stores(val_bags), data_cfg, no_aug, config.run.seed, object_stores(val_bags))
         self.collate = collate_windows
-        r = config.run
         self.batch_size = config.optim.batch_size
-        self.log_every, self.image_every, self.num_workers = r.log_every, r.image_every, r.num_workers
-        self.checkpoint_every, self.val_every = r.checkpoint_every, r.val_every
         self.steps_per_epoch = max(1, len(self.dataset) // self.batch_size)
         self.schedule = Schedule.build(config, self.steps_per_epoch, steps)
         self.total_steps = self.schedule.total
-        self.models = build_models(self.model_cfg)
-        self.load_imagenet(self.models, self.model_cfg.imagenet_weights)
-        self.models.to(self.device)
+        self.models = self.build_networks()
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -229,9 +216,6 @@ class Trainer(TrainingLoop):
         self.nets = StepNetworks(self.models, self.use_objectnet, self.precision)
         self.wrapped: nn.Module = self.nets
         self._wrapped_once = False
-
-    def config_dict(self) -> dict[str, Any]:
-        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
 
     # -- setup ------------------------------------------------------------------------------------------
 
