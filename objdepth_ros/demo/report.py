@@ -164,13 +164,24 @@ def _odom_table(doc: Doc, results: dict[str, dict]) -> None:
 
 
 def _objects_table(doc: Doc, result: dict) -> None:
+    """AP|R40 at the KITTI overlaps (0.7 for cars) and, where evaluated, at the loose 0.5 for BEV and 3D."""
     rows = []
+    loose = result.get("loose", {}).get("classes", {})
     for cls, entry in result["classes"].items():
+        overlaps = entry.get("min_overlap", {})
         for metric in ("bbox", "bev", "3d", "aos"):
             if metric in entry:
                 ap = entry[metric]["AP40"]
-                rows.append([cls, metric, *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
-    doc.table(["class", "metric", "AP|R40 easy", "moderate", "hard"], rows)
+                iou = overlaps.get(metric if metric != "aos" else "bbox")
+                rows.append([cls, metric, "-" if iou is None else f"{iou:g}",
+                             *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
+        for metric in ("bev", "3d"):
+            if metric in loose.get(cls, {}):
+                ap = loose[cls][metric]["AP40"]
+                iou = loose[cls].get("min_overlap", {}).get(metric)
+                rows.append([cls, metric, "-" if iou is None else f"{iou:g}",
+                             *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
+    doc.table(["class", "metric", "IoU", "AP|R40 easy", "moderate", "hard"], rows)
 
 
 def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
