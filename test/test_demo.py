@@ -48,7 +48,8 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
         verdict = "COLLAPSED to a nearly constant depth" if depth["spread"]["constant"] else "not collapsed"
         first_lines = report.split("## Depth on the held-out drives")[0]
         assert f"{label}: {verdict} (std of log depth per image {depth['spread']['pred_log_std']:.2f}" in first_lines
-    assert "| Car | 3d | 0.7 |" in report and "| Car | bev | 0.5 |" in report and "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
+    assert "| Car | 3d | 0.7 |" in report and "| Car | bev | 0.5 |" in report
+    assert "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
     html = (report_dir / "report.html").read_text()
     separators = sum(line.startswith("| --- |") for line in report.splitlines())
     assert html.count("<table>") == separators >= 6 and "scale_curve.png" in html
