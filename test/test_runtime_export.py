@@ -9,6 +9,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,14 +77,37 @@ def test_export_writes_files_and_manifest(exported, models):
         assert file_sha256(out / entry["file"]) == entry["sha256"]
 
 
-@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
-def test_exported_networks_match_pytorch_on_real_frames(exported, models, drive, backend):
-    if backend == "openvino":
-        pytest.importorskip("openvino")
-    _, out = exported
+def differences(models, drive, backend: str, out) -> dict:
     engine = OnnxEngine(backend, out, read_manifest(out), threads=1)
     frames = [image_to_tensor(f.image, (160, 64), torch.device("cpu")) for f in drive]
-    d = compare_with_torch(models, engine, frames, frames[:2])
+    return compare_with_torch(models, engine, frames, frames[:2])
+
+
+# OpenVINO's own thread pool, loaded into a process that later trains with torch, crashed a later training
+# test (segfault in test_train_modes): its comparison runs in a child process.
+OPENVINO_CHILD = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import torch
+import test_runtime_export as t
+from objdepth_ros.model.checkpoint import load_checkpoint
+models = load_checkpoint(sys.argv[2])[0].eval()
+drive = list(t.generate_drive(t.config_from_dict({"frames": 5, "camera": {"width": 320, "height": 96}}), 3))
+print(json.dumps(t.differences(models, drive, "openvino", sys.argv[3])))
+"""
+
+
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_exported_networks_match_pytorch_on_real_frames(exported, models, drive, backend):
+    ckpt, out = exported
+    if backend == "openvino":
+        pytest.importorskip("openvino")
+        child = subprocess.run([sys.executable, "-c", OPENVINO_CHILD, str(Path(__file__).parent), str(ckpt), str(out)],
+                               capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert child.returncode == 0, child.stderr[-2000:]
+        d = json.loads(child.stdout.strip().splitlines()[-1])
+    else:
+        d = differences(models, drive, backend, out)
     assert d["disp"] <= TOL  # sigmoid disparity in (0, 1)
     assert d["pose"] <= TOL * d["pose_scale"] + 1e-7
     assert d["scores"] <= TOL
