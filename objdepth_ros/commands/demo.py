@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "with the object-aware losses (mode full) and the Monodepth2 baseline (config/train_synth_cpu.yaml), "
         "evaluate both on the test drives (depth, ego-motion, 3D objects), replay a test drive through the "
         "ROS 2 node with recording on, and write OUT/report/report.md and report.html with the tables, the "
-        "scale curve, figures and the exact commands. About 15 minutes on 2 CPU cores.",
+        "scale curve, figures and the exact commands. About 22 minutes on 2 idle CPU cores (estimated; docs/demo.md)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder (default: runs/demo)")
     p.add_argument("--reuse", action="store_true",
@@ -24,10 +24,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="tiny drives, a tiny model and 2 training steps: the whole pipeline in well under a minute "
                    "(what the test suite runs); the numbers mean nothing")
-    p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 600)")
+    p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 400)")
     p.add_argument("--depth-steps", type=int, metavar="N",
-                   help="training steps of each depth model (default 450, what fits the 15 minutes; the training "
-                   "docs measure what longer schedules give)")
+                   help="training steps of each depth model (default 600; docs/training.md measures what longer "
+                   "schedules give)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
