@@ -206,8 +206,8 @@ def main() -> int:
             m = pending.pop(0)
             starts[m] = time.time()
             # a resumed run keeps the config it saved (the table's config with its model resolved)
-            resume = ["--resume"] if (out / m / "checkpoints" / "last.pt").exists() else ["--config", str(cfg_path)]
-            running[m] = objdepth("train", *resume, "--data", *train_bags, "--out", str(out / m),
+            start = ["--resume"] if (out / m / "checkpoints" / "last.pt").exists() else ["--config", str(cfg_path)]
+            running[m] = objdepth("train", *start, "--data", *train_bags, "--out", str(out / m),
                                   "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
                                   "--val", test_bags[0], "--no-progress", *extra, threads=args.threads,
                                   log=out / f"{m}.log")

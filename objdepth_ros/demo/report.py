@@ -168,19 +168,12 @@ def _objects_table(doc: Doc, result: dict) -> None:
     rows = []
     loose = result.get("loose", {}).get("classes", {})
     for cls, entry in result["classes"].items():
-        overlaps = entry.get("min_overlap", {})
-        for metric in ("bbox", "bev", "3d", "aos"):
-            if metric in entry:
-                ap = entry[metric]["AP40"]
-                iou = overlaps.get(metric if metric != "aos" else "bbox")
+        cells = [(entry, m) for m in ("bbox", "bev", "3d", "aos")] + [(loose.get(cls, {}), m) for m in ("bev", "3d")]
+        for source, metric in cells:
+            if metric in source:
+                iou = source.get("min_overlap", {}).get("bbox" if metric == "aos" else metric)
                 rows.append([cls, metric, "-" if iou is None else f"{iou:g}",
-                             *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
-        for metric in ("bev", "3d"):
-            if metric in loose.get(cls, {}):
-                ap = loose[cls][metric]["AP40"]
-                iou = loose[cls].get("min_overlap", {}).get(metric)
-                rows.append([cls, metric, "-" if iou is None else f"{iou:g}",
-                             *(_num(ap[d], 2) for d in ("easy", "moderate", "hard"))])
+                             *(_num(source[metric]["AP40"][d], 2) for d in ("easy", "moderate", "hard"))])
     doc.table(["class", "metric", "IoU", "AP|R40 easy", "moderate", "hard"], rows)
 
 

@@ -7,6 +7,7 @@ exported once into ~/.cache/objdepth_ros/onnx/<weights>-<WxH>/ and reused by lat
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import shutil
 import tempfile
@@ -52,10 +53,8 @@ def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = N
         folder = Path(p.config.onnx_dir)
         return folder, check_manifest(folder, weights, p.input_size, objects)
     folder = cache_root() / "onnx" / f"{weights[:16]}-{p.input_size[0]}x{p.input_size[1]}"
-    try:
+    with contextlib.suppress(ExportError):  # no usable export of these weights in the cache yet: make one
         return folder, check_manifest(folder, weights, p.input_size, objects)
-    except ExportError:
-        pass
     t0 = time.perf_counter()
     export_onnx(p.export_models, folder, p.input_size, checkpoint=p.checkpoint, objects=objects)
     _say(log, f"exported the networks to ONNX in {time.perf_counter() - t0:.1f} s ({folder})")

@@ -12,6 +12,7 @@ one is missing and how to install it.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import statistics
@@ -61,12 +62,10 @@ def require(name: str) -> None:
 
 def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
     """The CPU's model name ('unknown CPU' where /proc/cpuinfo has none)."""
-    try:
+    with contextlib.suppress(OSError):  # no /proc (not Linux): ask the platform
         for line in Path(cpuinfo).read_text().splitlines():
             if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
     import platform
 
     return platform.processor() or "unknown CPU"
