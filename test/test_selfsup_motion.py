@@ -173,3 +173,36 @@ def test_masked_median_even_odd_and_empty():
     mask = torch.tensor([[True, True, True, False], [True, True, False, False]])
     np.testing.assert_allclose(masked_median(v, mask).numpy(), [[3.0], [3.0]])
     assert masked_median(v, torch.zeros(2, 4, dtype=torch.bool)).abs().sum() == 0
+
+
+def _translation_poses(t_cam: list[list[float]], implied: list[list[list[float]]]):
+    """T with identity rotation and translations t_cam (B, 3); objects at distinct centres whose implied camera
+    translation (centre form, c_s - c_t) is `implied` (B, N, 3)."""
+    B, N = len(implied), len(implied[0])
+    T = torch.eye(4, dtype=torch.float64).repeat(B, 1, 1)
+    T[:, :3, 3] = torch.tensor(t_cam, dtype=torch.float64)
+    L_t = torch.eye(4, dtype=torch.float64).repeat(B, N, 1, 1)
+    L_t[..., :3, 3] = torch.arange(B * N * 3, dtype=torch.float64).reshape(B, N, 3) + 10.0
+    L_s = L_t.clone()
+    L_s[..., :3, 3] += torch.tensor(implied, dtype=torch.float64)
+    return T, L_t, L_s
+
+
+def test_batch_pooled_scale_loss_is_one_median_scale_for_the_batch():
+    # pair 0 moves 1 m along x, pair 1 2 m; the static objects imply 1.5x, 2x (with 0.7 m of sideways noise,
+    # which the projection ignores) and an outlier 10x; a fourth object is not static and must not count
+    T, L_t, L_s = _translation_poses([[1, 0, 0], [2, 0, 0]],
+                                     [[[1.5, 0, 0], [2.0, 0.7, 0]], [[20.0, 0, 0], [-50.0, 3, 3]]])
+    static = torch.tensor([[True, True], [True, False]])
+    T.requires_grad_()
+    loss = scale_loss(T, L_t, L_s, static, weight=1.0, pooling="batch")
+    # median of (1.5, 2, 10) = 2: |1 - 2| * 1 and |2 - 4| over the two pairs
+    assert loss.item() == pytest.approx((1.0 + 2.0) / 2, rel=1e-12)
+    loss.backward()
+    g = T.grad[:, :3, 3]
+    assert g[:, 1:].abs().max() == 0 and (g[:, 0] < 0).all()  # only the scale along the motion, upwards
+    paired = scale_loss(T.detach(), L_t, L_s, static, weight=1.0).item()
+    assert paired == pytest.approx((0.75 + 0.35 + 18.0) / 2, rel=1e-12)  # per pair: per-axis medians (1.75, 0.35, 0)
+    assert scale_loss(T.detach(), L_t, L_s, torch.zeros_like(static), pooling="batch").item() == 0.0
+    with pytest.raises(ValueError, match="pooling"):
+        scale_loss(T.detach(), L_t, L_s, static, pooling="frame")

@@ -158,6 +158,7 @@ def scale_loss(
     detach_objects: bool = True,
     robust: bool = True,
     target: str = "centre",
+    pooling: str = "pair",
 ) -> torch.Tensor:
     """beta * |tran(T_t->s) - med_i t_i|_1 over static objects (scalar; 0 without any), t_i per object:
 
@@ -171,11 +172,20 @@ def scale_loss(
     `robust`: the per-axis median over the static objects (an even count takes the mean of the middle
     two); False: their mean, as the paper writes it.
 
+    `pooling` "pair" (the paper): one target per (sample, source) pair, the translation the pair's static
+    objects imply. "batch": one metric scale factor for the whole batch, s = the median over every static
+    object of the batch of its implied translation projected on the predicted one, (t_i . t) / |t|^2, and
+    the loss |t - s t.detach()|_1 over every pair: it corrects the translations' common scale and nothing
+    else, so a detection's noise (its implied translation is off by about as much as the camera moves in a
+    frame, docs/training.md) does not pull a pair's direction or magnitude on its own.
+
     T (..., 4, 4), L_t and L_s (..., N, 4, 4), static (..., N) bool, with the same leading dimensions,
     e.g. (B, S) for S sources (L_t then expanded over S).
     """
     if target not in ("centre", "pose"):
         raise ValueError(f"scale_loss target must be 'centre' or 'pose', got {target!r}")
+    if pooling not in ("pair", "batch"):
+        raise ValueError(f"scale_loss pooling must be 'pair' or 'batch', got {pooling!r}")
     if static.shape != L_s.shape[:-2] or L_t.shape != L_s.shape or T.shape[:-2] != L_s.shape[:-3]:
         raise ValueError(
             f"scale_loss needs T (..., 4, 4), L_t = L_s (..., N, 4, 4) and static (..., N); got T {tuple(T.shape)},"
@@ -188,12 +198,27 @@ def scale_loss(
         t_obj = L_s[..., :3, 3] - (R @ L_t[..., :3, 3:])[..., 0]
     if detach_objects:
         t_obj = t_obj.detach()
+    if pooling == "batch":
+        return weight * batch_scale_error(T[..., :3, 3], t_obj, static, robust)
     w = static.to(t_obj.dtype)
     count = w.sum(-1)
     target = masked_median(t_obj, static) if robust else (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
     err = (T[..., :3, 3] - target).abs().sum(-1)
     has = (count > 0).to(err.dtype)
     return weight * (err * has).sum() / has.sum().clamp(min=1)
+
+
+def batch_scale_error(t: torch.Tensor, t_obj: torch.Tensor, static: torch.Tensor, robust: bool) -> torch.Tensor:
+    """Mean over pairs of |t - s t.detach()|_1 with one scale s for the batch (`scale_loss` pooling "batch"):
+    t (..., 3) the predicted translations, t_obj (..., N, 3) the objects' implied ones; 0 without a static
+    object."""
+    if not bool(static.any()):
+        return (t * 0.0).sum()
+    ref = t.detach()
+    ratios = (t_obj * ref[..., None, :]).sum(-1) / ref.pow(2).sum(-1, keepdim=True).clamp(min=1e-12)
+    ratios = ratios[static]
+    s = masked_median(ratios[:, None], torch.ones_like(ratios, dtype=torch.bool))[0] if robust else ratios.mean()
+    return (t - s * ref).abs().sum(-1).mean()
 
 
 def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

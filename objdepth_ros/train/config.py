@@ -71,6 +71,7 @@ class LossConfig:
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     static_test: StaticTestConfig = field(default_factory=StaticTestConfig)
     scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
+    scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch
 
 
 @dataclass
@@ -178,6 +179,8 @@ class TrainConfig:
             raise ValueError(f"run.precision must be one of {PRECISION_CHOICES}, got '{self.run.precision}'")
         if not 0 < self.objects.scale <= 1:
             raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
+        if self.loss.scale_pooling not in ("pair", "batch"):
+            raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.mode == "baseline":
             _check_baseline_overrides(self.model_overrides)
         if self.objects.source not in OBJECT_SOURCES:

@@ -344,7 +344,8 @@ class Trainer(TrainingLoop):
             ]
             static = torch.stack(statics, 1)
             L_t = objs.L_t[:, None].expand_as(objs.L_s)
-            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight * cfg.objects.scale)
+            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight * cfg.objects.scale,
+                            pooling=cfg.loss.scale_pooling)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
             logs["objects/static"] = float(static.float().sum() / max(1, static.shape[0] * 2))
