@@ -14,14 +14,7 @@ from objdepth_ros.geometry.cuboid import box_corners, project_points
 from objdepth_ros.geometry.iou import iou_2d
 from objdepth_ros.model.anchors import label_targets
 from objdepth_ros.model.config import ModelConfig
-from objdepth_ros.model.objects import (
-    REFINE_MIN_STEP,
-    ObjectNet,
-    ObjectOutputs,
-    cuboid_box_fit,
-    refine_pose,
-    refine_rotation,
-)
+from objdepth_ros.model.objects import REFINE_MIN_STEP, ObjectNet, ObjectOutputs, cuboid_box_fit, refine_rotation
 
 F64 = torch.float64
 K = torch.tensor(K_IMAGE, dtype=F64)
@@ -76,23 +69,6 @@ def test_hill_climb_recovers_the_true_rotation_from_a_perturbed_start(offset):
     # a cuboid with a corner behind the camera keeps its rotation
     near = torch.tensor([[0.0, 1.0, 1.0]], dtype=F64)
     torch.testing.assert_close(refine_rotation(near, size[:1], start[:1], box[:1], K, (256, 128)), start[:1])
-
-
-@pytest.mark.parametrize("depth_factor, offset", [(1.1, 0.0), (0.9, 0.15), (1.2, -0.2)])
-def test_pose_search_recovers_depth_along_the_ray_and_rotation(depth_factor, offset):
-    center, size, ry = car_tensors()
-    box = tight_box(center, size, ry)
-    out_c, out_r = refine_pose(center * depth_factor, size, ry + offset, box, K, (256, 128))
-    # the centre stays on its ray and comes back to the true depth (within the search's last step)
-    torch.testing.assert_close(out_c / out_c[:, 2:], center / center[:, 2:], rtol=0, atol=1e-12)
-    assert ((out_c[:, 2] / center[:, 2] - 1).abs() < 0.01).all(), out_c[:, 2] / center[:, 2]
-    err = (out_r - ry + math.pi) % (2 * math.pi) - math.pi
-    assert err.abs().max() < 0.05, err
-    # boxes already fitting keep their depth (factor 1 wins ties); a box with a corner behind the camera is kept
-    exact_c, _ = refine_pose(center, size, ry, box, K, (256, 128))
-    torch.testing.assert_close(exact_c, center)
-    near = torch.tensor([[0.0, 1.0, 1.0]], dtype=F64)
-    torch.testing.assert_close(refine_pose(near, size[:1], ry[:1], box[:1], K, (256, 128))[0], near)
 
 
 def _outputs_for(net: ObjectNet, cars, alpha_offset: float) -> ObjectOutputs:

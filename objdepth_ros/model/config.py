@@ -70,8 +70,6 @@ class ObjectsConfig:
     pre_nms: int = 3000  # decode: best-scoring anchors considered by NMS
     rotation_refine: bool = True  # decode: hill-climb rotation_y so that the projected cuboid's 2D box fits
     # the predicted 2D box (M3D-RPN's post-optimisation)
-    depth_refine: bool = False  # decode, with rotation_refine: the search also moves each centre along its
-    # ray so that the projected box fits (docs/models.md, "Depth refinement")
 
 
 @dataclass

@@ -35,8 +35,6 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 REFINE_STEP = 0.3 * math.pi  # M3D-RPN's first step of the rotation search (rad)
 REFINE_MIN_STEP = 0.01  # the search ends once the step is halved to this or below (rad)
 REFINE_MAX_ROUNDS = 100  # a bound on the search rounds (it ends after about 10 on real boxes)
-REFINE_DEPTH_RANGE = 1.35  # the depth search tries factors from 1 / 1.35 to 1.35 of the predicted depth
-REFINE_DEPTH_STEPS = 61  # ... this many, evenly in log: 1.0 % apart
 
 
 class RowBinnedConv2d(nn.Module):
@@ -194,38 +192,6 @@ def refine_rotation(
     return wrap_angle(ry)
 
 
-def refine_pose(
-    center: torch.Tensor, size: torch.Tensor, ry: torch.Tensor, box2d: torch.Tensor, K: torch.Tensor,
-    image_size: tuple[float, float], depth_range: float = REFINE_DEPTH_RANGE, depth_steps: int = REFINE_DEPTH_STEPS,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(centre, rotation_y) adjusted so that the projected cuboids fit their 2D boxes, depth included.
-
-    A 2D box is a sharper depth cue than the regressed depth for near cars (docs/models.md, "Depth
-    refinement"): with the predicted size, the box's projected extent fixes the depth. Each centre is
-    scaled along its viewing ray by `depth_steps` factors spaced evenly in log between 1 / `depth_range`
-    and `depth_range`, the rotation search of `refine_rotation` runs at every factor, and the best fit
-    wins (the predicted depth on a tie). A grid, not a coordinate search over depth and rotation: the fit
-    is piecewise linear and couples the two, so a coordinate search stops in its kinks. Boxes with a
-    corner behind the camera at a factor do not take it.
-    """
-    n = len(ry)
-    if n == 0:
-        return center.clone(), ry.clone()
-    factors = torch.exp(torch.linspace(-math.log(depth_range), math.log(depth_range), depth_steps,
-                                       dtype=center.dtype, device=center.device))
-    factors = torch.cat([factors.new_ones(1), factors])  # the prediction first: it wins ties
-    m = len(factors)
-    cand = (center[None] * factors[:, None, None]).reshape(m * n, 3)
-    rep = lambda t: t[None].expand(m, *t.shape).reshape(m * n, *t.shape[1:])  # noqa: E731
-    fitted = refine_rotation(cand, rep(size), rep(ry), rep(box2d), K, image_size)
-    fit, ok = cuboid_box_fit(cand, rep(size), fitted, rep(box2d), K, image_size)
-    fit = torch.where(ok, fit, torch.full_like(fit, -math.inf)).reshape(m, n)
-    best = fit.argmax(0)  # the first maximum: factor 1 on ties
-    pick = best * n + torch.arange(n, device=center.device)
-    valid = ok.reshape(m, n)[0]
-    return (torch.where(valid[:, None], cand[pick], center), torch.where(valid, fitted[pick], fitted[:n]))
-
-
 class ObjectNet(nn.Module):
     """DenseNet (stride 16) + M3D-RPN head + anchors; `forward` -> ObjectOutputs, `decode` -> Detections."""
 
@@ -269,7 +235,6 @@ class ObjectNet(nn.Module):
         nms_iou: float | None = None,
         max_dets: int | None = None,
         rotation_refine: bool | None = None,
-        depth_refine: bool | None = None,
     ) -> list[Detections]:
         """Cuboids per image, for images of `image_size` (width, height; default the network input) with
         intrinsics K ((3, 3) or (N, 3, 3)) of that image; the network input is a resize of that image.
@@ -286,8 +251,6 @@ class ObjectNet(nn.Module):
         nms_iou = cfg.nms_iou if nms_iou is None else nms_iou
         max_dets = cfg.max_dets if max_dets is None else max_dets
         refine = cfg.rotation_refine if rotation_refine is None else rotation_refine
-        refine_depth = cfg.depth_refine if depth_refine is None else depth_refine
-        refine = "pose" if refine and refine_depth else ("rotation" if refine else None)
         in_w, in_h = outputs.input_size
         image_size = tuple(image_size or outputs.input_size)
         sx, sy = in_w / image_size[0], in_h / image_size[1]
@@ -324,14 +287,9 @@ class ObjectNet(nn.Module):
         size = torch.stack([values[:, 5], values[:, 4], values[:, 3]], -1)  # (l, h, w)
         if refine and len(keep):
             with torch.no_grad():
-                if refine == "pose":
-                    fitted_c, fitted = refine_pose(center, size, ry, boxes, Kin, outputs.input_size)
-                else:
-                    fitted = refine_rotation(center, size, ry, boxes, Kin, outputs.input_size)
+                fitted = refine_rotation(center, size, ry, boxes, Kin, outputs.input_size)
             delta = wrap_angle(fitted - ry.detach())
             ry, alpha = wrap_angle(ry + delta), wrap_angle(alpha + delta)
-            if refine == "pose":  # the centre moved along its ray: the ray angle, so alpha, is unchanged
-                center = center + (fitted_c - center.detach())
         sx, sy = scale
         box2d = boxes / boxes.new_tensor([sx, sy, sx, sy])
         iw, ih = outputs.input_size[0] / sx, outputs.input_size[1] / sy
