@@ -193,3 +193,39 @@ def test_feature_cache_returns_the_backbone_features_once_per_frame(drive, objne
     small = FeatureCache(max_mb=out[0].numel() * 4 / 2**20)  # room for one frame
     small(net, images, keys, "fp32")
     assert len(small.features) == 1 and cache(net, images, keys, "fp32").shape == out.shape
+
+
+@pytest.mark.parametrize("object_warp", ["moving", "all"])
+def test_only_objects_the_static_test_finds_moving_take_their_own_warp(object_warp, drive, tmp_path, monkeypatch):
+    import objdepth_ros.train.trainer as trainer_module
+
+    seen = {}
+    real_test, real_loss = trainer_module.static_test, trainer_module.photometric_loss
+
+    def static_test(*args, **kwargs):  # the first associated object of every sample is static, the rest move
+        result = real_test(*args, **kwargs)
+        valid = args[7]
+        first = torch.zeros_like(valid, dtype=torch.bool)
+        first[:, 0] = valid[:, 0]
+        result.static = first
+        return result
+
+    def photometric_loss(*args, **kwargs):
+        seen["warped"] = args[7].clone()
+        return real_loss(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "static_test", static_test)
+    monkeypatch.setattr(trainer_module, "photometric_loss", photometric_loss)
+    cfg = TrainConfig.from_dict(tiny_config("no-scale", steps=1, objects={"source": "gt"},
+                                            loss={"object_warp": object_warp}))
+    trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
+    batch = next(iter(trainer.loader()))
+    _, logs, _ = trainer.compute(batch, train=False)
+    warped = seen["warped"]
+    assert warped.any()
+    if object_warp == "moving":
+        assert logs["objects/static"] > 0  # no-scale runs the static test for the warp
+        assert not warped[:, :, 0].any()  # the static ones take the camera's warp
+        assert warped[:, :, 1:].any()
+    else:
+        assert warped[:, :, 0].any() and "objects/static" not in logs  # no-scale without a static test

@@ -158,7 +158,8 @@ class OnlineAdapter:
         if objects is None:
             return photometric_loss(x_t, sources, depths, K, T, disps=disps).total
         L_t, L_s, valid, static, slot = objects
-        total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid, slot, disps=disps).total
+        # as training (loss.object_warp: moving): parked cars take the camera's warp, movers their own
+        total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid & ~static, slot, disps=disps).total
         return total + scale_loss(T, L_t[:, None].expand_as(L_s), L_s, static)
 
     def step(self, window: list) -> StepResult:

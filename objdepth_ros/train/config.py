@@ -72,6 +72,8 @@ class LossConfig:
     static_test: StaticTestConfig = field(default_factory=StaticTestConfig)
     scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
     scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch
+    object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
+    # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
 
 
 @dataclass
@@ -179,6 +181,8 @@ class TrainConfig:
             raise ValueError(f"run.precision must be one of {PRECISION_CHOICES}, got '{self.run.precision}'")
         if not 0 < self.objects.scale <= 1:
             raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
+        if self.loss.object_warp not in ("moving", "all"):
+            raise ValueError(f"loss.object_warp must be moving or all, got '{self.loss.object_warp}'")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.mode == "baseline":

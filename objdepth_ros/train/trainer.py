@@ -7,9 +7,12 @@ One step on a batch of windows (t-1, t, t+1):
    unflipped K and mirrored to the flipped view where the window was flipped (or ground-truth boxes,
    `objects.source: gt`);
    association, instance masks and padding in `train.objects`.
-3. `photometric_loss` on the un-augmented frames; in scale-loss modes the static test per source and
-   `scale_loss` (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); total =
-   photometric + scale.
+3. The static test per source (current depth and camera motion, no gradient); `photometric_loss` on the
+   un-augmented frames, where the objects the test finds moving take their own warp and every other
+   pixel the camera's (`loss.object_warp: moving`, the paper's "moving-object pixels"; `all` warps every
+   associated object with its detected pose change); in scale-loss modes `scale_loss` over the static
+   objects (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); total = photometric +
+   scale.
 4. Adam step; lr from the schedule (1e-4, then 1e-5). In mode `full` the ObjectNet head joins the
    optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode).
 
@@ -326,28 +329,31 @@ class Trainer(TrainingLoop):
                                        cfg.objects.min_mask_fraction)
             logs.update({f"objects/{k}": v for k, v in objs.counts.items()})
         pcfg = cfg.loss.photometric if train else replace(cfg.loss.photometric, identity_noise=0.0)
+        static = None
+        if objs is not None and (cfg.uses_scale_loss or cfg.loss.object_warp == "moving"):
+            static = torch.stack([
+                static_test(target, sources[:, j], depths[0].detach(), K, T[:, j].detach(), objs.L_t.detach(),
+                            objs.L_s[:, j].detach(), objs.valid[:, j], objs.slot_map, cfg.loss.static_test).static
+                for j in range(2)
+            ], 1)
         if objs is None:
             photo = photometric_loss(target, sources, depths, K, T, config=replace(pcfg, use_objects=False),
                                      disps=disps)
         else:
-            photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, objs.valid, objs.slot_map,
+            warped = objs.valid & ~static if cfg.loss.object_warp == "moving" else objs.valid
+            photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, warped, objs.slot_map,
                                      config=pcfg, disps=disps)
         total = photo.total
         logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
         if objs is not None and cfg.uses_scale_loss:
-            statics = [
-                static_test(target, sources[:, j], depths[0].detach(), K, T[:, j].detach(), objs.L_t.detach(),
-                            objs.L_s[:, j].detach(), objs.valid[:, j], objs.slot_map, cfg.loss.static_test).static
-                for j in range(2)
-            ]
-            static = torch.stack(statics, 1)
             L_t = objs.L_t[:, None].expand_as(objs.L_s)
             sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight * cfg.objects.scale,
                             pooling=cfg.loss.scale_pooling)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
+        if static is not None:
             logs["objects/static"] = float(static.float().sum() / max(1, static.shape[0] * 2))
         logs["loss/total"] = float(total.detach())
         if "depth" in batch:
