@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..geometry.camera import pixel_grid
 from ..geometry.se3 import invert_transform, rotation_angle
 from .losses import photometric_error
 from .warp import relative_object_transforms, synthesize_view
@@ -219,6 +220,51 @@ def batch_scale_error(t: torch.Tensor, t_obj: torch.Tensor, static: torch.Tensor
     ratios = ratios[static]
     s = masked_median(ratios[:, None], torch.ones_like(ratios, dtype=torch.bool))[0] if robust else ratios.mean()
     return (t - s * ref).abs().sum(-1).mean()
+
+
+def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map: torch.Tensor) -> torch.Tensor:
+    """Depth (B, 1, H, W) at which each pixel's ray enters the cuboid of its slot (NaN for background
+    pixels and rays that miss): the visible surface a detected box predicts, for `depth_scale_factor`.
+
+    L (B, N, 4, 4) box poses (camera from box), size (B, N, 3) l, h, w along the box's x, y, z (as
+    `geometry.cuboid.box_corners`), K (B, 3, 3), slot_map (B, H, W) with 0 = background, i + 1 = slot i.
+    Slab intersection in the box frame; rays are K^-1 [u, v, 1], so the ray parameter is the depth.
+    """
+    B, H, W = slot_map.shape
+    pix = pixel_grid(H, W, L.dtype, L.device).T[None]  # (1, HW, 3), the warp's pixel convention
+    rays = pix @ torch.linalg.inv(K.to(L.dtype)).transpose(-1, -2)  # (B, HW, 3), z = 1
+    slot = (slot_map.reshape(B, -1) - 1).clamp(min=0)
+    Lp = L.gather(1, slot[..., None, None].expand(B, H * W, 4, 4))
+    half = size.gather(1, slot[..., None].expand(B, H * W, 3)) / 2
+    R, c = Lp[..., :3, :3], Lp[..., :3, 3]
+    o = -(R.transpose(-1, -2) @ c[..., None])[..., 0]  # camera centre in the box frame
+    d = (R.transpose(-1, -2) @ rays[..., None])[..., 0]
+    d = torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
+    t1, t2 = (-half - o) / d, (half - o) / d
+    near = torch.minimum(t1, t2).amax(-1)
+    far = torch.maximum(t1, t2).amin(-1)
+    hit = (slot_map.reshape(B, -1) > 0) & (near <= far) & (near > 0)
+    return torch.where(hit, near, torch.full_like(near, float("nan"))).reshape(B, 1, H, W)
+
+
+def depth_scale_factor(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
+                       min_pixels: int = 20) -> tuple[torch.Tensor, int]:
+    """The metric scale the detected boxes give the predicted depth: the median over objects of the median
+    over each object's pixels of box_depth / depth, and the number of objects it came from (>= min_pixels
+    pixels where the ray meets the box). 1 (and 0 objects) when there is none. depth, box_depth (B, 1, H,
+    W); slot_map (B, H, W)."""
+    B = depth.shape[0]
+    ratio = (box_depth / depth.detach().to(box_depth.dtype)).reshape(B, -1)
+    index = slot_map.reshape(B, -1)
+    values = []
+    for b in range(B):
+        for i in range(1, slots + 1):
+            r = ratio[b][(index[b] == i) & torch.isfinite(ratio[b])]
+            if r.numel() >= min_pixels:
+                values.append(r.median())
+    if not values:
+        return torch.ones((), dtype=box_depth.dtype, device=depth.device), 0
+    return torch.stack(values).median(), len(values)
 
 
 def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

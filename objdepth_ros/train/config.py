@@ -72,6 +72,9 @@ class LossConfig:
     static_test: StaticTestConfig = field(default_factory=StaticTestConfig)
     scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
     scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch
+    scale_target: str = "centre"  # what the static objects say the camera did: centre (c_s - R c_t), pose (the
+    # paper's tran(L_s L_t^-1)); or depth: one scale per batch from the boxes' depth against the predicted
+    # depth on their pixels, every object (docs/training.md, "The scale target from object depth")
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
 
@@ -183,6 +186,8 @@ class TrainConfig:
             raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
         if self.loss.object_warp not in ("moving", "all"):
             raise ValueError(f"loss.object_warp must be moving or all, got '{self.loss.object_warp}'")
+        if self.loss.scale_target not in ("centre", "pose", "depth"):
+            raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.mode == "baseline":

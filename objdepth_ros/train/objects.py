@@ -109,6 +109,7 @@ class ObjectInputs:
     slot_map: torch.Tensor  # (B, H, W) long
     ids: torch.Tensor  # (B, N) instance id per slot (0 = none)
     counts: dict[str, float]  # objects per target frame, with pixels, associated (for logging)
+    size: torch.Tensor | None = None  # (B, N, 3) l, h, w of the target-frame boxes (padding: 1)
 
 
 def build_object_inputs(
@@ -150,17 +151,19 @@ def build_object_inputs(
                 n_assoc += int(ok.sum())
             poses_s.append(pose)
             valid_s.append(ok)
-        per_sample.append((tgt.pose[keep], ids[keep], poses_s, valid_s))
+        per_sample.append((tgt.pose[keep], ids[keep], poses_s, valid_s, tgt.size[keep]))
 
     N = max(1, max(int(p[1].numel()) for p in per_sample))
     eye = torch.eye(4, dtype=dtype, device=device)
     valid = torch.zeros(B, S, N, dtype=torch.bool, device=device)
     obj_ids = torch.zeros(B, N, dtype=torch.int64, device=device)
     rows_t, rows_s = [], []
-    for b, (lt, ids, poses_s, valid_s) in enumerate(per_sample):
+    sizes = torch.ones(B, N, 3, dtype=dtype, device=device)
+    for b, (lt, ids, poses_s, valid_s, size) in enumerate(per_sample):
         n = int(ids.numel())
         pad = eye.expand(N - n, 4, 4)
         rows_t.append(torch.cat([lt, pad], 0))
+        sizes[b, :n] = size.detach().to(device, dtype)
         rows_s.append(torch.stack([torch.cat([p, pad], 0) for p in poses_s]))
         obj_ids[b, :n] = ids.to(device)
         for j in range(S):
@@ -169,4 +172,4 @@ def build_object_inputs(
     L_s = torch.stack(rows_s)
     slot_map = slot_map_from_instances(instances[:, target_index], obj_ids, obj_ids > 0)
     counts = {"per_frame": n_det / B, "with_pixels": n_px / B, "associated": n_assoc / max(1, B * S)}
-    return ObjectInputs(L_t, L_s, valid, slot_map, obj_ids, counts)
+    return ObjectInputs(L_t, L_s, valid, slot_map, obj_ids, counts, sizes)

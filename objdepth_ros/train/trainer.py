@@ -42,7 +42,7 @@ from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
-from ..selfsup.motion import scale_loss, static_test
+from ..selfsup.motion import cuboid_depth, depth_scale_factor, scale_loss, static_test
 from . import distributed as dist_utils
 from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
@@ -348,9 +348,18 @@ class Trainer(TrainingLoop):
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
         if objs is not None and cfg.uses_scale_loss:
-            L_t = objs.L_t[:, None].expand_as(objs.L_s)
-            sl = scale_loss(T, L_t, objs.L_s, static, weight=cfg.loss.scale_weight * cfg.objects.scale,
-                            pooling=cfg.loss.scale_pooling)
+            weight = cfg.loss.scale_weight * cfg.objects.scale
+            if cfg.loss.scale_target == "depth":
+                box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
+                k, n = depth_scale_factor(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
+                                          cfg.loss.static_test.min_pixels)
+                t = T[..., :3, 3]
+                sl = weight * (t - k * t.detach()).abs().sum(-1).mean() if n else (t * 0.0).sum()
+                logs["scale/depth_factor"] = float(k)
+            else:
+                L_t = objs.L_t[:, None].expand_as(objs.L_s)
+                sl = scale_loss(T, L_t, objs.L_s, static, weight=weight, pooling=cfg.loss.scale_pooling,
+                                target=cfg.loss.scale_target)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
         if static is not None:

@@ -1,0 +1,75 @@
+"""The scale target from object depth: where each pixel's ray enters its detected cuboid (against the
+synthetic renderer's exact depth of its box-shaped cars, and by hand), and the median depth ratio."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from objdepth_ros.geometry.cuboid import object_pose
+from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor
+from objdepth_ros.synth.config import SynthConfig
+from objdepth_ros.synth.world import generate_drive
+
+F64 = torch.float64
+K = torch.tensor([[100.0, 0, 64], [0, 100.0, 32], [0, 0, 1]], dtype=F64)
+
+
+def _one_box(center, ry, size=(4.0, 1.5, 2.0), hw=(64, 128)):
+    L = object_pose(torch.tensor([center], dtype=F64), torch.tensor([ry], dtype=F64))[None]
+    slot = torch.ones(1, *hw, dtype=torch.long)
+    return cuboid_depth(L, torch.tensor([[size]], dtype=F64), K[None], slot)[0, 0]
+
+
+def test_ray_enters_the_box_at_its_near_face_by_hand():
+    # ry = 0: the box's length along the camera x, its width (2 m) along z: the near face at z = 10 - 1
+    d = _one_box([0.0, 0.0, 10.0], 0.0)
+    assert d[32, 64].item() == pytest.approx(9.0, abs=1e-12)
+    # turned by 90 degrees the 4 m length points along z: near face at 10 - 2
+    assert _one_box([0.0, 0.0, 10.0], np.pi / 2)[32, 64].item() == pytest.approx(8.0, abs=1e-12)
+    # rays past the box miss it (NaN); the face is flat, so every hit on it has depth 9
+    assert torch.isnan(d[0, 0]) and torch.isnan(d[32, 127])
+    hits = d[torch.isfinite(d)]
+    assert hits.numel() > 100 and torch.allclose(hits.min(), torch.tensor(9.0, dtype=F64))
+
+
+def test_cuboid_depth_of_the_true_boxes_is_the_rendered_depth_of_the_cars():
+    cfg = SynthConfig()
+    cfg.frames = 3
+    cfg.camera.width, cfg.camera.height = 192, 64
+    checked = 0
+    for frame in generate_drive(cfg, 3):
+        boxes = [o for o in frame.objects if o.track_id > 0 and (frame.instances == o.track_id).any()]
+        if not boxes:
+            continue
+        L = torch.stack([torch.from_numpy(o.pose()) for o in boxes])[None]
+        size = torch.tensor(np.stack([o.size for o in boxes]))[None]
+        slot = torch.zeros(1, *frame.instances.shape, dtype=torch.long)
+        for i, o in enumerate(boxes):
+            slot[0][torch.from_numpy(frame.instances.astype(np.int64)) == o.track_id] = i + 1
+        d = cuboid_depth(L, size, torch.from_numpy(frame.K)[None], slot)[0, 0].numpy()
+        gt = frame.depth
+        m = (slot[0].numpy() > 0) & np.isfinite(d) & np.isfinite(gt)
+        assert m.sum() > 0.95 * (slot[0].numpy() > 0).sum()  # nearly every car pixel's ray meets its box
+        rel = np.abs(d[m] / gt[m] - 1)
+        # labels are yaw-only boxes while the camera also pitches and rolls a little (its jitter), which moves
+        # the depth by 1e-4, and more on the few silhouette pixels where a ray grazes a corner
+        assert np.median(rel) < 5e-4 and np.percentile(rel, 99) < 2e-3, (np.median(rel), np.percentile(rel, 99))
+        checked += int(m.sum())
+    assert checked > 100
+
+
+def test_depth_scale_factor_is_the_median_over_objects_of_their_median_ratio():
+    box_depth = torch.full((1, 1, 4, 8), 10.0, dtype=F64)
+    slot = torch.zeros(1, 4, 8, dtype=torch.long)
+    slot[0, :, :4], slot[0, :, 4:6], slot[0, :, 6:] = 1, 2, 3
+    depth = torch.full((1, 1, 4, 8), 5.0, dtype=F64)  # object 1: ratio 2
+    depth[..., 4:6] = 10.0 / 3  # object 2: ratio 3
+    depth[..., 6:] = 1.0  # object 3: ratio 10, but only 8 pixels
+    k, n = depth_scale_factor(depth, box_depth, slot, 3, min_pixels=8)
+    assert n == 3 and k.item() == pytest.approx(3.0)
+    k, n = depth_scale_factor(depth, box_depth, slot, 3, min_pixels=9)
+    assert n == 1 and k.item() == pytest.approx(2.0)  # objects 2 and 3 have too few pixels
+    k, n = depth_scale_factor(depth, box_depth * float("nan"), slot, 3)
+    assert n == 0 and k.item() == 1.0
