@@ -64,6 +64,10 @@ loss:
     min_pixels: 20
   scale_weight: 2.5            # beta in the paper's units: 50x its 0.05 (= 0.05 per metre), so that the metric
                                # scale converges within 2000 steps (val scale 1.06 vs 1.23 at step 500)
+  scale_target: depth          # the scale from the detected boxes' depth against the predicted depth on their
+                               # pixels, not from their frame-to-frame motion, which ObjectNet compresses to
+                               # 0.46x (docs/training.md: abs rel 0.254 vs 0.353 with detections)
+  object_warp: moving          # only the objects the static test finds moving take their own warp
 
 objects:
   source: objectnet

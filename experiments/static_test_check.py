@@ -70,6 +70,7 @@ def main() -> int:
     counts = {r: {"passed": 0, "moving_passed": 0, "errors": {}} for r in rules}
     jitter = {"clean": [], "jittered": []}
     associated = 0
+    ratios: dict[str, list[float]] = {}  # implied / true camera translation per pair (median target, centre form)
     for bag in args.bags:
         stores = [load_bag_store(bag, size)]
         big = [load_bag_store(bag, obj_size)] if obj_size != size else None
@@ -99,6 +100,14 @@ def main() -> int:
                 moving = torch.tensor([[int(i) in moving_ids for i in objs.ids[0]]])
                 pairs += [(float(a), float(b), float(a / e_bg[0]), bool(m))
                           for a, b, m, k in zip(e_c[0], e_o[0], moving[0], ok[0]) if k]
+                border = border_slots(objs.slot_map, objs.valid.shape[-1])
+                t_true = T[0, j, :3, 3]
+                for sub, keep in (("all static", None), ("static, mask off the image border", ~border)):
+                    static = ok & static_rule(e_c, e_o, e_bg, rules["one-sided, e_cam <= 3 e_background"])
+                    static = static if keep is None else static & keep
+                    if bool(static.any()):
+                        value = masked_median(targets["c_s - R_cam c_t"], static)[0]
+                        ratios.setdefault(sub, []).append(float(value @ t_true / (t_true @ t_true)))
                 for name, rule in rules.items():
                     static = ok & static_rule(e_c, e_o, e_bg, rule)
                     c = counts[name]
@@ -117,7 +126,9 @@ def main() -> int:
             for key, imgs in (("clean", batch["color"][0]), ("jittered", jb["color_aug"][0])):
                 jitter[key].append(_recall(detect(models, imgs, K, size)[1], gt[1]))
     out = {"checkpoint": args.checkpoint, "bags": args.bags, "associated_object_source_pairs": associated,
-           "rules": {}, "detector_recall_iou05": {k: float(np.nanmean(v)) for k, v in jitter.items()}}
+           "rules": {}, "detector_recall_iou05": {k: float(np.nanmean(v)) for k, v in jitter.items()},
+           "scale_target_ratio": {k: {"pairs": len(v), "median": float(np.median(v)), "mean": float(np.mean(v))}
+                                  for k, v in ratios.items()}}
     for name, c in counts.items():
         out["rules"][name] = {"passed": c["passed"], "moving_passed": c["moving_passed"],
                               "scale_target_error_m": {k: _stats(v) for k, v in c["errors"].items()}}
@@ -130,6 +141,14 @@ def main() -> int:
     Path(args.json).write_text(json.dumps(out, indent=1))
     print(json.dumps(out, indent=1))
     return 0
+
+
+def border_slots(slot_map: torch.Tensor, slots: int) -> torch.Tensor:
+    """(B, N) True where the object's target-frame mask reaches the left, right or bottom image border."""
+    edge = torch.cat([slot_map[:, :, 0], slot_map[:, :, -1], slot_map[:, -1, :]], 1)  # (B, 2H + W)
+    hit = torch.zeros(slot_map.shape[0], slots + 1, dtype=torch.bool)
+    hit.scatter_(1, edge.long(), True)
+    return hit[:, 1:]
 
 
 def centre_targets(L_t: torch.Tensor, L_s: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
