@@ -73,8 +73,8 @@ class LossConfig:
     scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
     scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch
     scale_target: str = "centre"  # what the static objects say the camera did: centre (c_s - R c_t), pose (the
-    # paper's tran(L_s L_t^-1)); or depth: one scale per batch from the boxes' depth against the predicted
-    # depth on their pixels, every object (docs/training.md, "The scale target from object depth")
+    # paper's tran(L_s L_t^-1)); or depth: one factor k per batch from the boxes' depth against the predicted
+    # depth on their pixels, every object, and the loss beta |log D - log(k D.detach())| on the depth (docs/training.md)
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
 

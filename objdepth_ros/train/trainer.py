@@ -353,8 +353,10 @@ class Trainer(TrainingLoop):
                 box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
                 k, n = depth_scale_factor(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
                                           cfg.loss.static_test.min_pixels)
-                t = T[..., :3, 3]
-                sl = weight * (t - k * t.detach()).abs().sum(-1).mean() if n else (t * 0.0).sum()
+                # the push acts on the depth it measures (all pixels, one factor): pushing the translations
+                # instead ran away in the demo (t grew 1000x while the depth, which k measures, did not follow)
+                log_d = torch.log(depths[0])
+                sl = weight * (log_d - log_d.detach() - torch.log(k)).abs().mean() if n else (log_d * 0.0).sum()
                 logs["scale/depth_factor"] = float(k)
             else:
                 L_t = objs.L_t[:, None].expand_as(objs.L_s)
