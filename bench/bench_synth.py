@@ -1,7 +1,8 @@
 """Speed, memory and image quality of the synthetic world (run by hand; figures go to docs/synthetic-world.md).
 
     .venv/bin/python bench/bench_synth.py [--size 640x192] [--frames 50 200] [--seed 0]
-                                          [--parts speed floor fidelity memory]
+                                          [--parts speed floor fidelity memory workers]
+                                          [--rounds 2] [--old DIR]
 
 1. speed: renders frames of the default drive in one process with three texture settings, point-sampled
    (`textures.filter_px: 0`, the renderer before anti-aliasing, byte for byte), footprint-filtered (the
@@ -17,13 +18,21 @@
    changes between frames (exact correspondences) against the colour half a pixel away.
 4. memory: for each --frames count, a fresh subprocess streams `generate_drive` into a bag with `BagWriter`
    and reports peak traced Python/NumPy memory (tracemalloc) and peak RSS; flat = streamed, not held.
+5. workers: `objdepth synth` end to end as a user runs it (a fresh process: imports, world, workers, bag) at
+   --size with the smallest --frames, `--workers 1` and `--workers 2`, and with `--old DIR` also the command of
+   another checkout's code (e.g. `git archive <commit> objdepth_ros | tar -x -C DIR`); --rounds rounds, the
+   order reversed every other round so that load drift hits all alike. Frames/s by wall clock including
+   start-up, the command's own rate after the first frame (steady state), CPU seconds of the command and its
+   workers, and each bag's sha256 (every bag is named alike, so equal hashes mean equal bytes).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -243,13 +252,74 @@ def memory(size: str, frame_counts: list[int], seed: int) -> None:
               f"{r['peak_rss_mb']:.0f} | {r['bag_mb']:.1f} |")
 
 
+def _bag_sha256(path: Path) -> str:
+    """sha256 over a bag's files (a bare .mcap file or a folder): relative paths and bytes."""
+    digest = hashlib.sha256()
+    for f in sorted(path.rglob("*")) if path.is_dir() else [path]:
+        if f.is_file():
+            digest.update((f.relative_to(path).as_posix() if path.is_dir() else f.name).encode())
+            digest.update(f.read_bytes())
+    return digest.hexdigest()
+
+
+def _synth_command(code: Path, size: str, frames: int, seed: int, workers: int | None, out: Path) -> dict:
+    """Run `objdepth synth` with the package at `code` (workers None: the old command, which has no
+    --workers); wall, CPU (the command and the workers it waited for), its steady rate, the bag's hash."""
+    cmd = [sys.executable, "-m", "objdepth_ros.cli", "synth", "--out", str(out), "--size", size, "--frames",
+           str(frames), "--seed", str(seed), "--force"]
+    if workers is not None:
+        cmd += ["--workers", str(workers)]
+    env = {**os.environ, "PYTHONPATH": str(code), "TQDM_DISABLE": "1"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = time.perf_counter()
+    # cwd: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH
+    text = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env, cwd=out.parent).stdout
+    wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    steady = re.search(r"\(([0-9.]+) after the first\)", text)
+    return {"wall_s": wall, "cpu_s": after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime,
+            "steady": float(steady.group(1)) if steady else None, "sha256": _bag_sha256(out)}
+
+
+def workers(size: str, frames: int, seed: int, rounds: int, old: Path | None) -> None:
+    here = Path(__file__).resolve().parents[1]
+    variants = {"--workers 1 (in-process)": (here, 1), "--workers 2": (here, 2)}
+    if old is not None:
+        variants = {f"old code ({old})": (old.resolve(), None), **variants}
+    runs: dict[str, list[dict]] = {name: [] for name in variants}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            for name, (code, n) in list(variants.items())[::1 if r % 2 == 0 else -1]:
+                out = Path(tmp) / str(list(variants).index(name)) / "drive.mcap"  # one name for every bag
+                out.parent.mkdir(exist_ok=True)
+                load = os.getloadavg()[0]
+                runs[name].append({**_synth_command(code, size, frames, seed, n, out), "load": load})
+    print(f"\nobjdepth synth end to end at {size}, {frames} frames, seed {seed}, {rounds} rounds (order reversed "
+          f"every other round), {os.cpu_count()} cores")
+    print("| command | frames/s incl. start-up (wall, all runs) | frames/s after the first frame | wall s per run "
+          "| 1-min load at each start | CPU s per run | wall vs --workers 1 | bag sha256 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    base = sum(r["wall_s"] for r in runs["--workers 1 (in-process)"])
+    for name, rs in runs.items():
+        wall = sum(r["wall_s"] for r in rs)
+        steady = [r["steady"] for r in rs if r["steady"] is not None]
+        steady_text = f"{len(steady) / sum(1 / v for v in steady):.1f}" if steady else "-"  # harmonic mean
+        hashes = ", ".join(sorted({r["sha256"][:16] for r in rs}))
+        walls = " / ".join(f"{r['wall_s']:.0f}" for r in rs)
+        loads = " / ".join(f"{r['load']:.1f}" for r in rs)
+        print(f"| {name} | {frames * len(rs) / wall:.1f} | {steady_text} | {walls} | {loads} | "
+              f"{sum(r['cpu_s'] for r in rs) / len(rs):.1f} | {base / wall:.2f} | {hashes} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="640x192")
     parser.add_argument("--frames", type=int, nargs="+", default=[50, 200])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--parts", nargs="+", default=["speed", "floor", "fidelity", "memory"],
-                        choices=["speed", "floor", "fidelity", "memory"])
+    parser.add_argument("--parts", nargs="+", default=["speed", "floor", "fidelity", "memory", "workers"],
+                        choices=["speed", "floor", "fidelity", "memory", "workers"])
+    parser.add_argument("--rounds", type=int, default=2, help="workers: runs of each command (default: 2)")
+    parser.add_argument("--old", type=Path, help="workers: also time `objdepth synth` of the package in this folder")
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
@@ -263,6 +333,8 @@ def main() -> None:
         fidelity(args.seed)
     if "memory" in args.parts:
         memory(args.size, args.frames, args.seed)
+    if "workers" in args.parts:
+        workers(args.size, min(args.frames), args.seed, args.rounds, args.old)
     print(f"\nnumpy {np.__version__}, torch {torch.__version__}; machine shared with other work while measuring")
 
 

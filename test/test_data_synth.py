@@ -473,3 +473,32 @@ def test_synth_command_writes_a_bag_that_reads_back(tmp_path, capsys):
     assert main(["synth", "--out", str(tmp_path / "x"), "--config", str(tmp_path / "nope.yaml")]) == 2
     with pytest.raises(SystemExit):
         main(["synth", "--size", "640by192"])
+
+
+def test_worker_processes_write_the_same_bag_bytes(tmp_path, capsys):
+    """2 render processes give the in-process renderer's bag byte for byte. rosbags writes no clock time into
+    the MCAP file or metadata.yaml, but the bag's name is in both: the two bags are named alike."""
+    from objdepth_ros.cli import main
+
+    bags = {}
+    for workers in (1, 2):
+        out = tmp_path / f"workers{workers}" / "drive"
+        assert main(["synth", "--out", str(out), "--frames", "4", "--size", "128x40", "--seed", "3",
+                     "--workers", str(workers)]) == 0
+        assert f"{workers} worker" in capsys.readouterr().out
+        bags[workers] = {f.relative_to(out).as_posix(): f.read_bytes() for f in sorted(out.rglob("*")) if f.is_file()}
+    assert sorted(bags[1]) == ["drive.mcap", "metadata.yaml"]
+    assert bags[1] == bags[2]
+    with pytest.raises(SystemExit):
+        main(["synth", "--workers", "-1"])
+
+
+def test_closing_a_parallel_drive_early_stops_its_workers():
+    import multiprocessing
+
+    frames = generate_drive(tiny(frames=8), seed=5, workers=2)
+    first = next(frames)
+    assert len(multiprocessing.active_children()) == 2
+    frames.close()
+    assert multiprocessing.active_children() == []
+    assert first.image.tobytes() == SynthWorld(tiny(frames=8), seed=5).render(0).image.tobytes()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 
@@ -16,6 +17,16 @@ def _size(text: str) -> tuple[int, int]:
     if w < 8 or h < 8:
         raise argparse.ArgumentTypeError(f"--size {text}: width and height must be at least 8 pixels")
     return w, h
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be an integer >= 0, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"--workers {n}: must be >= 0 (0 = automatic)")
+    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,6 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=_size, metavar="WxH", help="image size (default: the config's, 640x192)")
     p.add_argument("--config", type=Path, help="YAML of scene parameters; missing keys keep their defaults")
     p.add_argument("--force", action="store_true", help="replace --out if it already exists")
+    p.add_argument("--workers", type=_workers, default=0, metavar="N",
+                   help="render processes: 1 renders in this process, N > 1 in N worker processes with this "
+                   "one writing the bag; the bytes do not depend on it (default: 0 = automatic, 2 where two "
+                   "cores are available, else 1)")
     p.add_argument("--format", choices=("bag", "kitti-raw"), default="bag",
                    help="bag (default), or kitti-raw: --out is a KITTI raw root that gets "
                    "<date>/<date>_drive_<NNNN>_sync with images, a simulated 64-beam lidar, OXTS, tracklets "
@@ -48,6 +63,7 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..bag.writer import BagWriter
+    from ..synth.parallel import auto_workers
     from ..synth.world import generate_drive, load_config
 
     try:
@@ -74,12 +90,21 @@ def _run(args: argparse.Namespace) -> int:
         print(f"objdepth synth: {args.out} exists; pass --force to replace it or choose another --out",
               file=sys.stderr)
         return 1
+    workers = args.workers or auto_workers()
     start = time.perf_counter()
-    with BagWriter(args.out, overwrite=args.force) as writer:
-        frames = generate_drive(config, args.seed)
-        for frame in tqdm(frames, total=config.frames, desc="synth", unit="frame", dynamic_ncols=True):
+    with closing(generate_drive(config, args.seed, workers)) as frames:
+        # The first frame before the writer and the progress bar: the workers are forked before tqdm starts its
+        # monitor thread, and they render ahead while the writer loads its message types (about a second).
+        frame = next(frames)
+        with BagWriter(args.out, overwrite=args.force) as writer:
             writer.write_frame(frame)
-    elapsed = time.perf_counter() - start
+            first = time.perf_counter()  # the steady rate leaves out the world, the workers and the writer's start
+            for frame in tqdm(frames, initial=1, total=config.frames, desc="synth", unit="frame",
+                              dynamic_ncols=True):
+                writer.write_frame(frame)
+    end = time.perf_counter()
+    steady = f" ({(config.frames - 1) / (end - first):.1f} after the first)" if config.frames > 1 else ""
     print(f"wrote {args.out}: {config.frames} frames, {config.camera.width}x{config.camera.height}, "
-          f"seed {args.seed}, {config.frames / elapsed:.1f} frames/s")
+          f"seed {args.seed}, {workers} worker{'s' if workers > 1 else ''}, "
+          f"{config.frames / (end - start):.1f} frames/s{steady}")
     return 0

@@ -3,7 +3,8 @@
 `generate_drive(config, seed)` streams `Frame`s (RGB, depth, instances, 3D boxes, camera pose) rendered by
 ray casting the scene of `synth_scene` with `synth_render` (textures anti-aliased by `synth_texture`).
 `SynthWorld` gives random access to any frame and to the per-frame internals (exact camera and object poses,
-arbitrary rays) that tests and a KITTI-format writer reuse. Same config and seed give the same bytes.
+arbitrary rays) that tests and a KITTI-format writer reuse. Same config and seed give the same bytes,
+whether frames are rendered in this process or in `synth_parallel`'s worker processes.
 
 Frames: `odom` is the camera optical frame of frame 0 (T_odom_camera of frame 0 is the identity). Pixel
 centres are at integer (u, v); K is KITTI's P_rect_02 scaled to the output size. Cars are listed when at
@@ -22,6 +23,7 @@ from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import invert_transform
 from ..records import Frame, ObjectBox
 from .config import SynthConfig, config_from_dict, load_config
+from .parallel import render_in_workers
 from .render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
 from .scene import PARKED, Boxes, Scene
 from .texture import NoiseTextures
@@ -189,8 +191,12 @@ class SynthWorld:
         return objects
 
 
-def generate_drive(config: SynthConfig, seed: int) -> Iterator[Frame]:
-    """Stream the frames of one drive in order; only the current frame is held in memory."""
+def generate_drive(config: SynthConfig, seed: int, workers: int = 1) -> Iterator[Frame]:
+    """Stream the frames of one drive in order; only the current frame (and, with `workers` > 1 render
+    processes, a few rendered ahead) is held in memory. The frames do not depend on `workers`."""
     world = SynthWorld(config, seed)
+    if workers > 1:
+        yield from render_in_workers(world, workers)
+        return
     for k in range(config.frames):
         yield world.render(k)
