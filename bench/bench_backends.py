@@ -3,10 +3,15 @@
 For each model (the paper networks at 640x192, the lite networks at 320x96; random weights, anchors fitted
 on a synthetic drive) the networks are exported to ONNX (runtime.onnx_export) and run on every backend
 installed here: PyTorch fp32 (NCHW, as `precision: auto` resolves on a CPU without native bf16; `--bf16`
-adds PyTorch bf16 channels-last), ONNX Runtime (CPU provider) and OpenVINO (CPU, f32). The backends run
-interleaved, one call each in turn, so machine load hits them alike; the table gives medians. "pipeline"
-is `Perception.process` on real synthetic frames (resize, networks, decoding with NMS at score threshold
-0.5, tracking, scale correction). FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); the share
+adds PyTorch bf16 channels-last), ONNX Runtime (CPU provider) and OpenVINO (CPU, f32). Each also runs
+"parallel" (runtime.parallel: the networks side by side in lanes with a share of the threads each; the
+single-network rows then give one network on its lane's share, depth+pose has DepthNet and PoseNet side by
+side), and the ONNX backends run "int8" (DepthNet and PoseNet from ONNX Runtime's static QDQ int8 files,
+runtime.int8, calibrated on the synthetic frames: random weights, so the accuracy cost is not measured
+here; ObjectNet stays fp32; OpenVINO runs the same QDQ files). The variants run interleaved, one call each
+in turn, so machine load hits them alike; the table gives medians. "pipeline" is `Perception.process` on
+real synthetic frames (resize, networks, decoding with NMS at score threshold 0.5, tracking, scale
+correction). FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); the share
 of peak is against `--core-peak` GFLOP/s times the threads (default 95 per core: 2 AVX2 cores ~ 190 GFLOP/s
 fp32 FMA).
 
@@ -40,7 +45,9 @@ from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.model.precision import inference, prepare_input, prepare_module
 from objdepth_ros.runtime.backends import OnnxEngine, available, cpu_model
+from objdepth_ros.runtime.int8 import accept_int8, int8_manifest, quantize_files
 from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
+from objdepth_ros.runtime.parallel import Lanes, plan_lanes
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
@@ -88,9 +95,27 @@ def onnx_calls(engine: OnnxEngine, size: tuple[int, int], osize: tuple[int, int]
             "objects": lambda: engine.objects(xo), "depth+pose": lambda: (engine.depth_disp(x), engine.pose(y, x))}
 
 
-def pipeline_call(models, backend: str, precision: str, folder: Path, drive: list) -> Callable:
+def lane_calls(calls: dict[str, Callable], threads: int) -> dict[str, Callable]:
+    """The parts in runtime.parallel's lanes: each network alone in its lane (on the lane's share of the
+    threads), DepthNet and PoseNet side by side (the lanes of a frame without ObjectNet)."""
+    with_objects, pair = Lanes(plan_lanes(threads, objects=True)), Lanes(plan_lanes(threads, objects=False))
+    return {"depth": lambda: pair.run({"depth": calls["depth"]}, {}),
+            "pose": lambda: pair.run({"pose": calls["pose"]}, {}),
+            "objects": lambda: with_objects.run({"objects": calls["objects"]}, {}),
+            "depth+pose": lambda: pair.run({"depth": calls["depth"], "pose": calls["pose"]}, {})}
+
+
+def lane_threads(threads: int) -> dict[str, int]:
+    """Each network's intra-op threads in `lane_calls`."""
+    with_objects, pair = plan_lanes(threads, objects=True), plan_lanes(threads, objects=False)
+    return {**with_objects.network_threads(), **pair.network_threads()}
+
+
+def pipeline_call(models, backend: str, precision: str, folder: Path, drive: list, parallel: bool = False,
+                  int8: bool = False) -> Callable:
     config = PerceptionConfig(backend=backend, precision=precision, onnx_dir=str(folder) if backend != "torch"
-                              else None, score_threshold=0.5, channels_last=precision == "bf16")
+                              else None, score_threshold=0.5, channels_last=precision == "bf16",
+                              parallel_networks="on" if parallel else "off", int8=int8)
     p = Perception(copy.deepcopy(models), config)
     state = {"i": 0}
 
@@ -117,16 +142,36 @@ def bench_model(label: str, config: ModelConfig, args: argparse.Namespace, drive
     export_onnx(models, folder)
     print(f"{label}: exported in {time.perf_counter() - t0:.1f} s", flush=True)
     manifest = read_manifest(folder)
-    variants: dict[str, dict[str, Callable]] = {"torch fp32": torch_calls(models, "fp32", size, osize)}
-    variants["torch fp32"]["pipeline"] = pipeline_call(models, "torch", "fp32", folder, drive)
-    if args.bf16:
-        variants["torch bf16"] = torch_calls(models, "bf16", size, osize)
-        variants["torch bf16"]["pipeline"] = pipeline_call(models, "torch", "bf16", folder, drive)
+    manifests = {"fp32": manifest}
+    if args.int8 and available("onnxruntime"):
+        t0 = time.perf_counter()
+        calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
+        files = quantize_files(folder, calib)
+        accept_int8(folder, files, {"calibration_frames": len(calib), "source": "bench_backends.py: synthetic "
+                                    "frames, random weights; accuracy not measured"})
+        manifests["int8"] = int8_manifest(read_manifest(folder), folder)
+        print(f"{label}: int8 DepthNet and PoseNet calibrated on {len(calib)} frames in "
+              f"{time.perf_counter() - t0:.1f} s", flush=True)
+    modes = (False, True) if args.parallel else (False,)
+    variants: dict[str, dict[str, Callable]] = {}
+    precisions = ("fp32", "bf16") if args.bf16 else ("fp32",)
+    for parallel in modes:
+        for precision in precisions:
+            calls = torch_calls(models, precision, size, osize)
+            calls = lane_calls(calls, args.threads) if parallel else calls
+            calls["pipeline"] = pipeline_call(models, "torch", precision, folder, drive, parallel)
+            variants[f"torch {precision}" + " parallel" * parallel] = calls
     for backend in ("onnxruntime", "openvino"):
-        if available(backend):
-            calls = onnx_calls(OnnxEngine(backend, folder, manifest, args.threads), size, osize)
-            calls["pipeline"] = pipeline_call(models, backend, "fp32", folder, drive)
-            variants[f"{backend} fp32"] = calls
+        if not available(backend):
+            continue
+        for arithmetic, files in manifests.items():
+            for parallel in modes:
+                lanes = lane_threads(args.threads) if parallel else None
+                calls = onnx_calls(OnnxEngine(backend, folder, files, args.threads, lanes), size, osize)
+                calls = lane_calls(calls, args.threads) if parallel else calls
+                calls["pipeline"] = pipeline_call(models, backend, "fp32", folder, drive, parallel,
+                                                  int8=arithmetic == "int8")
+                variants[f"{backend} {arithmetic}" + " parallel" * parallel] = calls
     times: dict[tuple[str, str], list[float]] = {(v, part): [] for v in variants for part in PARTS}
     for v in variants.values():  # warm-up: kernel set-up, first-call allocations
         for part in PARTS:
@@ -165,6 +210,12 @@ def main() -> int:
     parser.add_argument("--core-peak", type=float, default=95.0,
                         help="fp32 peak GFLOP/s of one core, for the share of peak (default 95: AVX2 FMA, ~3 GHz)")
     parser.add_argument("--bf16", action="store_true", help="also PyTorch bf16 channels-last (slow where emulated)")
+    parser.add_argument("--no-parallel", dest="parallel", action="store_false",
+                        help="leave out the parallel rows (networks side by side in lanes)")
+    parser.add_argument("--no-int8", dest="int8", action="store_false",
+                        help="leave out the int8 rows (ONNX Runtime static int8 DepthNet and PoseNet)")
+    parser.add_argument("--frames", type=int, default=16,
+                        help="synthetic frames: the pipeline drive, the int8 calibration (default 16; int8 needs 16)")
     parser.add_argument("--models", nargs="+", default=["paper", "lite"], choices=("paper", "lite"))
     parser.add_argument("--json", type=Path, help="also write the rows here")
     args = parser.parse_args()
@@ -176,7 +227,7 @@ def main() -> int:
         size = (640, 192) if label == "paper" else (320, 96)
         config = ModelConfig.from_dict({**config.to_dict(), "input_size": list(size)})
         cam = {"width": size[0], "height": size[1]}
-        drive = list(generate_drive(config_from_dict({"frames": 6, "camera": cam}), 3))
+        drive = list(generate_drive(config_from_dict({"frames": args.frames, "camera": cam}), 3))
         rows += bench_model(label, config, args, drive)
     load.append(os.getloadavg()[0])
     cap = torch.backends.cpu.get_cpu_capability()

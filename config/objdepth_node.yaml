@@ -10,12 +10,13 @@ objdepth:
   ros__parameters:
     checkpoint: ""                          # model checkpoint file (objdepth train output); required
     device: "cpu"                           # cpu | cuda | auto (cuda when available)
-    precision: "auto"                       # auto | fp32 | bf16 (auto: bf16 only where native and faster); empty = the checkpoint's
+    precision: "auto"                       # auto | fp32 | bf16 | fp16 (GPU) (auto: bf16 only where native and faster); empty = the checkpoint's
     backend: "torch"                        # torch | onnxruntime | openvino | auto (times the installed ones at start-up)
     onnx_dir: ""                            # objdepth export output for the ONNX backends; empty = export into ~/.cache/objdepth_ros
     int8: false                             # ONNX backends: int8 DepthNet/PoseNet of objdepth export --int8
+    parallel_networks: "auto"               # auto | on | off: networks side by side on shares of the threads (auto: cpu, threads >= 2)
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
-    threads: 0                              # torch intra-op threads for inference; 0 = torch's default
+    threads: 0                              # intra-op threads for inference, all networks together; 0 = torch's default
     warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up
     image_transport: "raw"                  # raw: input 'image' (Image rgb8/bgr8/mono8) | compressed: '<image>/compressed'
     image_topic: ""                         # DEPRECATED: remap instead (-r image:=/camera/image_raw)

@@ -67,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     i.add_argument("--params", type=Path, help="node params YAML (config/objdepth_node.yaml) for the perception "
                    "settings, so the run matches the node's")
     i.add_argument("--device", choices=("cpu", "cuda", "auto"), help="overrides the params' device")
-    i.add_argument("--precision", choices=("auto", "fp32", "bf16"),
+    i.add_argument("--precision", choices=("auto", "fp32", "bf16", "fp16"),
                    help="network arithmetic (default auto: bf16 only where the hardware computes it natively)")
     i.add_argument("--backend", choices=("torch", "onnxruntime", "openvino", "auto"),
                    help="what runs the networks (default the params' backend, torch): auto times the installed "
@@ -76,6 +76,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "into ~/.cache/objdepth_ros/onnx)")
     i.add_argument("--int8", action="store_true", help="ONNX backends: DepthNet and PoseNet from the export's int8 "
                    "files (objdepth export --int8)")
+    i.add_argument("--parallel-networks", choices=("auto", "on", "off"),
+                   help="run the networks side by side, each on its share of the threads (default the params', "
+                   "auto: on a CPU with 2 or more threads); the outputs are the same")
     i.add_argument("--no-objects", action="store_true", help="depth and ego-motion only")
     i.add_argument("--no-colormap", action="store_true", help="do not write /objdepth/depth_colormap")
     i.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
@@ -229,12 +232,16 @@ def _infer(args: argparse.Namespace) -> int:
             values["onnx_dir"] = str(args.onnx_dir)
         if args.int8:
             values["int8"] = True
+        if args.parallel_networks:
+            values["parallel_networks"] = args.parallel_networks
         perception = Perception.from_checkpoint(args.checkpoint, perception_config(values),
                                                 log=lambda text: print(f"objdepth infer: {text}", file=sys.stderr))
         c = perception.precision_choice
         print(f"objdepth infer: precision {c.precision} ({c.reason})", file=sys.stderr)
         b = perception.backend_choice
         print(f"objdepth infer: backend {b.backend} ({b.reason})", file=sys.stderr)
+        print(f"objdepth infer: networks {'side by side' if perception.parallel else 'one after the other'} "
+              f"({perception.parallel_reason})", file=sys.stderr)
         frames = {**defaults(), **values}
         n = infer_bag(perception, args.bag, args.out, colormap=not args.no_colormap, overwrite=args.overwrite,
                       odom_frame=frames["odom_frame"], base_frame=frames["base_frame"],

@@ -16,6 +16,9 @@ from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 
 PRECISIONS = ("fp32", "bf16")  # the arithmetic a network runs in
 PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a config may say; auto: see model.precision.resolve_precision
+# inference may also run in fp16 autocast (a GPU's fastest; training in fp16 would need loss scaling)
+INFERENCE_PRECISIONS = (*PRECISIONS, "fp16")
+INFERENCE_PRECISION_CHOICES = ("auto", *INFERENCE_PRECISIONS)
 ENCODERS = ("resnet18", "resnet34")
 
 

@@ -6,6 +6,8 @@ slower than fp32 (a 2-core AVX2 EPYC: a 1024x1024 matmul at 0.9 GFLOP/s in bf16 
 
 bf16 autocast runs convolutions and matrix products in bfloat16 (the weights stay fp32, so training and
 checkpoints are unaffected) and keeps reductions, softmax and the disparity-to-depth conversion in fp32.
+fp16 autocast (inference only, never chosen by `auto`) does the same in float16, for GPUs: float16 has the
+finer mantissa and Tensor Cores run both at the same rate; on a CPU it is emulated and slow.
 Channels-last (NHWC) lets oneDNN use its blocked convolution kernels without layout reorders.
 """
 
@@ -21,7 +23,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .config import PRECISION_CHOICES, PRECISIONS, ModelConfig
+from .config import INFERENCE_PRECISION_CHOICES, INFERENCE_PRECISIONS, ModelConfig
+
+AUTOCAST_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")  # /proc/cpuinfo flags of CPUs that compute bf16 in hardware
 
@@ -81,17 +85,17 @@ def _resolve_auto(device: str, flags: frozenset[str]) -> PrecisionChoice:
 
 
 def resolve_precision(precision: str, device: torch.device | str = "cpu") -> PrecisionChoice:
-    """fp32 / bf16 as given; `auto`: bf16 only with native hardware support and a faster probe (cached)."""
-    if precision not in PRECISION_CHOICES:
-        raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got '{precision}'")
+    """fp32 / bf16 / fp16 as given; `auto`: bf16 only with native hardware support and a faster probe (cached)."""
+    if precision not in INFERENCE_PRECISION_CHOICES:
+        raise ValueError(f"precision must be one of {INFERENCE_PRECISION_CHOICES}, got '{precision}'")
     if precision != "auto":
         return PrecisionChoice(precision, "as configured")
     return _resolve_auto(str(torch.device(device)), frozenset(cpu_flags()))
 
 
 def _check(precision: str) -> None:
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got '{precision}'")
+    if precision not in INFERENCE_PRECISIONS:
+        raise ValueError(f"precision must be one of {INFERENCE_PRECISIONS}, got '{precision}'")
 
 
 def prepare_module(module: nn.Module, channels_last: bool, bf16_weights: bool = False) -> nn.Module:
@@ -125,10 +129,11 @@ def prepare_input(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
 
 @contextmanager
 def autocast(precision: str, device: torch.device | str = "cpu") -> Iterator[None]:
-    """bf16 autocast when `precision` is 'bf16', else nothing (also usable for training)."""
+    """bf16 (fp16) autocast when `precision` is 'bf16' ('fp16'), else nothing (also usable for training)."""
     _check(precision)
     device_type = torch.device(device).type
-    with torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+    dtype = AUTOCAST_DTYPES.get(precision)
+    with torch.autocast(device_type, dtype=dtype or torch.bfloat16, enabled=dtype is not None):
         yield
 
 

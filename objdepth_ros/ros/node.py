@@ -156,6 +156,8 @@ class PerceptionCore:
         self.get_logger().info(f"precision {c.precision} ({c.reason})")
         b = perception.backend_choice
         self.get_logger().info(f"backend {b.backend} ({b.reason})")
+        order = "side by side" if perception.parallel else "one after the other"
+        self.get_logger().info(f"networks {order} ({perception.parallel_reason})")
         if p["warmup"]:
             self.get_logger().info(f"networks warmed up in {perception.warm_up():.1f} s")
         self.build = rclpy_builder()

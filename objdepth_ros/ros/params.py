@@ -44,8 +44,8 @@ _A = AdapterConfig()
 PARAMS: tuple[Param, ...] = (
     Param("checkpoint", "", "model checkpoint file (objdepth train output); required"),
     Param("device", "cpu", "cpu | cuda | auto (cuda when available)"),
-    Param("precision", "auto", "auto | fp32 | bf16; auto: bf16 only where the CPU/GPU computes it natively and faster;"
-          " empty = the checkpoint's setting"),
+    Param("precision", "auto", "auto | fp32 | bf16 | fp16 (GPU); auto: bf16 only where the CPU/GPU computes it "
+          "natively and faster; empty = the checkpoint's setting"),
     Param("backend", "torch",
           "torch | onnxruntime | openvino | auto: what runs the networks; auto times the installed ones on a few "
           "frames at start-up (cached per CPU model and weights) and logs its choice; a backend that cannot run "
@@ -54,8 +54,13 @@ PARAMS: tuple[Param, ...] = (
           "~/.cache/objdepth_ros/onnx at start-up"),
     Param("int8", False, "onnxruntime / openvino: DepthNet and PoseNet from the export's int8 files (objdepth export "
           "--int8 --calib BAG --heldout BAG); ObjectNet stays fp32"),
+    Param("parallel_networks", "auto",
+          "auto | on | off: run DepthNet, PoseNet and ObjectNet side by side, each lane on its share of the threads "
+          "(DepthNet + PoseNet beside ObjectNet), instead of one after the other on all; same outputs; auto: on a "
+          "CPU with threads >= 2"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
-    Param("threads", 0, "torch intra-op threads for inference; 0 = torch's default"),
+    Param("threads", 0, "intra-op threads for inference, all networks together (torch and the ONNX backends); "
+          "0 = torch's default"),
     Param("warmup", True, "run the networks once at startup so the first frames do not pay the kernel set-up"),
     Param("image_transport", "raw",
           "raw | compressed: subscribe to the input 'image' (sensor_msgs/Image rgb8, bgr8, mono8) or to "
@@ -186,6 +191,7 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
         "backend": str(v["backend"]),
         "onnx_dir": str(v["onnx_dir"]) or None,
         "int8": bool(v["int8"]),
+        "parallel_networks": str(v["parallel_networks"]),
         "precision": str(v["precision"]) or None,
         "channels_last": None if not memory else memory == "channels_last",
         "score_threshold": None if score < 0 else score,

@@ -62,7 +62,8 @@ def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = N
 
 
 def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
-    """One frame's network work (depth, pose, objects when on) on `engine` (None: torch)."""
+    """One frame's network work (depth, pose, objects when on; in lanes where `p` runs them so) on `engine`
+    (None: torch)."""
     w, h = p.input_size
     x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
     ow, oh = p.objects_input_size
@@ -72,10 +73,7 @@ def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
     def step() -> None:
         saved, p.engine = p.engine, engine
         try:
-            p._depth(x)
-            p._pose(x, x)
-            if p.config.objects:
-                p._objects(image, K)
+            p.networks(x, x, image, K, {})
         finally:
             p.engine = saved
 
@@ -85,12 +83,14 @@ def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
 def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
     """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
     backend = p.config.backend
-    if p.device.type != "cpu":
+    device = p.device.type
+    if device != "cpu":
         if backend == "auto":
-            why = f"auto: the networks run on {p.device} (the ONNX backends are CPU-only)"
+            why = f"auto: the networks run on {p.device} as PyTorch modules (the ONNX backends are timed on CPUs)"
             return BackendChoice("torch", why), None
-        raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {p.device}; "
-                           "use device cpu, or backend torch")
+        if backend != "onnxruntime":
+            raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {p.device}; "
+                               "use device cpu, or backend onnxruntime (with onnxruntime-gpu) or torch")
     if backend != "auto":
         require(backend)
     candidates = [backend] if backend != "auto" else [b for b in ONNX_BACKENDS if available(b)]
@@ -106,33 +106,41 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tu
             manifest = int8_manifest(manifest, folder)
     except ExportError as exc:
         raise BackendError(str(exc)) from exc
-    threads = torch.get_num_threads()
+    threads = p.threads
+    lanes = p.lane_plan.network_threads() if p.lane_plan is not None else None
+
+    def load(name: str) -> OnnxEngine:
+        return OnnxEngine(name, folder, manifest, threads, lanes, device)
+
+    how = f"{threads} thread(s)" + (f", networks side by side {lanes}" if lanes else "")
     if backend != "auto":
         arithmetic = "int8 depth/pose" if p.config.int8 else "fp32"
-        why = f"as configured ({arithmetic}, {threads} thread(s), files {folder})"
-        return BackendChoice(backend, why), OnnxEngine(backend, folder, manifest, threads)
+        engine = load(backend)
+        where = f"providers {engine.providers}" if device != "cpu" else how
+        return BackendChoice(backend, f"as configured ({arithmetic}, {where}, files {folder})"), engine
     cpu = cpu_model()
     key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads) + ("|int8" if p.config.int8 else "")
+    key += "|parallel" if lanes else ""
     cache = cache_root()
     cached = read_cached_choice(key, cache)
     if cached and cached.get("backend") in ("torch", *candidates):
         chosen = cached["backend"]
         why = f"auto: cached choice for {cpu} and these weights ({cached.get('timings', '')})"
-        engine = None if chosen == "torch" else OnnxEngine(chosen, folder, manifest, threads)
+        engine = None if chosen == "torch" else load(chosen)
         return BackendChoice(chosen, why), engine
     timings: dict[str, float] = {}
     engines: dict[str, OnnxEngine] = {}
     for name in ("torch", *candidates):
         engine = None
         if name != "torch":
-            engine = engines[name] = OnnxEngine(name, folder, manifest, threads)
+            engine = engines[name] = load(name)
         timings[name] = time_frames(_frame(p, engine), AUTO_FRAMES)
     chosen = min(timings, key=timings.get)
     what = "depth + pose" + (" + objects" if p.config.objects else "")
     text = ", ".join(f"{n}{' ' + p.precision if n == 'torch' else ''} {ms:.0f} ms" for n, ms in timings.items())
     summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
     write_cached_choice(key, {"backend": chosen, "timings": summary, "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
-    return BackendChoice(chosen, f"auto: measured on {cpu}, {threads} thread(s): {summary}"), engines.get(chosen)
+    return BackendChoice(chosen, f"auto: measured on {cpu}, {how}: {summary}"), engines.get(chosen)
 
 
 def start_reexport(p: Perception) -> Future:
@@ -141,7 +149,9 @@ def start_reexport(p: Perception) -> Future:
     caller's thread; the files go to a temporary folder, removed once the runtime holds the model in memory."""
     assert p.engine is not None
     models = copy.deepcopy(p.export_models)
-    backend, threads, size, objects = p.engine.backend, p.engine.threads, p.input_size, p.config.objects
+    e = p.engine
+    backend, threads, lanes, device = e.backend, e.threads, e.network_threads, e.device
+    size, objects = p.input_size, p.config.objects
     if p._swapper is None:
         p._swapper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="objdepth_onnx_swap")
 
@@ -151,7 +161,7 @@ def start_reexport(p: Perception) -> Future:
         try:
             export_onnx(models, folder, size, objects=objects)
             manifest = check_manifest(folder, weights_sha256(models), size, objects)
-            engine = OnnxEngine(backend, folder, manifest, threads)
+            engine = OnnxEngine(backend, folder, manifest, threads, lanes, device)
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         return engine, time.perf_counter() - t0

@@ -1,7 +1,8 @@
 """Inference backends for the exported networks: ONNX Runtime and OpenVINO, and the `auto` choice.
 
 `backend: torch` runs the PyTorch modules (precision as `model.precision.resolve_precision` says).
-`onnxruntime` / `openvino` run the files of `runtime.onnx_export` (fp32) on the CPU; on CPUs without
+`onnxruntime` / `openvino` run the files of `runtime.onnx_export` (fp32) on the CPU (ONNX Runtime also on
+`device: cuda`, with onnxruntime-gpu: `ort_providers`); on CPUs without
 native bf16 they are markedly faster than PyTorch fp32 (docs/node.md, "Backends"). `auto` times each
 available candidate on a few frames at start-up, or reads the choice cached under
 ~/.cache/objdepth_ros/backends.json keyed by CPU model, weights, input size and thread count, and says why.
@@ -17,7 +18,7 @@ import importlib.util
 import json
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,28 +72,61 @@ def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
     return platform.processor() or "unknown CPU"
 
 
-class OnnxEngine:
-    """The exported networks on one runtime: numpy float32 NCHW in, numpy out (manifest's names)."""
+def ort_providers(device: str, have: Sequence[str], cache: Path) -> list[str | tuple[str, dict[str, Any]]]:
+    """ONNX Runtime's execution providers for `device` (cpu | cuda), best first, the CPU last: on cuda TensorRT
+    (its engines cached under `cache`: building them takes minutes) and CUDA, where this onnxruntime has them
+    (`have`: onnxruntime.get_available_providers(); the GPU ones come with onnxruntime-gpu)."""
+    if device == "cpu":
+        return ["CPUExecutionProvider"]
+    gpu: list[str | tuple[str, dict[str, Any]]] = []
+    if "TensorrtExecutionProvider" in have:
+        gpu.append(("TensorrtExecutionProvider", {"trt_engine_cache_enable": True,
+                                                  "trt_engine_cache_path": str(cache)}))
+    if "CUDAExecutionProvider" in have:
+        gpu.append("CUDAExecutionProvider")
+    if not gpu:
+        raise BackendError(f"backend onnxruntime on {device} needs onnxruntime-gpu (pip install onnxruntime-gpu); "
+                           f"this onnxruntime has {list(have)}; or use device cpu, or backend torch")
+    return [*gpu, "CPUExecutionProvider"]
 
-    def __init__(self, backend: str, onnx_dir: str | Path, manifest: dict[str, Any], threads: int) -> None:
+
+class OnnxEngine:
+    """The exported networks on one runtime: numpy float32 NCHW in, numpy out (manifest's names).
+
+    Each network runs on `threads` intra-op threads, or on its own count in `network_threads` (networks run
+    side by side, runtime.parallel); `device` cuda: ONNX Runtime's GPU providers (`ort_providers`)."""
+
+    def __init__(self, backend: str, onnx_dir: str | Path, manifest: dict[str, Any], threads: int,
+                 network_threads: Mapping[str, int] | None = None, device: str = "cpu") -> None:
         require(backend)
+        if device != "cpu" and backend != "onnxruntime":
+            raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {device}; use device "
+                               "cpu, or backend onnxruntime (with onnxruntime-gpu) or torch")
         self.backend = backend
+        self.device = device
+        self.providers: list[str] = []  # what ONNX Runtime runs each network on, best first
         self.manifest = manifest
         self.threads = threads
+        self.network_threads = dict(network_threads or {})
         self.onnx_dir = Path(onnx_dir)
         self._run: dict[str, Callable[..., list[np.ndarray]]] = {}
         for name, entry in manifest["files"].items():
-            self._run[name] = self._load(self.onnx_dir / entry["file"], list(entry["inputs"]))
+            self._run[name] = self._load(self.onnx_dir / entry["file"], list(entry["inputs"]),
+                                         self.network_threads.get(name, threads))
 
-    def _load(self, path: Path, inputs: list[str]) -> Callable[..., list[np.ndarray]]:
+    def _load(self, path: Path, inputs: list[str], threads: int) -> Callable[..., list[np.ndarray]]:
         if self.backend == "onnxruntime":
             import onnxruntime as ort
 
             opts = ort.SessionOptions()
-            opts.intra_op_num_threads = self.threads
+            opts.intra_op_num_threads = threads
             opts.inter_op_num_threads = 1
             opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-            session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            from .onnx_export import cache_root
+
+            providers = ort_providers(self.device, ort.get_available_providers(), cache_root() / "tensorrt")
+            session = ort.InferenceSession(str(path), opts, providers=providers)
+            self.providers = session.get_providers()
 
             def run(*arrays: np.ndarray) -> list[np.ndarray]:
                 return session.run(None, dict(zip(inputs, arrays)))
@@ -101,7 +135,7 @@ class OnnxEngine:
         import openvino as ov
 
         core = ov.Core()
-        config = {"INFERENCE_NUM_THREADS": self.threads, "PERFORMANCE_HINT": "LATENCY",
+        config = {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
                   "INFERENCE_PRECISION_HINT": "f32"}
         compiled = core.compile_model(str(path), "CPU", config)
         request = compiled.create_infer_request()

@@ -7,6 +7,8 @@ e.g. `objdepth synth --seed 102`) the abs rel of fp32 and int8 depth against the
 scaling, evaluation mask 1e-3 < gt < 80 m), the pose difference, and both latencies. The int8 files enter the
 manifest only when abs rel worsens by at most MAX_ABS_REL_LOSS relative (or with `force`); otherwise they
 are removed and Int8Error says by how much. ObjectNet stays fp32 (its scores feed NMS thresholds).
+`quantize_files` and `accept_int8` are its two steps without the bags (bench/bench_backends.py calibrates
+on synthetic frames in memory).
 """
 
 from __future__ import annotations
@@ -81,6 +83,29 @@ def abs_rel(pred: np.ndarray, gt: np.ndarray, max_depth: float = 80.0) -> tuple[
     return float((np.abs(pred[m] - gt[m]) / gt[m]).sum()), int(m.sum())
 
 
+def quantize_files(folder: str | Path, calib: list[np.ndarray]) -> dict[str, dict[str, Any]]:
+    """Write depth.int8.onnx and pose.int8.onnx of the export in `folder`, calibrated on `calib` ((1, 3, h, w)
+    float32 RGB in [0, 1] at the export's input size, at least MIN_CALIB_FRAMES; PoseNet on consecutive pairs);
+    returns their manifest entries (not yet in the manifest: `accept_int8`)."""
+    if len(calib) < MIN_CALIB_FRAMES:
+        raise Int8Error(f"{len(calib)} calibration frames; int8 calibration needs at least {MIN_CALIB_FRAMES}")
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    _quantize(folder / "depth.onnx", folder / "depth.int8.onnx", [{"image": x} for x in calib])
+    _quantize(folder / "pose.onnx", folder / "pose.int8.onnx",
+              [{"earlier": a, "later": b} for a, b in zip(calib, calib[1:])])
+    return {name: {**manifest["files"][name], "file": f"{name}.int8.onnx",
+                   "sha256": file_sha256(folder / f"{name}.int8.onnx")} for name in ("depth", "pose")}
+
+
+def accept_int8(folder: str | Path, files: dict[str, dict[str, Any]], report: dict[str, Any]) -> None:
+    """Put the int8 `files` into the manifest of `folder` (the backends' `int8: true` runs them), with `report`
+    saying how they were made and what they cost."""
+    manifest = read_manifest(folder)
+    manifest["int8"] = {"backend": "onnxruntime", "files": files, "report": report}
+    write_text(Path(folder) / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+
+
 def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str | Path, threads: int = 1,
                     force: bool = False, max_calib: int = 64) -> dict[str, Any]:
     """Quantize DepthNet and PoseNet of the export in `folder` (module docstring); returns the int8 report."""
@@ -99,12 +124,8 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
         raise Int8Error(f"held-out bag {heldout_bag} has no ground-truth depth to measure the int8 cost on; "
                         "give a drive with /gt/depth (objdepth synth)")
     t0 = time.perf_counter()
-    _quantize(folder / "depth.onnx", folder / "depth.int8.onnx", [{"image": x} for x in calib])
-    _quantize(folder / "pose.onnx", folder / "pose.int8.onnx",
-              [{"earlier": a, "later": b} for a, b in zip(calib, calib[1:])])
+    files = quantize_files(folder, calib)
     seconds = time.perf_counter() - t0
-    files = {name: {**manifest["files"][name], "file": f"{name}.int8.onnx",
-                    "sha256": file_sha256(folder / f"{name}.int8.onnx")} for name in ("depth", "pose")}
     fp32 = OnnxEngine("onnxruntime", folder, {**manifest, "files": {k: manifest["files"][k] for k in files}}, threads)
     int8 = OnnxEngine("onnxruntime", folder, {**manifest, "files": files}, threads)
     lo, hi = manifest["min_depth"], manifest["max_depth"]
@@ -142,8 +163,7 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
                         f"({100 * report['abs_rel_change']:+.1f} %, limit +{100 * MAX_ABS_REL_LOSS:.0f} %); the int8 "
                         "files were not kept (calibrate on more representative frames, or --force)")
     report["accepted"] = True
-    manifest["int8"] = {"backend": "onnxruntime", "files": files, "report": report}
-    write_text(folder / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    accept_int8(folder, files, report)
     return report
 
 

@@ -4,7 +4,8 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
 
 1. the image is resized to the networks' input sizes (K rescaled with it);
 2. DepthNet gives metric depth for the frame, PoseNet the camera motion T_t->s from this frame (t) to the
-   previous one (s), ObjectNet the 3D cuboids;
+   previous one (s), ObjectNet the 3D cuboids (one after the other, or side by side on shares of the CPU
+   threads: `parallel_networks`, runtime.parallel);
 3. cuboids are associated with the previous frame's (paper score, `selfsup.association`) and keep their
    track ids; each associated object's motion V = L_s^-1 T_t->s L_t (Eq. 1) gives its speed;
 4. scale correction: a static object's pose change L_s L_t^-1 equals the camera motion, so each associated
@@ -44,7 +45,7 @@ from ..geometry.camera import scale_intrinsics
 from ..geometry.se3 import invert_transform, matrix_to_axis_angle, transform_from_parameters
 from ..model.anchors import STRIDE
 from ..model.checkpoint import load_checkpoint
-from ..model.config import PRECISION_CHOICES
+from ..model.config import INFERENCE_PRECISION_CHOICES
 from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
@@ -52,6 +53,7 @@ from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import motion_magnitude, object_motion
 from .backends import BACKENDS, BackendChoice, OnnxEngine
+from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
 
 DEVICES = ("cpu", "cuda", "auto")
 
@@ -61,7 +63,7 @@ class PerceptionConfig:
     """Runtime settings (node parameters `perception.*`); network settings come from the checkpoint."""
 
     device: str = "cpu"  # cpu | cuda | auto (cuda when available)
-    precision: str | None = "auto"  # auto | fp32 | bf16; None = the checkpoint's (auto: bf16 where native, faster)
+    precision: str | None = "auto"  # auto | fp32 | bf16 | fp16 (GPU); None = the checkpoint's (auto: bf16 where native)
     channels_last: bool | None = None  # None = the checkpoint's
     objects: bool = True  # run ObjectNet (False: depth and ego-motion only)
     score_threshold: float | None = None  # ObjectNet score threshold; None = the checkpoint's
@@ -78,14 +80,19 @@ class PerceptionConfig:
     backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
     onnx_dir: str | None = None  # `objdepth export` output for the ONNX backends; None = export into the cache
     int8: bool = False  # ONNX backends: DepthNet and PoseNet from the export's accepted int8 files (runtime.int8)
+    parallel_networks: str = "auto"  # auto | on | off: networks side by side on shares of the cores (runtime.parallel)
 
     def validate(self) -> PerceptionConfig:
         if self.device not in DEVICES:
             raise ValueError(f"perception.device must be one of {DEVICES}, got {self.device!r}")
-        if self.precision not in (None, *PRECISION_CHOICES):
-            raise ValueError(f"perception.precision must be one of {PRECISION_CHOICES}, got {self.precision!r}")
+        if self.precision not in (None, *INFERENCE_PRECISION_CHOICES):
+            raise ValueError(f"perception.precision must be one of {INFERENCE_PRECISION_CHOICES}, "
+                             f"got {self.precision!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"perception.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.parallel_networks not in PARALLEL_CHOICES:
+            raise ValueError(f"perception.parallel_networks must be one of {PARALLEL_CHOICES}, "
+                             f"got {self.parallel_networks!r}")
         if self.int8 and self.backend == "torch":
             raise ValueError("perception.int8 runs on the ONNX backends only: set backend onnxruntime, openvino or "
                              "auto, or int8 false")
@@ -134,7 +141,7 @@ class PerceptionResult:
     dt: float = 0.0  # seconds since the previous frame
     scale: float = 1.0  # the scale correction applied to this frame's depth and PoseNet's translation
     reset: str | None = None  # why the window was reset before this frame, if it was
-    timings: dict[str, float] = field(default_factory=dict)  # stage -> milliseconds
+    timings: dict[str, float] = field(default_factory=dict)  # stage -> milliseconds (networks in lanes overlap)
 
     @property
     def twist(self) -> np.ndarray | None:
@@ -217,6 +224,11 @@ class Perception:
         self._swaps: list[Any] = []  # futures of background re-exports, oldest first
         self._swapper: Any = None  # their one worker thread
         self.swaps = 0  # re-exported engines put in
+        self.threads = torch.get_num_threads()  # intra-op threads of the networks, all lanes together
+        self.parallel, self.parallel_reason = resolve_parallel(self.config.parallel_networks, self.device,
+                                                               self.threads)
+        self.lane_plan = plan_lanes(self.threads, self.config.objects) if self.parallel else None
+        self._lanes = Lanes(self.lane_plan) if self.lane_plan is not None else None
         self.backend_choice = BackendChoice("torch", "as configured")
         if self.config.backend != "torch":
             from .backend_select import select_backend
@@ -266,16 +278,34 @@ class Perception:
         t0 = time.perf_counter()
         w, h = self.input_size
         x = torch.full((1, 3, h, w), 0.5, device=self.device)
-        self._depth(x)
-        self._pose(x, x)
-        if self.config.objects:
-            ow, oh = self.objects_input_size
-            K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
-            self._objects(np.full((oh, ow, 3), 128, np.uint8), K)
-            self.counters["objects_invalid"] = 0
+        ow, oh = self.objects_input_size
+        K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
+        self.networks(x, x, np.full((oh, ow, 3), 128, np.uint8), K, {})
+        self.counters["objects_invalid"] = 0
         return time.perf_counter() - t0
 
     # ---------------------------------------------------------------------------------------- networks
+
+    def networks(self, x: torch.Tensor, previous: torch.Tensor | None, image: np.ndarray, K: np.ndarray,
+                 timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray | None, list[ObjectBox]]:
+        """One frame's network outputs: depth of `x`, T_t->s to `previous` (None without one), and the cuboids
+        of `image` (the camera image, K its intrinsics) when objects are on; one after the other, or side by
+        side in the lanes (parallel_networks). `timings` gets each network's milliseconds."""
+        jobs: dict[str, Any] = {"depth": lambda: self._depth(x)}
+        if previous is not None:
+            jobs["pose"] = lambda: self._pose(previous, x)
+        if self.config.objects:
+            jobs["objects"] = lambda: self._objects(image, K)
+        timings.update(depth=0.0, pose=0.0, objects=0.0)
+        if self._lanes is not None:
+            out = self._lanes.run(jobs, timings)
+        else:
+            out = {}
+            for name, job in jobs.items():
+                t0 = time.perf_counter()
+                out[name] = job()
+                timings[name] = (time.perf_counter() - t0) * 1e3
+        return out["depth"], out.get("pose"), out.get("objects", [])
 
     def _depth(self, x: torch.Tensor) -> np.ndarray:
         if self.engine is not None:
@@ -346,13 +376,10 @@ class Perception:
         x = image_to_tensor(image, self.input_size, self.device)
         K_net = scale_intrinsics(K, self.input_size[0] / size[0], self.input_size[1] / size[1])
         t = lap("prepare", t0)
-        depth = self._depth(x)
-        t = lap("depth", t)
         previous = self.window[-1] if self.window else None
-        T_raw = self._pose(previous.image, x) if previous is not None else None
-        t = lap("pose", t)
-        objects = self._objects(image, K) if self.config.objects else []
-        t = lap("objects", t)
+        depth, T_raw, objects = self.networks(x, previous.image if previous is not None else None, image, K,
+                                              timings)
+        t = time.perf_counter()
         net_depth = depth
 
         dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0

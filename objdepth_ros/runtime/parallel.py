@@ -1,0 +1,107 @@
+"""DepthNet, PoseNet and ObjectNet at the same time, each on its share of the cores (perception.parallel_networks).
+
+Why: on a small CPU one network does not use two cores well (the paper DepthNet + PoseNet at 640x192 on
+OpenVINO: 313 ms on one AVX2 core, 259 ms on two, where a 2048 matrix product runs 1.9x faster on two), so
+two networks side by side on one core each finish sooner than one after the other on both. A frame's
+networks are independent (PoseNet needs only the previous frame's image), so they run in `lanes`: worker
+threads that each run their networks in turn with their own intra-op thread count, while PyTorch, ONNX
+Runtime and OpenVINO release the GIL inside the network. Each network computes what it computes one after
+the other: the outputs are the same.
+
+The lanes: DepthNet then PoseNet on one, ObjectNet on the other (the paper networks at one thread each:
+depth + pose ~300 ms, objects ~380 ms); without ObjectNet, DepthNet on one and PoseNet on the other.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+PARALLEL_CHOICES = ("auto", "on", "off")
+
+
+@dataclass(frozen=True)
+class LanePlan:
+    """Which networks each lane runs (in order), and with how many intra-op threads."""
+
+    lanes: tuple[tuple[str, ...], ...]
+    threads: tuple[int, ...]
+
+    def network_threads(self) -> dict[str, int]:
+        """Intra-op threads of each network: the threads of its lane."""
+        return {name: n for lane, n in zip(self.lanes, self.threads) for name in lane}
+
+
+def plan_lanes(threads: int, objects: bool) -> LanePlan:
+    """Two lanes sharing `threads` (the first gets the odd one; each at least one thread)."""
+    lanes = (("depth", "pose"), ("objects",)) if objects else (("depth",), ("pose",))
+    first = max(1, threads - threads // 2)
+    return LanePlan(lanes, (first, max(1, threads - first)))
+
+
+def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[bool, str]:
+    """Whether the networks run in lanes, and why. `auto`: on a CPU with at least 2 threads (a GPU runs one
+    network at a time fastest: each already fills it)."""
+    if mode not in PARALLEL_CHOICES:
+        raise ValueError(f"parallel_networks must be one of {PARALLEL_CHOICES}, got {mode!r}")
+    if mode != "auto":
+        return mode == "on", "as configured"
+    if device.type != "cpu":
+        return False, f"auto: the networks run on {device}"
+    if threads < 2:
+        return False, "auto: 1 thread (nothing to share)"
+    return True, f"auto: {threads} threads on the CPU"
+
+
+def _set_threads(n: int) -> None:
+    torch.get_num_threads()  # PyTorch sets a thread's OpenMP count on its first use: let it happen first,
+    torch.set_num_threads(n)  # then this thread's own count (OpenMP and MKL keep one per thread)
+
+
+class Lanes:
+    """One worker thread per lane, its PyTorch intra-op threads set once when it starts.
+
+    torch.set_num_threads in a worker also changes the count that threads started later take on their
+    first use, so the creating thread's count is put back once the workers have theirs.
+    """
+
+    def __init__(self, plan: LanePlan) -> None:
+        self.plan = plan
+        own = torch.get_num_threads()
+        self._workers = [ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"objdepth_lane{i}")
+                         for i in range(len(plan.lanes))]
+        for worker, n in zip(self._workers, plan.threads):
+            worker.submit(_set_threads, n).result()
+        torch.set_num_threads(own)
+
+    def run(self, jobs: dict[str, Callable[[], Any]], timings: dict[str, float]) -> dict[str, Any]:
+        """Each job's result by name, the jobs of a lane in its order (a name without a job is skipped);
+        `timings[name]` gets each job's milliseconds in its lane. A job's exception is raised here."""
+
+        def lane(names: tuple[str, ...]) -> dict[str, tuple[Any, float]]:
+            out = {}
+            for name in names:
+                if name in jobs:
+                    t0 = time.perf_counter()
+                    out[name] = (jobs[name](), (time.perf_counter() - t0) * 1e3)
+            return out
+
+        unplanned = set(jobs) - {name for names in self.plan.lanes for name in names}
+        if unplanned:
+            raise ValueError(f"no lane runs {sorted(unplanned)} (lanes {self.plan.lanes})")
+        futures = [w.submit(lane, names) for w, names in zip(self._workers, self.plan.lanes)]
+        results: dict[str, Any] = {}
+        for future in futures:
+            for name, (value, ms) in future.result().items():
+                results[name] = value
+                timings[name] = ms
+        return results
+
+    def close(self) -> None:
+        for worker in self._workers:
+            worker.shutdown(wait=False)
