@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from objdepth_ros.model import precision
+from objdepth_ros.model.config import ModelConfig
 
 
 @pytest.fixture(autouse=True)
@@ -27,7 +28,16 @@ def test_explicit_precisions_pass_through_and_bad_names_fail():
     assert precision.resolve_precision("fp32").precision == "fp32"
     assert precision.resolve_precision("bf16").precision == "bf16"
     with pytest.raises(ValueError, match="precision must be one of"):
-        precision.resolve_precision("fp16")
+        precision.resolve_precision("fp8")
+
+
+def test_fp16_is_an_inference_precision_only():
+    assert precision.resolve_precision("fp16", "cuda").precision == "fp16"  # as given: never probed, never auto
+    conv = torch.nn.Conv2d(3, 4, 3)
+    with precision.inference("fp16"):
+        assert conv(torch.rand(1, 3, 8, 8)).dtype == torch.float16
+    with pytest.raises(ValueError, match="precision must be one of"):
+        ModelConfig(precision="fp16").validate()  # a checkpoint's (training) precision: fp32 or bf16
 
 
 def test_auto_without_native_bf16_is_fp32_and_never_probes(monkeypatch):

@@ -34,6 +34,8 @@ def test_sentinels_mean_the_checkpoints_values_and_settings_map_through():
     assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.input_size, cfg.window, cfg.device) == (
         "bf16", True, 0.3, (320, 96), 4, "auto")
     assert perception_config({"memory_format": "nchw"}).channels_last is False
+    assert perception_config({}).parallel_networks == "auto"
+    assert perception_config({"parallel_networks": "off", "precision": "fp16"}).parallel_networks == "off"
     a = adapter_config({"online_finetune.enabled": True, "online_finetune.lr": 1e-4})
     assert a.enabled and a.lr == 1e-4
 
@@ -43,6 +45,8 @@ def test_bad_values_and_unknown_names_are_rejected_clearly(tmp_path):
         perception_config({"memory_format": "nhwc"})
     with pytest.raises(ValueError, match="input_size"):
         perception_config({"perception.input_size": [100, 96]})
+    with pytest.raises(ValueError, match="parallel_networks must be one of"):
+        perception_config({"parallel_networks": "yes"})
     bad = tmp_path / "p.yaml"
     bad.write_text("objdepth:\n  ros__parameters:\n    perception:\n      windw: 3\n")
     with pytest.raises(ValueError, match="perception.windw"):

@@ -252,3 +252,16 @@ def test_int8_is_measured_kept_or_refused_and_runs(exported, models, drive, tmp_
     assert np.median(np.abs(d8 - d32) / d32) < 0.05  # int8, not equal, but the same depth map
     with pytest.raises(ValueError, match="int8 runs on the ONNX backends only"):
         PerceptionConfig(int8=True).validate()
+
+
+def test_gpu_providers_only_where_this_onnxruntime_has_them(tmp_path):
+    every = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]
+    assert backends.ort_providers("cpu", every, tmp_path) == ["CPUExecutionProvider"]
+    got = backends.ort_providers("cuda", every, tmp_path)
+    assert [p if isinstance(p, str) else p[0] for p in got] == every  # TensorRT first, the CPU last
+    assert got[0][1] == {"trt_engine_cache_enable": True, "trt_engine_cache_path": str(tmp_path)}
+    assert backends.ort_providers("cuda", every[1:], tmp_path) == every[1:]
+    with pytest.raises(BackendError, match="onnxruntime on cuda needs onnxruntime-gpu"):
+        backends.ort_providers("cuda", ["CPUExecutionProvider"], tmp_path)
+    with pytest.raises(BackendError, match="openvino runs the exported networks on the CPU, not cuda"):
+        OnnxEngine("openvino", tmp_path, {"files": {}}, 1, device="cuda")
