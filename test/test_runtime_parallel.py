@@ -135,9 +135,25 @@ from objdepth_ros.model.checkpoint import load_checkpoint
 models = load_checkpoint(sys.argv[2])[0].eval()
 drive = list(t.generate_drive(t.config_from_dict({"frames": 4, "camera": {"width": 320, "height": 96}}), 3))
 _, a = t.run(models, drive, backend="openvino", onnx_dir=sys.argv[3], parallel_networks="off")
-_, b = t.run(models, drive, backend="openvino", onnx_dir=sys.argv[3], parallel_networks="on")
+lanes, b = t.run(models, drive, backend="openvino", onnx_dir=sys.argv[3], parallel_networks="on")
 t.assert_same(a, b)
-print(json.dumps({"frames": len(b), "objects": len(b[-1].prediction.objects)}))
+import os, threading
+every, narrowed, stop = os.sched_getaffinity(0), set(), threading.Event()
+def watch():  # OpenVINO pins a thread only while it infers: look while the lanes run
+    while not stop.is_set():
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                if os.sched_getaffinity(int(tid)) != every:
+                    narrowed.add(tid)
+            except OSError:  # the thread ended
+                pass
+watcher = threading.Thread(target=watch)
+watcher.start()
+for f in drive:
+    lanes.process(f.stamp_ns + 10**9, f.image, f.K, f.frame_id)
+stop.set()
+watcher.join()
+print(json.dumps({"frames": len(b), "narrowed": len(narrowed)}))
 """
 
 
@@ -153,7 +169,9 @@ def test_openvino_networks_side_by_side_give_the_sequential_results(models, tmp_
                             str(tmp_path / "onnx")], capture_output=True, text=True, timeout=300,
                            env={**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")})
     assert child.returncode == 0, child.stderr[-3000:]
-    assert json.loads(child.stdout.strip().splitlines()[-1])["frames"] == 4
+    out = json.loads(child.stdout.strip().splitlines()[-1])
+    assert out["frames"] == 4
+    assert out["narrowed"] == 0  # no thread pinned to one core (OpenVINO pins one-thread networks to core 0)
 
 
 def test_the_choice_and_the_plan():

@@ -137,6 +137,8 @@ class OnnxEngine:
         core = ov.Core()
         config = {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
                   "INFERENCE_PRECISION_HINT": "f32"}
+        if self.network_threads:  # side by side: OpenVINO would pin every one-thread network to the same core 0
+            config["ENABLE_CPU_PINNING"] = False
         compiled = core.compile_model(str(path), "CPU", config)
         request = compiled.create_infer_request()
 
