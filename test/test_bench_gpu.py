@@ -7,19 +7,22 @@ than fail somewhere inside.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "bench" / "bench_gpu.py"
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "bench" / "bench_gpu.py"
 
 
 def bench(*args: str, prelude: str = "pass") -> subprocess.CompletedProcess:
     code = f"import runpy, sys\n{prelude}\nsys.argv = {[str(SCRIPT), *args]!r}\nrunpy.run_path(sys.argv[0], " \
            "run_name='__main__')"
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
 def test_rows_on_the_cpu(tmp_path):
