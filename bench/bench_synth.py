@@ -1,7 +1,7 @@
 """Speed, memory and image quality of the synthetic world (run by hand; figures go to docs/synthetic-world.md).
 
     .venv/bin/python bench/bench_synth.py [--size 640x192] [--frames 50 200] [--seed 0]
-                                          [--parts speed floor fidelity memory workers]
+                                          [--parts speed floor fidelity memory] [--parts workers steady]
                                           [--rounds 2] [--old DIR]
 
 1. speed: renders frames of the default drive in one process with three texture settings, point-sampled
@@ -24,11 +24,16 @@
    order reversed every other round so that load drift hits all alike. Frames/s by wall clock including
    start-up, the command's own rate after the first frame (steady state), CPU seconds of the command and its
    workers, and each bag's sha256 (every bag is named alike, so equal hashes mean equal bytes).
+6. steady: the steady state, interleaved finely enough for a shared machine's changing load: in this process,
+   bursts of 12 frames rendered in-process and by 2 workers (a fresh pool per burst, its start included), each
+   written to a bag, in turn for --rounds + 1 rounds (the first a warm-up); frames/s by wall clock, the ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -45,9 +50,10 @@ import numpy as np
 import torch
 
 from objdepth_ros.bag.writer import BagWriter
+from objdepth_ros.synth.parallel import render_in_workers
 from objdepth_ros.synth.world import SynthWorld, generate_drive, load_config
 
-from timing import Timings
+from timing import Timings, interleaved
 
 SETTINGS = {"point-sampled": {"filter_px": 0.0}, "filtered": {}, "anisotropic": {"max_taps": 8}}
 
@@ -311,14 +317,40 @@ def workers(size: str, frames: int, seed: int, rounds: int, old: Path | None) ->
               f"{sum(r['cpu_s'] for r in rs) / len(rs):.1f} | {base / wall:.2f} | {hashes} |")
 
 
+def steady_workers(size: str, seed: int, rounds: int, burst: int = 12) -> None:
+    world = SynthWorld(config_for(size, burst), seed)
+    sources = {"--workers 1 (in-process)": lambda: (world.render(k) for k in range(burst)),
+               "--workers 2": lambda: render_in_workers(world, 2)}
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        writers = {name: stack.enter_context(BagWriter(Path(tmp) / str(i))) for i, name in enumerate(sources)}
+
+        def burst_of(name: str):
+            def run(r: int) -> None:
+                for frame in sources[name]():  # stamps moved on by one drive per burst: the bag wants them rising
+                    writers[name].write_frame(dataclasses.replace(frame, stamp_ns=frame.stamp_ns + r * 10**12))
+            return run
+
+        load = os.getloadavg()[0]
+        timings = interleaved({name: burst_of(name) for name in sources}, rounds, warmup=1)
+        load = f"{load:.1f} -> {os.getloadavg()[0]:.1f}"
+    print(f"\nsteady state at {size}: {rounds} rounds of {burst}-frame bursts, written to bags, alternated "
+          f"(after 1 warm-up round), 1-min load {load}")
+    print("| renderer | frames/s (wall) | wall vs --workers 1 |")
+    print("| --- | --- | --- |")
+    base = timings.total("--workers 1 (in-process)")
+    for name in sources:
+        print(f"| {name} | {burst * rounds / timings.total(name):.1f} | {base / timings.total(name):.2f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="640x192")
     parser.add_argument("--frames", type=int, nargs="+", default=[50, 200])
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--parts", nargs="+", default=["speed", "floor", "fidelity", "memory", "workers"],
-                        choices=["speed", "floor", "fidelity", "memory", "workers"])
-    parser.add_argument("--rounds", type=int, default=2, help="workers: runs of each command (default: 2)")
+    parser.add_argument("--parts", nargs="+", default=["speed", "floor", "fidelity", "memory"],
+                        choices=["speed", "floor", "fidelity", "memory", "workers", "steady"],
+                        help="default: the first four; workers and steady time the processes of `--workers`")
+    parser.add_argument("--rounds", type=int, default=2, help="workers, steady: rounds (default: 2)")
     parser.add_argument("--old", type=Path, help="workers: also time `objdepth synth` of the package in this folder")
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -335,6 +367,8 @@ def main() -> None:
         memory(args.size, args.frames, args.seed)
     if "workers" in args.parts:
         workers(args.size, min(args.frames), args.seed, args.rounds, args.old)
+    if "steady" in args.parts:
+        steady_workers(args.size, args.seed, args.rounds)
     print(f"\nnumpy {np.__version__}, torch {torch.__version__}; machine shared with other work while measuring")
 
 
