@@ -220,7 +220,7 @@ def test_build_models_and_precision_paths_agree():
     assert d16.dtype == torch.float32
     rel = ((d16 - ref).abs() / ref).median()
     assert rel < 0.02, rel
-    with pytest.raises(ValueError, match="precision must be one of"), inference("fp16"):
+    with pytest.raises(ValueError, match="precision must be one of"), inference("fp8"):
         pass
 
 

@@ -98,10 +98,10 @@ class OnnxEngine:
 
     def __init__(self, backend: str, onnx_dir: str | Path, manifest: dict[str, Any], threads: int,
                  network_threads: Mapping[str, int] | None = None, device: str = "cpu") -> None:
-        require(backend)
         if device != "cpu" and backend != "onnxruntime":
             raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {device}; use device "
                                "cpu, or backend onnxruntime (with onnxruntime-gpu) or torch")
+        require(backend)
         self.backend = backend
         self.device = device
         self.providers: list[str] = []  # what ONNX Runtime runs each network on, best first
