@@ -48,12 +48,17 @@ def drive():
     return list(generate_drive(config_from_dict({"frames": 5, "camera": {"width": 320, "height": 96}}), 3))
 
 
-@pytest.fixture(scope="module")
-def models(drive):
+def lite_models(drive):
+    """The lite networks, seeded, with anchors fitted on `drive` (eval mode)."""
     torch.manual_seed(0)
     m = build_models(LITE)
     m.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
     return m.eval()
+
+
+@pytest.fixture(scope="module")
+def models(drive):
+    return lite_models(drive)
 
 
 @pytest.fixture(scope="module")

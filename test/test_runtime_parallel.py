@@ -7,7 +7,6 @@ Two intra-op threads (one per lane) while a test runs, one again afterwards (con
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import os
 import subprocess
@@ -17,15 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_runtime_export import lite_models
 
-from objdepth_ros.model.config import ModelConfig
-from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.parallel import Lanes, plan_lanes, resolve_parallel
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
-
-LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
 
 
 @pytest.fixture(autouse=True)
@@ -44,10 +40,7 @@ def drive():
 
 @pytest.fixture(scope="module")
 def models(drive):
-    torch.manual_seed(0)
-    m = build_models(LITE)
-    m.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
-    return m.eval()
+    return lite_models(drive)
 
 
 def run(models, drive, threads: int = 2, **config) -> tuple[Perception, list]:
@@ -137,16 +130,14 @@ drive = list(t.generate_drive(t.config_from_dict({"frames": 4, "camera": {"width
 _, a = t.run(models, drive, backend="openvino", onnx_dir=sys.argv[3], parallel_networks="off")
 lanes, b = t.run(models, drive, backend="openvino", onnx_dir=sys.argv[3], parallel_networks="on")
 t.assert_same(a, b)
-import os, threading
+import contextlib, os, threading
 every, narrowed, stop = os.sched_getaffinity(0), set(), threading.Event()
 def watch():  # OpenVINO pins a thread only while it infers: look while the lanes run
     while not stop.is_set():
         for tid in os.listdir("/proc/self/task"):
-            try:
+            with contextlib.suppress(OSError):  # the thread ended
                 if os.sched_getaffinity(int(tid)) != every:
                     narrowed.add(tid)
-            except OSError:  # the thread ended
-                pass
 watcher = threading.Thread(target=watch)
 watcher.start()
 for f in drive:
