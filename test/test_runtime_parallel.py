@@ -78,8 +78,8 @@ def assert_same(a: list, b: list, objects_tol: float = 1e-6) -> None:
 
 def test_torch_networks_side_by_side_give_the_sequential_results(models, drive):
     seq, a = run(models, drive, parallel_networks="off")
-    par, b = run(models, drive)  # auto: 2 threads on the CPU
-    assert not seq.parallel and par.parallel and par.parallel_reason == "auto: 2 threads on the CPU"
+    par, b = run(models, drive, parallel_networks="on")
+    assert not seq.parallel and par.parallel and par.parallel_reason == "as configured"
     assert par.lane_plan.lanes == (("depth", "pose"), ("objects",)) and par.lane_plan.threads == (1, 1)
     # what the same networks give one after the other at the lanes' one thread each ...
     _, one = run(models, drive, threads=1, parallel_networks="off")
@@ -174,9 +174,27 @@ def test_openvino_networks_side_by_side_give_the_sequential_results(models, tmp_
     assert out["narrowed"] == 0  # no thread pinned to one core (OpenVINO pins one-thread networks to core 0)
 
 
+def test_auto_times_both_at_start_up_and_caches_the_choice(models, tmp_path):
+    said: list[str] = []
+    p = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"), log=said.append)  # torch, auto
+    c = p.backend_choice
+    assert c.backend == "torch" and c.reason.startswith("auto: measured on ")
+    assert "torch fp32 side by side " in c.reason and "torch fp32 " in c.reason.replace("side by side ", "")
+    assert p.parallel in (True, False) and (p._lanes is not None) == p.parallel
+    assert p.parallel_reason.startswith(f"auto: {'faster' if p.parallel else 'slower'} side by side at start-up")
+    [entry] = json.loads((tmp_path / "cache" / "objdepth_ros" / "backends.json").read_text()).values()
+    assert entry["backend"] == "torch" and entry["parallel"] == p.parallel
+    again = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"))
+    assert again.parallel == p.parallel and "cached choice" in again.backend_choice.reason
+    torch.set_num_threads(1)
+    one = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"))
+    assert one.parallel is False and one.parallel_reason == "auto: 1 thread (nothing to share)"
+    assert one.backend_choice.reason == "as configured" and one._lanes is None
+
+
 def test_the_choice_and_the_plan():
     cpu, gpu = torch.device("cpu"), torch.device("cuda")
-    assert resolve_parallel("auto", cpu, 2) == (True, "auto: 2 threads on the CPU")
+    assert resolve_parallel("auto", cpu, 2) == (None, "auto: 2 threads on the CPU, timed at start-up")
     assert resolve_parallel("auto", cpu, 1)[0] is False and resolve_parallel("auto", gpu, 8)[0] is False
     assert resolve_parallel("on", cpu, 1) == (True, "as configured") and not resolve_parallel("off", cpu, 16)[0]
     with pytest.raises(ValueError, match="parallel_networks must be one of"):

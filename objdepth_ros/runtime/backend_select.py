@@ -61,9 +61,9 @@ def onnx_files(p: Perception, weights: str, log: Callable[[str], Any] | None = N
     return folder, check_manifest(folder, weights, p.input_size, objects)
 
 
-def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
-    """One frame's network work (depth, pose, objects when on; in lanes where `p` runs them so) on `engine`
-    (None: torch)."""
+def _frame(p: Perception, engine: OnnxEngine | None, parallel: bool) -> Callable[[], None]:
+    """One frame's network work (depth, pose, objects when on) on `engine` (None: torch), side by side in
+    `p`'s lanes or not."""
     w, h = p.input_size
     x = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
     ow, oh = p.objects_input_size
@@ -71,76 +71,92 @@ def _frame(p: Perception, engine: OnnxEngine | None) -> Callable[[], None]:
     K = np.array([[float(ow), 0.0, ow / 2], [0.0, float(ow), oh / 2], [0.0, 0.0, 1.0]])
 
     def step() -> None:
-        saved, p.engine = p.engine, engine
+        saved = p.engine, p.parallel
+        p.engine, p.parallel = engine, parallel
         try:
             p.networks(x, x, image, K, {})
         finally:
-            p.engine = saved
+            p.engine, p.parallel = saved
 
     return step
 
 
-def select_backend(p: Perception, log: Callable[[str], Any] | None = None) -> tuple[BackendChoice, OnnxEngine | None]:
-    """The backend for `p` (config.backend) and its engine (None for torch); BackendError when it cannot run."""
+def _label(p: Perception, name: str, parallel: bool) -> str:
+    return name + (f" {p.precision}" if name == "torch" else "") + (" side by side" if parallel else "")
+
+
+def select_backend(p: Perception, log: Callable[[str], Any] | None = None
+                   ) -> tuple[BackendChoice, OnnxEngine | None, bool]:
+    """The backend for `p` (config.backend), its engine (None for torch) and whether the networks run side by
+    side (`p.parallel`; None: whichever is faster). Where more than one candidate is left (backend auto,
+    parallel_networks auto), each is timed on a few frames and the choice cached; BackendError when the
+    configured backend cannot run."""
     backend = p.config.backend
     device = p.device.type
+    modes = (False, True) if p.parallel is None else (bool(p.parallel),)
     if device != "cpu":
         if backend == "auto":
             why = f"auto: the networks run on {p.device} as PyTorch modules (the ONNX backends are timed on CPUs)"
-            return BackendChoice("torch", why), None
-        if backend != "onnxruntime":
+            return BackendChoice("torch", why), None, modes[-1]
+        if backend not in ("torch", "onnxruntime"):
             raise BackendError(f"backend {backend} runs the exported networks on the CPU, not {p.device}; "
                                "use device cpu, or backend onnxruntime (with onnxruntime-gpu) or torch")
-    if backend != "auto":
+    if backend not in ("torch", "auto"):
         require(backend)
-    candidates = [backend] if backend != "auto" else [b for b in ONNX_BACKENDS if available(b)]
-    if not candidates:
-        return BackendChoice("torch", "auto: neither onnxruntime nor openvino is installed "
-                                      "(pip install -e '.[onnx]' or '.[openvino]')"), None
+    onnx = [b for b in ONNX_BACKENDS if available(b)] if backend == "auto" else [b for b in (backend,) if b != "torch"]
+    names = ["torch"] * (backend in ("torch", "auto")) + onnx
+    candidates = [(name, parallel) for name in names for parallel in modes]
     weights = weights_sha256(p.export_models)
-    try:
-        folder, manifest = onnx_files(p, weights, log)
-        if p.config.int8:
-            from .int8 import int8_manifest
+    folder: Path | None = None
+    manifest: dict = {}
+    if onnx:
+        try:
+            folder, manifest = onnx_files(p, weights, log)
+            if p.config.int8:
+                from .int8 import int8_manifest
 
-            manifest = int8_manifest(manifest, folder)
-    except ExportError as exc:
-        raise BackendError(str(exc)) from exc
+                manifest = int8_manifest(manifest, folder)
+        except ExportError as exc:
+            raise BackendError(str(exc)) from exc
     threads = p.threads
     lanes = p.lane_plan.network_threads() if p.lane_plan is not None else None
 
-    def load(name: str) -> OnnxEngine:
-        return OnnxEngine(name, folder, manifest, threads, lanes, device)
+    def load(name: str, parallel: bool) -> OnnxEngine | None:
+        return None if name == "torch" else OnnxEngine(name, folder, manifest, threads, lanes if parallel else None,
+                                                       device)
 
-    how = f"{threads} thread(s)" + (f", networks side by side {lanes}" if lanes else "")
-    if backend != "auto":
+    if len(candidates) == 1:
+        (name, parallel), = candidates
+        if backend == "auto":  # torch alone: no runtime installed
+            return BackendChoice("torch", "auto: neither onnxruntime nor openvino is installed "
+                                          "(pip install -e '.[onnx]' or '.[openvino]')"), None, parallel
+        engine = load(name, parallel)
         arithmetic = "int8 depth/pose" if p.config.int8 else "fp32"
-        engine = load(backend)
-        where = f"providers {engine.providers}" if device != "cpu" else how
-        return BackendChoice(backend, f"as configured ({arithmetic}, {where}, files {folder})"), engine
+        how = f"{threads} thread(s)" + (f", networks side by side {lanes}" if parallel else "")
+        where = f"providers {engine.providers}" if device != "cpu" and engine is not None else how
+        return BackendChoice(name, f"as configured ({arithmetic}, {where}, files {folder})"), engine, parallel
     cpu = cpu_model()
     key = _choice_key(cpu, weights, p.input_size, p.config.objects, threads) + ("|int8" if p.config.int8 else "")
-    key += "|parallel" if lanes else ""
+    key += f"|backend={backend}|parallel_networks={p.config.parallel_networks}"
     cache = cache_root()
     cached = read_cached_choice(key, cache)
-    if cached and cached.get("backend") in ("torch", *candidates):
-        chosen = cached["backend"]
+    if cached and (cached.get("backend"), cached.get("parallel", False)) in candidates:
+        name, parallel = cached["backend"], cached.get("parallel", False)
         why = f"auto: cached choice for {cpu} and these weights ({cached.get('timings', '')})"
-        engine = None if chosen == "torch" else load(chosen)
-        return BackendChoice(chosen, why), engine
-    timings: dict[str, float] = {}
-    engines: dict[str, OnnxEngine] = {}
-    for name in ("torch", *candidates):
-        engine = None
-        if name != "torch":
-            engine = engines[name] = load(name)
-        timings[name] = time_frames(_frame(p, engine), AUTO_FRAMES)
-    chosen = min(timings, key=timings.get)
+        return BackendChoice(name, why), load(name, parallel), parallel
+    timings: dict[tuple[str, bool], float] = {}
+    engines: dict[tuple[str, bool], OnnxEngine | None] = {}
+    for candidate in candidates:
+        engines[candidate] = load(*candidate)
+        timings[candidate] = time_frames(_frame(p, engines[candidate], candidate[1]), AUTO_FRAMES)
+    name, parallel = min(timings, key=timings.get)
     what = "depth + pose" + (" + objects" if p.config.objects else "")
-    text = ", ".join(f"{n}{' ' + p.precision if n == 'torch' else ''} {ms:.0f} ms" for n, ms in timings.items())
+    text = ", ".join(f"{_label(p, *c)} {ms:.0f} ms" for c, ms in timings.items())
     summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
-    write_cached_choice(key, {"backend": chosen, "timings": summary, "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
-    return BackendChoice(chosen, f"auto: measured on {cpu}, {how}: {summary}"), engines.get(chosen)
+    write_cached_choice(key, {"backend": name, "parallel": parallel, "timings": summary,
+                              "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
+    why = f"auto: measured on {cpu}, {threads} thread(s): {summary}"
+    return BackendChoice(name, why), engines[(name, parallel)], parallel
 
 
 def start_reexport(p: Perception) -> Future:

@@ -10,6 +10,7 @@ the other: the outputs are the same.
 
 The lanes: DepthNet then PoseNet on one, ObjectNet on the other (the paper networks at one thread each:
 depth + pose ~300 ms, objects ~380 ms); without ObjectNet, DepthNet on one and PoseNet on the other.
+Whether that is faster depends on how well each runtime's kernels use two threads: `auto` measures it.
 """
 
 from __future__ import annotations
@@ -44,9 +45,11 @@ def plan_lanes(threads: int, objects: bool) -> LanePlan:
     return LanePlan(lanes, (first, max(1, threads - first)))
 
 
-def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[bool, str]:
-    """Whether the networks run in lanes, and why. `auto`: on a CPU with at least 2 threads (a GPU runs one
-    network at a time fastest: each already fills it)."""
+def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[bool | None, str]:
+    """Whether the networks run in lanes, and why; None: time both at start-up (runtime.backend_select).
+    `auto` is off on a GPU (one network at a time already fills it) and with 1 thread, and timed on a CPU
+    with more: side by side wins where a network scales poorly with threads (PyTorch here) and can lose
+    where it scales well (OpenVINO int8 here: docs/node.md, "Networks side by side and int8")."""
     if mode not in PARALLEL_CHOICES:
         raise ValueError(f"parallel_networks must be one of {PARALLEL_CHOICES}, got {mode!r}")
     if mode != "auto":
@@ -55,7 +58,7 @@ def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[boo
         return False, f"auto: the networks run on {device}"
     if threads < 2:
         return False, "auto: 1 thread (nothing to share)"
-    return True, f"auto: {threads} threads on the CPU"
+    return None, f"auto: {threads} threads on the CPU, timed at start-up"
 
 
 def _set_threads(n: int) -> None:

@@ -227,13 +227,20 @@ class Perception:
         self.threads = torch.get_num_threads()  # intra-op threads of the networks, all lanes together
         self.parallel, self.parallel_reason = resolve_parallel(self.config.parallel_networks, self.device,
                                                                self.threads)
-        self.lane_plan = plan_lanes(self.threads, self.config.objects) if self.parallel else None
+        self.lane_plan = plan_lanes(self.threads, self.config.objects) if self.parallel is not False else None
         self._lanes = Lanes(self.lane_plan) if self.lane_plan is not None else None
         self.backend_choice = BackendChoice("torch", "as configured")
-        if self.config.backend != "torch":
+        if self.config.backend != "torch" or self.parallel is None:
             from .backend_select import select_backend
 
-            self.backend_choice, self.engine = select_backend(self, log)
+            measure = self.parallel is None
+            self.backend_choice, self.engine, self.parallel = select_backend(self, log)
+            if measure:
+                fast = "faster" if self.parallel else "slower"
+                self.parallel_reason = f"auto: {fast} side by side at start-up (backend: {self.backend_choice.reason})"
+        if not self.parallel and self._lanes is not None:
+            self._lanes.close()
+            self._lanes, self.lane_plan = None, None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, config: PerceptionConfig | None = None, log: Any = None) -> Perception:
@@ -297,7 +304,7 @@ class Perception:
         if self.config.objects:
             jobs["objects"] = lambda: self._objects(image, K)
         timings.update(depth=0.0, pose=0.0, objects=0.0)
-        if self._lanes is not None:
+        if self.parallel and self._lanes is not None:
             out = self._lanes.run(jobs, timings)
         else:
             out = {}
