@@ -178,7 +178,7 @@ def test_auto_times_both_at_start_up_and_caches_the_choice(models, tmp_path):
     said: list[str] = []
     p = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"), log=said.append)  # torch, auto
     c = p.backend_choice
-    assert c.backend == "torch" and c.reason.startswith("auto: measured on ")
+    assert c.backend == "torch" and c.reason.startswith("as configured; parallel_networks auto: measured on ")
     assert "torch fp32 side by side " in c.reason and "torch fp32 " in c.reason.replace("side by side ", "")
     assert p.parallel in (True, False) and (p._lanes is not None) == p.parallel
     assert p.parallel_reason.startswith(f"auto: {'faster' if p.parallel else 'slower'} side by side at start-up")

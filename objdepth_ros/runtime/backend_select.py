@@ -155,7 +155,8 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None
     summary = f"{what} per frame, median of {AUTO_FRAMES}: {text}"
     write_cached_choice(key, {"backend": name, "parallel": parallel, "timings": summary,
                               "when": time.strftime("%Y-%m-%d %H:%M")}, cache)
-    why = f"auto: measured on {cpu}, {threads} thread(s): {summary}"
+    how = "auto" if backend == "auto" else "as configured; parallel_networks auto"
+    why = f"{how}: measured on {cpu}, {threads} thread(s): {summary}"
     return BackendChoice(name, why), engines[(name, parallel)], parallel
 
 

@@ -1,16 +1,17 @@
 """DepthNet, PoseNet and ObjectNet at the same time, each on its share of the cores (perception.parallel_networks).
 
-Why: on a small CPU one network does not use two cores well (the paper DepthNet + PoseNet at 640x192 on
-OpenVINO: 313 ms on one AVX2 core, 259 ms on two, where a 2048 matrix product runs 1.9x faster on two), so
-two networks side by side on one core each finish sooner than one after the other on both. A frame's
-networks are independent (PoseNet needs only the previous frame's image), so they run in `lanes`: worker
-threads that each run their networks in turn with their own intra-op thread count, while PyTorch, ONNX
-Runtime and OpenVINO release the GIL inside the network. Each network computes what it computes one after
-the other: the outputs are the same.
+Why: where one network does not use two cores well (PyTorch's kernels on a 2-core AVX2 EPYC gain 1.1-1.5x
+from the second thread), two networks side by side on one core each finish sooner than one after the other
+on both, and a one-thread network has no thread pool to wake or spin. A frame's networks are independent
+(PoseNet needs only the previous frame's image), so they run in `lanes`: worker threads that each run
+their networks in turn with their own intra-op thread count, while PyTorch, ONNX Runtime and OpenVINO
+release the GIL inside the network. Each network computes what it computes one after the other: the
+outputs are the same.
 
-The lanes: DepthNet then PoseNet on one, ObjectNet on the other (the paper networks at one thread each:
-depth + pose ~300 ms, objects ~380 ms); without ObjectNet, DepthNet on one and PoseNet on the other.
-Whether that is faster depends on how well each runtime's kernels use two threads: `auto` measures it.
+The lanes: DepthNet then PoseNet on one, ObjectNet on the other; without ObjectNet, DepthNet on one and
+PoseNet on the other. Their loads are uneven (DepthNet ~2x PoseNet), so where a runtime uses the second
+thread well (ONNX Runtime and OpenVINO there: 1.6-1.8x) side by side can lose: `auto` measures it
+(docs/node.md, "Networks side by side and int8").
 """
 
 from __future__ import annotations

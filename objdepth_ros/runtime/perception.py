@@ -237,7 +237,7 @@ class Perception:
             self.backend_choice, self.engine, self.parallel = select_backend(self, log)
             if measure:
                 fast = "faster" if self.parallel else "slower"
-                self.parallel_reason = f"auto: {fast} side by side at start-up (backend: {self.backend_choice.reason})"
+                self.parallel_reason = f"auto: {fast} side by side at start-up, timings on the backend line"
         if not self.parallel and self._lanes is not None:
             self._lanes.close()
             self._lanes, self.lane_plan = None, None
