@@ -1,15 +1,17 @@
 """DepthNet, PoseNet and ObjectNet at the same time, each on its share of the cores (perception.parallel_networks).
 
-Why: on a small CPU one network does not use two cores well (the paper DepthNet + PoseNet at 640x192 on
-OpenVINO: 313 ms on one AVX2 core, 259 ms on two, where a 2048 matrix product runs 1.9x faster on two), so
-two networks side by side on one core each finish sooner than one after the other on both. A frame's
-networks are independent (PoseNet needs only the previous frame's image), so they run in `lanes`: worker
-threads that each run their networks in turn with their own intra-op thread count, while PyTorch, ONNX
-Runtime and OpenVINO release the GIL inside the network. Each network computes what it computes one after
-the other: the outputs are the same.
+Why: where one network does not use two cores well (PyTorch's kernels on a 2-core AVX2 EPYC gain 1.1-1.5x
+from the second thread), two networks side by side on one core each finish sooner than one after the other
+on both, and a one-thread network has no thread pool to wake or spin. A frame's networks are independent
+(PoseNet needs only the previous frame's image), so they run in `lanes`: worker threads that each run
+their networks in turn with their own intra-op thread count, while PyTorch, ONNX Runtime and OpenVINO
+release the GIL inside the network. Each network computes what it computes one after the other: the
+outputs are the same.
 
-The lanes: DepthNet then PoseNet on one, ObjectNet on the other (the paper networks at one thread each:
-depth + pose ~300 ms, objects ~380 ms); without ObjectNet, DepthNet on one and PoseNet on the other.
+The lanes: DepthNet then PoseNet on one, ObjectNet on the other; without ObjectNet, DepthNet on one and
+PoseNet on the other. Their loads are uneven (DepthNet ~2x PoseNet), so where a runtime uses the second
+thread well (ONNX Runtime and OpenVINO there: 1.6-1.8x) side by side can lose: `auto` measures it
+(docs/node.md, "Networks side by side and int8").
 """
 
 from __future__ import annotations
@@ -44,9 +46,11 @@ def plan_lanes(threads: int, objects: bool) -> LanePlan:
     return LanePlan(lanes, (first, max(1, threads - first)))
 
 
-def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[bool, str]:
-    """Whether the networks run in lanes, and why. `auto`: on a CPU with at least 2 threads (a GPU runs one
-    network at a time fastest: each already fills it)."""
+def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[bool | None, str]:
+    """Whether the networks run in lanes, and why; None: time both at start-up (runtime.backend_select).
+    `auto` is off on a GPU (one network at a time already fills it) and with 1 thread, and timed on a CPU
+    with more: side by side wins where a network scales poorly with threads (PyTorch here) and can lose
+    where it scales well (OpenVINO int8 here: docs/node.md, "Networks side by side and int8")."""
     if mode not in PARALLEL_CHOICES:
         raise ValueError(f"parallel_networks must be one of {PARALLEL_CHOICES}, got {mode!r}")
     if mode != "auto":
@@ -55,7 +59,7 @@ def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[boo
         return False, f"auto: the networks run on {device}"
     if threads < 2:
         return False, "auto: 1 thread (nothing to share)"
-    return True, f"auto: {threads} threads on the CPU"
+    return None, f"auto: {threads} threads on the CPU, timed at start-up"
 
 
 def _set_threads(n: int) -> None:
