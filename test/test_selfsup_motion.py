@@ -11,6 +11,7 @@ from objdepth_ros.geometry.se3 import make_transform, transform_from_parameters
 from objdepth_ros.selfsup.motion import (
     SCALE_LOSS_WEIGHT,
     StaticTestConfig,
+    depth_scale_loss,
     masked_median,
     motion_magnitude,
     object_motion,
@@ -206,3 +207,25 @@ def test_batch_pooled_scale_loss_is_one_median_scale_for_the_batch():
     assert scale_loss(T.detach(), L_t, L_s, torch.zeros_like(static), pooling="batch").item() == 0.0
     with pytest.raises(ValueError, match="pooling"):
         scale_loss(T.detach(), L_t, L_s, static, pooling="frame")
+
+
+@pytest.mark.parametrize("push", ["depth", "both"])
+def test_depth_scale_loss_moves_log_depth_and_translation_alike_by_the_hand_computed_step(push):
+    depth = torch.tensor([2.0, 4.0, 8.0, 16.0], dtype=torch.float64).reshape(1, 1, 2, 2).requires_grad_()
+    t = torch.tensor([[[0.0, 0.0, 0.5], [0.3, 0.0, 0.4]]], dtype=torch.float64, requires_grad=True)
+    k = torch.tensor(2.0, dtype=torch.float64)
+    loss = depth_scale_loss(depth, t, k, weight=0.1, push=push)
+    terms = 2 if push == "both" else 1
+    assert float(loss) == pytest.approx(terms * 0.1 * np.log(2.0), rel=1e-12)  # 0.1 |log 2| per term
+    loss.backward()
+    # d/dD of 0.1 |log D - c - log 2| at log D = c, mean over 4 pixels: -0.1 / (4 D): every log depth steps alike
+    np.testing.assert_allclose((depth.grad * depth).detach().numpy().ravel(), [-0.025] * 4, rtol=1e-12)
+    if push == "depth":
+        assert t.grad is None or float(t.grad.abs().max()) == 0.0
+    else:  # along each translation, -0.1 / (2 |t|) per unit of log |t|: the same step as the depth's
+        dlog_t = (t.grad * t).sum(-1)
+        np.testing.assert_allclose(dlog_t.detach().numpy().ravel(), [-0.05, -0.05], rtol=1e-12)
+        perpendicular = t.grad - (t.grad * t).sum(-1, keepdim=True) * t / (t * t).sum(-1, keepdim=True)
+        assert float(perpendicular.abs().max()) < 1e-15  # the direction of t is left alone
+    with pytest.raises(ValueError, match="loss.scale_push"):
+        depth_scale_loss(depth, t, k, weight=0.1, push="translation")

@@ -231,11 +231,14 @@ def test_only_objects_the_static_test_finds_moving_take_their_own_warp(object_wa
         assert warped[:, :, 0].any() and "objects/static" not in logs  # no-scale without a static test
 
 
-def test_scale_target_from_object_depth_trains_and_logs_its_factor(drive, tmp_path):
+@pytest.mark.parametrize("push", ["depth", "both"])
+def test_scale_target_from_object_depth_trains_and_logs_its_factor(drive, tmp_path, push):
     cfg = TrainConfig.from_dict(tiny_config("no-joint", steps=2, objects={"source": "gt"},
-                                            loss={"scale_target": "depth"}))
+                                            loss={"scale_target": "depth", "scale_push": push}))
     assert Trainer(cfg, [drive], tmp_path, show_progress=False).run() == 0
     metrics = [m for m in RunFolder(tmp_path).read_metrics() if "loss/scale" in m]
     assert len(metrics) == 2 and all(m["scale/depth_factor"] > 0 and m["loss/scale"] > 0 for m in metrics)
     with pytest.raises(ValueError, match="loss.scale_target"):
         TrainConfig.from_dict(tiny_config("full", loss={"scale_target": "size"}))
+    with pytest.raises(ValueError, match="loss.scale_push"):
+        TrainConfig.from_dict(tiny_config("full", loss={"scale_push": "translation"}))

@@ -39,6 +39,8 @@ from ..geometry.se3 import invert_transform, rotation_angle
 from .losses import photometric_error
 from .warp import relative_object_transforms, synthesize_view
 
+SCALE_PUSHES = ("depth", "both")  # what the object-depth scale loss moves: the depth, or depth and translation
+
 SCALE_LOSS_WEIGHT = 0.05  # beta (paper Sec. III-D)
 
 
@@ -265,6 +267,28 @@ def depth_scale_factor(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: t
     if not values:
         return torch.ones((), dtype=box_depth.dtype, device=depth.device), 0
     return torch.stack(values).median(), len(values)
+
+
+def depth_scale_loss(depth: torch.Tensor, translation: torch.Tensor, k: torch.Tensor, weight: float,
+                     push: str = "depth") -> torch.Tensor:
+    """The scale loss of `scale_target: depth`: weight |log D - log(k D.detach())| averaged over the pixels,
+    which moves every log depth by the same step toward k times itself; with push "both" also weight
+    |log|t| - log(k |t|.detach())| over the translations, so depth and translation move together along the
+    one direction the photometric loss cannot see (D and t scaled alike warp every pixel the same).
+
+    depth (B, 1, H, W), translation (..., 3) PoseNet's, k the batch's factor (`depth_scale_factor`).
+    Pushing the translations alone ran away (docs/training.md): k is measured on the depth, which then has
+    to follow the translation through the photometric loss, and where it lags the push never stops.
+    """
+    if push not in SCALE_PUSHES:
+        raise ValueError(f"loss.scale_push must be one of {SCALE_PUSHES}, got '{push}'")
+    log_d = torch.log(depth)
+    log_k = torch.log(k).to(log_d.dtype)
+    loss = (log_d - log_d.detach() - log_k).abs().mean()
+    if push == "both":
+        log_t = torch.log(torch.linalg.vector_norm(translation, dim=-1).clamp(min=1e-9))
+        loss = loss + (log_t - log_t.detach() - log_k.to(log_t.dtype)).abs().mean()
+    return weight * loss
 
 
 def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

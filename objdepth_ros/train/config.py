@@ -25,7 +25,7 @@ from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..resources import ResourceError, config_file
 from ..selfsup.losses import PhotometricConfig
-from ..selfsup.motion import SCALE_LOSS_WEIGHT, StaticTestConfig
+from ..selfsup.motion import SCALE_LOSS_WEIGHT, SCALE_PUSHES, StaticTestConfig
 from .augment import AugmentConfig
 from .modes import MODES, OBJECT_SOURCES
 from .windows import WindowConfig
@@ -75,6 +75,8 @@ class LossConfig:
     scale_target: str = "centre"  # what the static objects say the camera did: centre (c_s - R c_t), pose (the
     # paper's tran(L_s L_t^-1)); or depth: one factor k per batch from the boxes' depth against the predicted
     # depth on their pixels, every object, and the loss beta |log D - log(k D.detach())| on the depth (docs/training.md)
+    scale_push: str = "depth"  # scale_target depth only: depth (the loss moves the depth) or both (depth and
+    # PoseNet's translation together, the direction the photometric loss is blind to; selfsup.motion.depth_scale_loss)
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
 
@@ -188,6 +190,8 @@ class TrainConfig:
             raise ValueError(f"loss.object_warp must be moving or all, got '{self.loss.object_warp}'")
         if self.loss.scale_target not in ("centre", "pose", "depth"):
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
+        if self.loss.scale_push not in SCALE_PUSHES:
+            raise ValueError(f"loss.scale_push must be one of {SCALE_PUSHES}, got '{self.loss.scale_push}'")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.mode == "baseline":

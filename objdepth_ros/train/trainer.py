@@ -42,7 +42,7 @@ from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
-from ..selfsup.motion import cuboid_depth, depth_scale_factor, scale_loss, static_test
+from ..selfsup.motion import cuboid_depth, depth_scale_factor, depth_scale_loss, scale_loss, static_test
 from . import distributed as dist_utils
 from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
@@ -353,10 +353,8 @@ class Trainer(TrainingLoop):
                 box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
                 k, n = depth_scale_factor(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
                                           cfg.loss.static_test.min_pixels)
-                # the push acts on the depth it measures (all pixels, one factor): pushing the translations
-                # instead ran away in the demo (t grew 1000x while the depth, which k measures, did not follow)
-                log_d = torch.log(depths[0])
-                sl = weight * (log_d - log_d.detach() - torch.log(k)).abs().mean() if n else (log_d * 0.0).sum()
+                sl = (depth_scale_loss(depths[0], T[..., :3, 3], k, weight, cfg.loss.scale_push) if n
+                      else (depths[0] * 0.0).sum())
                 logs["scale/depth_factor"] = float(k)
             else:
                 L_t = objs.L_t[:, None].expand_as(objs.L_s)
