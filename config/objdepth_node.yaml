@@ -58,7 +58,9 @@ objdepth:
       max_gap_s: 1.0                        # a longer gap between frames resets the window and tracks (s)
       min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
       static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
-      scale_correction: true                # rescale depth and PoseNet translation from static objects (live)
+      scale_correction: true                # rescale depth and PoseNet translation from the objects (live)
+      scale_source: motion                  # where the scale comes from: motion (static objects' pose changes) | depth (the boxes' depth on their pixels)
+      min_object_pixels: 20                 # scale_source depth: depth pixels a box must cover to count
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)

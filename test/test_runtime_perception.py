@@ -95,6 +95,32 @@ def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(mode
     np.testing.assert_allclose(r.twist[2], np.linalg.norm(r.T_t_to_s[:3, 3]) / 0.1, rtol=0.05)
 
 
+class ShrunkOracle(Oracle):
+    """The oracle whose DepthNet and PoseNet share one wrong scale, as a scale-free pair does."""
+
+    pose_scale = 0.6
+
+    def _depth(self, x):
+        return super()._depth(x) * np.float32(self.pose_scale)
+
+
+def test_scale_from_box_depth_is_right_from_the_first_frame_and_makes_depth_and_odometry_metric(models, drive):
+    p = ShrunkOracle(models, PerceptionConfig(scale_source="depth"))
+    for k, frame in enumerate(drive):
+        r = p.feed(frame)
+        # the boxes' depth over DepthNet's on their pixels: 1 / 0.6, also on the first frame (no motion needed)
+        assert r.scale == pytest.approx(1 / 0.6, rel=0.01), k
+        truth = cv2.resize(np.nan_to_num(frame.depth, nan=80.0), p.input_size, interpolation=cv2.INTER_NEAREST)
+        np.testing.assert_allclose(r.prediction.depth, truth, rtol=0.01)
+        T_gt = np.linalg.inv(drive[0].T_odom_camera) @ frame.T_odom_camera
+        np.testing.assert_allclose(r.prediction.T_odom_camera[:3, 3], T_gt[:3, 3], atol=0.02 * max(k, 1))
+    assert p.counters["scale_updates"] == len(drive)
+    p = ShrunkOracle(models, PerceptionConfig(scale_source="depth", scale_correction=False))
+    assert p.feed(drive[0]).scale == 1.0 and p.counters["scale_updates"] == 0
+    with pytest.raises(ValueError, match="perception.scale_source"):
+        PerceptionConfig(scale_source="lidar").validate()
+
+
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):
     p = Oracle(models, PerceptionConfig(max_gap_s=0.5))
     for frame in drive[:5]:

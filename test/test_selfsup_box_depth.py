@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
-from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor
+from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, render_cuboids
 from objdepth_ros.synth.config import SynthConfig
 from objdepth_ros.synth.world import generate_drive
 
@@ -73,3 +73,43 @@ def test_depth_scale_factor_is_the_median_over_objects_of_their_median_ratio():
     assert n == 1 and k.item() == pytest.approx(2.0)  # objects 2 and 3 have too few pixels
     k, n = depth_scale_factor(depth, box_depth * float("nan"), slot, 3)
     assert n == 0 and k.item() == 1.0
+
+
+def test_render_cuboids_keeps_the_nearest_box_where_two_overlap():
+    poses = object_pose(torch.tensor([[0.0, 0.0, 10.0], [4.0, 0.0, 20.0]], dtype=F64), torch.zeros(2, dtype=F64))
+    size = torch.tensor([[4.0, 1.5, 2.0], [4.0, 1.5, 2.0]], dtype=F64)
+    depth, slot = render_cuboids(poses, size, K, 64, 128)
+    assert depth[32, 64].item() == pytest.approx(9.0, abs=1e-12) and slot[32, 64].item() == 1  # the near box
+    # the far box spans u 74.5..95.6 on row 32, the near one 41.8..86: where both are, the near one wins
+    assert slot[32, 80].item() == 1 and slot[32, 90].item() == 2
+    assert torch.allclose(depth[slot == 2], torch.tensor(19.0, dtype=F64))
+    assert slot[0, 0].item() == 0 and torch.isnan(depth[0, 0])
+    # alone, each box renders as cuboid_depth does on its own slot
+    alone, _ = render_cuboids(poses[1:], size[1:], K, 64, 128)
+    assert torch.equal(torch.isfinite(alone), torch.isfinite(_one_box([4.0, 0.0, 20.0], 0.0)))
+    empty, none = render_cuboids(poses[:0], size[:0], K, 64, 128)
+    assert torch.isnan(empty).all() and not none.any()
+
+
+def test_render_cuboids_of_the_true_boxes_is_the_rendered_depth_where_a_car_is_in_front():
+    cfg = SynthConfig()
+    cfg.frames = 3
+    cfg.camera.width, cfg.camera.height = 192, 64
+    checked = 0
+    for frame in generate_drive(cfg, 3):
+        boxes = [o for o in frame.objects if o.track_id > 0 and o.center[2] > 1.0]
+        if not boxes:
+            continue
+        L = torch.stack([torch.from_numpy(o.pose()) for o in boxes])
+        size = torch.tensor(np.stack([o.size for o in boxes]))
+        depth, slot = render_cuboids(L, size, torch.from_numpy(frame.K), *frame.instances.shape)
+        ids = np.array([0] + [o.track_id for o in boxes])[slot.numpy()]
+        car = (slot.numpy() > 0) & (frame.instances == ids) & np.isfinite(frame.depth)
+        # where the nearest box's car is what the camera sees, the box gives that car's exact depth
+        rel = np.abs(depth.numpy()[car] / frame.depth[car] - 1)
+        assert np.median(rel) < 5e-4, np.median(rel)
+        # and the nearest box is the car the camera sees on nearly all of the pixels of a car
+        seen = np.isin(frame.instances, [o.track_id for o in boxes]) & (slot.numpy() > 0)
+        assert car.sum() > 0.9 * seen.sum()
+        checked += int(car.sum())
+    assert checked > 100

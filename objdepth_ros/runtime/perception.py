@@ -12,7 +12,10 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
    object implies a camera translation t_i. The scale s that makes most objects agree with the PoseNet
    translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over those inliers
    give this frame's scale; a filter in log space smooths it over time (a running mean over the first
-   frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. Objects whose
+   frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. With
+   `scale_source: depth` the frame's estimate is instead the cuboids' depth against DepthNet's on the pixels
+   each box covers (median over objects of the median ratio; every object, moving or not, from the first
+   frame on), the measurement of training's `scale_target: depth`. Objects whose
    smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed` are moving;
 5. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
 6. one scale for every output: DepthNet and PoseNet learn one joint scale (view synthesis only sees depth
@@ -51,11 +54,12 @@ from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
-from ..selfsup.motion import motion_magnitude, object_motion
+from ..selfsup.motion import depth_scale_factor, motion_magnitude, object_motion, render_cuboids
 from .backends import BACKENDS, BackendChoice, OnnxEngine
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
 
 DEVICES = ("cpu", "cuda", "auto")
+SCALE_SOURCES = ("motion", "depth")  # where the scale correction comes from (PerceptionConfig.scale_source)
 
 
 @dataclass
@@ -71,7 +75,9 @@ class PerceptionConfig:
     max_gap_s: float = 1.0  # a longer gap between frames resets the window and tracks
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
     static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
-    scale_correction: bool = True  # correct PoseNet's translation scale from static objects
+    scale_correction: bool = True  # correct the depth and PoseNet's translation scale from the objects
+    scale_source: str = "motion"  # motion: static objects' pose changes; depth: the boxes' depth on their pixels
+    min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
@@ -106,6 +112,10 @@ class PerceptionConfig:
             if w <= 0 or h <= 0 or w % 32 or h % 32:
                 raise ValueError(f"perception.input_size must be positive multiples of 32, got {self.input_size}")
             self.input_size = (w, h)
+        if self.scale_source not in SCALE_SOURCES:
+            raise ValueError(f"perception.scale_source must be one of {SCALE_SOURCES}, got {self.scale_source!r}")
+        if self.min_object_pixels < 1:
+            raise ValueError(f"perception.min_object_pixels must be >= 1, got {self.min_object_pixels}")
         if self.max_scale_step <= 1:
             raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
         for name in ("max_gap_s", "static_speed", "min_translation"):
@@ -388,6 +398,8 @@ class Perception:
                                               timings)
         t = time.perf_counter()
         net_depth = depth
+        if self.config.scale_source == "depth":
+            self._scale_from_depth(depth, K_net, objects)
 
         dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0
         T = None
@@ -444,7 +456,7 @@ class Perception:
         cfg = self.config
         t_T = T_raw[:3, 3]
         norm2 = float(t_T @ t_T)
-        if cfg.scale_correction and pairs and norm2 >= cfg.min_translation**2:
+        if cfg.scale_source == "motion" and cfg.scale_correction and pairs and norm2 >= cfg.min_translation**2:
             # camera translation implied by each object, if it were static: tran(L_s L_t^-1)
             implied = np.stack([(s.pose() @ np.linalg.inv(t.pose()))[:3, 3] for t, s in pairs])
             candidates = implied @ t_T / norm2
@@ -462,14 +474,36 @@ class Perception:
                     best = (key, inliers)
             if best is not None:
                 inl = best[1]
-                s_frame = float(np.clip((implied[inl] @ t_T).mean() / norm2, lo, hi))
-                # running mean over the first updates, then an exponential filter
-                w = max(cfg.scale_filter, 1.0 / (self.counters["scale_updates"] + 1))
-                self.scale = float(math.exp((1 - w) * math.log(self.scale) + w * math.log(s_frame)))
-                self.counters["scale_updates"] += 1
+                self._update_scale((implied[inl] @ t_T).mean() / norm2)
         T = T_raw.copy()
         T[:3, 3] *= self.applied_scale
         return T
+
+    def _scale_from_depth(self, depth: np.ndarray, K_net: np.ndarray, objects: list[ObjectBox]) -> None:
+        """This frame's scale from the cuboids' depth against DepthNet's on the pixels each box covers (the
+        nearest box where two overlap): the median over objects of their median ratio, as training's
+        `scale_target: depth` measures it. Moving objects count too: a box's depth needs no static world."""
+        cfg = self.config
+        if not cfg.scale_correction or not objects:
+            return
+        h, w = depth.shape
+        K_d = scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1])
+        L = torch.from_numpy(np.stack([o.pose() for o in objects]))
+        size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
+        box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
+        k, n = depth_scale_factor(torch.from_numpy(depth.astype(np.float64))[None, None], box_depth[None, None],
+                                  slot[None], len(objects), cfg.min_object_pixels)
+        if n:
+            self._update_scale(float(k))
+
+    def _update_scale(self, s_frame: float) -> None:
+        """Fold one frame's estimate, clipped to [s / max_scale_step, s * max_scale_step], into the log-space
+        filter: a running mean over the first updates, then exponential with weight `scale_filter`."""
+        cfg = self.config
+        s_frame = float(np.clip(s_frame, self.scale / cfg.max_scale_step, self.scale * cfg.max_scale_step))
+        w = max(cfg.scale_filter, 1.0 / (self.counters["scale_updates"] + 1))
+        self.scale = float(math.exp((1 - w) * math.log(self.scale) + w * math.log(s_frame)))
+        self.counters["scale_updates"] += 1
 
     def _label_motion(self, T: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> None:
         """Track ids from the previous frame; speed from V = L_s^-1 T_t->s L_t; moving above static_speed."""

@@ -224,20 +224,10 @@ def batch_scale_error(t: torch.Tensor, t_obj: torch.Tensor, static: torch.Tensor
     return (t - s * ref).abs().sum(-1).mean()
 
 
-def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map: torch.Tensor) -> torch.Tensor:
-    """Depth (B, 1, H, W) at which each pixel's ray enters the cuboid of its slot (NaN for background
-    pixels and rays that miss): the visible surface a detected box predicts, for `depth_scale_factor`.
-
-    L (B, N, 4, 4) box poses (camera from box), size (B, N, 3) l, h, w along the box's x, y, z (as
-    `geometry.cuboid.box_corners`), K (B, 3, 3), slot_map (B, H, W) with 0 = background, i + 1 = slot i.
-    Slab intersection in the box frame; rays are K^-1 [u, v, 1], so the ray parameter is the depth.
-    """
-    B, H, W = slot_map.shape
-    pix = pixel_grid(H, W, L.dtype, L.device).T[None]  # (1, HW, 3), the warp's pixel convention
-    rays = pix @ torch.linalg.inv(K.to(L.dtype)).transpose(-1, -2)  # (B, HW, 3), z = 1
-    slot = (slot_map.reshape(B, -1) - 1).clamp(min=0)
-    Lp = L.gather(1, slot[..., None, None].expand(B, H * W, 4, 4))
-    half = size.gather(1, slot[..., None].expand(B, H * W, 3)) / 2
+def _ray_entry_depth(Lp: torch.Tensor, half: torch.Tensor, rays: torch.Tensor) -> torch.Tensor:
+    """Depth at which each ray (..., 3) with z = 1 enters the box of pose Lp (..., 4, 4) (camera from box)
+    and half size half (..., 3); NaN where it misses or the box is behind. Slab intersection in the box
+    frame; since the rays have z = 1, the ray parameter is the depth."""
     R, c = Lp[..., :3, :3], Lp[..., :3, 3]
     o = -(R.transpose(-1, -2) @ c[..., None])[..., 0]  # camera centre in the box frame
     d = (R.transpose(-1, -2) @ rays[..., None])[..., 0]
@@ -245,8 +235,51 @@ def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map:
     t1, t2 = (-half - o) / d, (half - o) / d
     near = torch.minimum(t1, t2).amax(-1)
     far = torch.maximum(t1, t2).amin(-1)
-    hit = (slot_map.reshape(B, -1) > 0) & (near <= far) & (near > 0)
-    return torch.where(hit, near, torch.full_like(near, float("nan"))).reshape(B, 1, H, W)
+    return torch.where((near <= far) & (near > 0), near, torch.full_like(near, float("nan")))
+
+
+def _pixel_rays(K: torch.Tensor, H: int, W: int, dtype: torch.dtype) -> torch.Tensor:
+    """K^-1 [u, v, 1] (..., HW, 3) in the warp's pixel convention, for K (..., 3, 3)."""
+    pix = pixel_grid(H, W, dtype, K.device).T
+    return pix @ torch.linalg.inv(K.to(dtype)).transpose(-1, -2)
+
+
+def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map: torch.Tensor) -> torch.Tensor:
+    """Depth (B, 1, H, W) at which each pixel's ray enters the cuboid of its slot (NaN for background
+    pixels and rays that miss): the visible surface a detected box predicts, for `depth_scale_factor`.
+
+    L (B, N, 4, 4) box poses (camera from box), size (B, N, 3) l, h, w along the box's x, y, z (as
+    `geometry.cuboid.box_corners`), K (B, 3, 3), slot_map (B, H, W) with 0 = background, i + 1 = slot i.
+    """
+    B, H, W = slot_map.shape
+    rays = _pixel_rays(K[:, None], H, W, L.dtype)[:, 0]  # (B, HW, 3)
+    slot = (slot_map.reshape(B, -1) - 1).clamp(min=0)
+    Lp = L.gather(1, slot[..., None, None].expand(B, H * W, 4, 4))
+    half = size.gather(1, slot[..., None].expand(B, H * W, 3)) / 2
+    near = _ray_entry_depth(Lp, half, rays)
+    near = torch.where(slot_map.reshape(B, -1) > 0, near, torch.full_like(near, float("nan")))
+    return near.reshape(B, 1, H, W)
+
+
+def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int,
+                   width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The cuboids of one image drawn as a depth map with a z-buffer: (depth (H, W), NaN where no box;
+    slot (H, W) long, i + 1 for the nearest box i a pixel's ray enters, 0 for none). For the runtime's
+    scale from object depth, where no instance masks exist: the nearest box stands in for the mask.
+
+    L (N, 4, 4), size (N, 3) as `cuboid_depth`, K (3, 3) of the (height, width) image.
+    """
+    rays = _pixel_rays(K, height, width, L.dtype)  # (HW, 3)
+    if L.shape[0] == 0:
+        return (torch.full((height, width), float("nan"), dtype=L.dtype, device=L.device),
+                torch.zeros(height, width, dtype=torch.long, device=L.device))
+    near = _ray_entry_depth(L[:, None], size[:, None] / 2, rays[None])  # (N, HW)
+    ordered = torch.where(torch.isnan(near), torch.full_like(near, float("inf")), near)
+    depth, nearest = ordered.min(0)
+    hit = torch.isfinite(depth)
+    depth = torch.where(hit, depth, torch.full_like(depth, float("nan")))
+    slot = torch.where(hit, nearest + 1, torch.zeros_like(nearest))
+    return depth.reshape(height, width), slot.reshape(height, width)
 
 
 def depth_scale_factor(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
