@@ -156,7 +156,7 @@ def test_one_scale_depth_points_markers_and_odometry_agree(system, drive, models
                                                                       "odom"))
     _wait(lambda: node.counters["processed"] == len(drive), node.status())
     status = node.status()
-    assert status["scale"] == pytest.approx(2.0, rel=0.01)  # found from the parked cars
+    assert status["scale"] == pytest.approx(2.0, rel=0.01)  # found from the boxes' depth
     k = len(drive) - 1
     truth = drive[k]
     true_depth = cv2.resize(np.nan_to_num(truth.depth, nan=80.0), NET, interpolation=cv2.INTER_NEAREST)

@@ -67,7 +67,7 @@ class Oracle(Perception):
 
 
 def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(models, drive):
-    p = Oracle(models, PerceptionConfig())
+    p = Oracle(models, PerceptionConfig(scale_source="motion"))
     assert sum(o.moving for o in visible(drive[0].objects)) >= 2  # the drive has moving and parked cars
     assert sum(not o.moving for o in visible(drive[0].objects)) >= 2
     track_map: dict[int, int] = {}
@@ -122,7 +122,7 @@ def test_scale_from_box_depth_is_right_from_the_first_frame_and_makes_depth_and_
 
 
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):
-    p = Oracle(models, PerceptionConfig(max_gap_s=0.5))
+    p = Oracle(models, PerceptionConfig(max_gap_s=0.5, scale_source="motion"))
     for frame in drive[:5]:
         r = p.feed(frame)
     far = r.prediction.T_odom_camera.copy()
@@ -195,7 +195,7 @@ def test_colorize_depth_is_warm_near_and_black_where_invalid():
 def test_objects_that_agree_with_no_camera_scale_leave_the_scale_alone_and_are_moving(models):
     from objdepth_ros.records import ObjectBox
 
-    p = Perception(models, PerceptionConfig())
+    p = Perception(models, PerceptionConfig(scale_source="motion"))
     size, box = np.array([4.0, 1.5, 1.7]), np.array([10.0, 10.0, 50.0, 40.0])
     src = ObjectBox("Car", 3, np.array([0.0, 1.0, 20.0]), size, 0.0, box)
     tgt = ObjectBox("Car", -1, np.array([5.0, 1.0, 19.0]), size, 0.0, box)  # crossed 5 m in 0.1 s

@@ -118,7 +118,7 @@ PARAMS: tuple[Param, ...] = (
     Param("perception.scale_correction", _P.scale_correction,
           "rescale depth and PoseNet translation from the objects (off: the networks' own scale)", live=True),
     Param("perception.scale_source", _P.scale_source,
-          "scale from: motion (static objects' pose changes) | depth (the boxes' depth on their pixels)"),
+          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes)"),
     Param("perception.min_object_pixels", _P.min_object_pixels,
           "scale_source depth: depth pixels a box must cover to count"),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),

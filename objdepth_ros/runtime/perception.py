@@ -76,7 +76,7 @@ class PerceptionConfig:
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
     static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
     scale_correction: bool = True  # correct the depth and PoseNet's translation scale from the objects
-    scale_source: str = "motion"  # motion: static objects' pose changes; depth: the boxes' depth on their pixels
+    scale_source: str = "depth"  # depth: the boxes' depth on their pixels; motion: static objects' pose changes
     min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
