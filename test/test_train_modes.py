@@ -242,3 +242,25 @@ def test_scale_target_from_object_depth_trains_and_logs_its_factor(drive, tmp_pa
         TrainConfig.from_dict(tiny_config("full", loss={"scale_target": "size"}))
     with pytest.raises(ValueError, match="loss.scale_push"):
         TrainConfig.from_dict(tiny_config("full", loss={"scale_push": "translation"}))
+
+
+def test_init_starts_an_object_mode_from_a_baseline_run_at_fifty_times_its_depth(drive, objnet, tmp_path):
+    base = tmp_path / "baseline"
+    assert Trainer(TrainConfig.from_dict(tiny_config("baseline", steps=2)), [drive], base, show_progress=False).run() == 0
+    ckpt = base / "checkpoints" / "last.pt"
+    baseline, _ = load_checkpoint(ckpt)
+    tuned = Trainer(TrainConfig.from_dict({**tiny_config("no-scale", steps=1, objects={"pretrained": objnet}),
+                                           "init": str(ckpt)}), [drive], tmp_path / "tuned", show_progress=False)
+    for name in ("depth", "pose"):
+        want, got = getattr(baseline, name).state_dict(), getattr(tuned.models, name).state_dict()
+        assert all(torch.equal(want[k], got[k]) for k in want), name
+    # the same weights in the object mode's units (objects.scale 0.02): depth 50x the baseline's
+    x = torch.rand(1, 3, 64, 128)
+    with torch.no_grad():
+        d_base = baseline.depth.to_depth(baseline.depth(x)[0])
+        tuned.models.depth.eval()
+        d_obj = tuned.models.depth.to_depth(tuned.models.depth(x)[0])
+    torch.testing.assert_close(d_obj, d_base / 0.02, rtol=1e-5, atol=0)
+    with pytest.raises(CheckpointError, match="'depth'"):
+        wider = tiny_config("baseline", steps=1, model_overrides={"depth": {"width": 0.5}})
+        Trainer(TrainConfig.from_dict({**wider, "init": str(ckpt)}), [drive], tmp_path / "other", show_progress=False)

@@ -44,6 +44,8 @@ def register(subparsers) -> None:
     p.add_argument("--mode", choices=MODES, help="baseline | no-scale | no-joint | full (default: the config's)")
     p.add_argument("--objects-checkpoint", metavar="CKPT", help="pretrained ObjectNet (objdepth train-objects)")
     p.add_argument("--objects-source", choices=OBJECT_SOURCES, help="objectnet detections or gt boxes (oracle)")
+    p.add_argument("--init", metavar="CKPT", help="start DepthNet and PoseNet from this checkpoint (e.g. a baseline "
+                   "run, fine-tuned here with objects); new runs only")
     p.set_defaults(func=run_train)
 
     q = subparsers.add_parser(
@@ -55,11 +57,13 @@ def register(subparsers) -> None:
 
 
 def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
-    """Apply --mode, --objects-checkpoint and --objects-source (train only)."""
+    """Apply --mode, --objects-checkpoint, --objects-source and --init (train only)."""
     if getattr(args, "mode", None):
         cfg = replace(cfg, mode=args.mode)
     if getattr(args, "objects_checkpoint", None):
         cfg = replace(cfg, objects=replace(cfg.objects, pretrained=args.objects_checkpoint))
+    if getattr(args, "init", None):
+        cfg = replace(cfg, init=str(Path(args.init).resolve()))
     if getattr(args, "objects_source", None):
         cfg = replace(cfg, objects=replace(cfg.objects, source=args.objects_source))
     if getattr(args, "imagenet_weights", None):

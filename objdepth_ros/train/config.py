@@ -119,6 +119,9 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     objects: ObjectsTrainConfig = field(default_factory=ObjectsTrainConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    init: str | None = None  # checkpoint whose DepthNet and PoseNet start a new run, e.g. a baseline run to
+    # fine-tune with objects (`objdepth train --init`): in the object modes its depth and translation come out
+    # 1 / objects.scale times larger, the paper's "right scale to be 50" (docs/training.md)
     base_dir: str = "."  # folder the model path is resolved against (the YAML's folder)
 
     @property

@@ -209,6 +209,8 @@ class Trainer(TrainingLoop):
         self.schedule = Schedule.build(config, self.steps_per_epoch, steps)
         self.total_steps = self.schedule.total
         self.models = self.build_networks()
+        if config.init and not resume:
+            self._load_init(config.init)
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -221,6 +223,12 @@ class Trainer(TrainingLoop):
         self._wrapped_once = False
 
     # -- setup ------------------------------------------------------------------------------------------
+
+    def _load_init(self, path: str) -> None:
+        """DepthNet and PoseNet weights from another run's checkpoint (`init`); their outputs take this run's
+        depth range and translation scale (in the object modes 1 / objects.scale times the baseline's)."""
+        load_weights(self.models, read_checkpoint(path), ("depth", "pose"))
+        self.warn(f"DepthNet and PoseNet start from {path}")
 
     def _load_pretrained_objects(self) -> None:
         path = self.cfg.objects.pretrained
