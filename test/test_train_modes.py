@@ -246,7 +246,8 @@ def test_scale_target_from_object_depth_trains_and_logs_its_factor(drive, tmp_pa
 
 def test_init_starts_an_object_mode_from_a_baseline_run_at_fifty_times_its_depth(drive, objnet, tmp_path):
     base = tmp_path / "baseline"
-    assert Trainer(TrainConfig.from_dict(tiny_config("baseline", steps=2)), [drive], base, show_progress=False).run() == 0
+    first = Trainer(TrainConfig.from_dict(tiny_config("baseline", steps=2)), [drive], base, show_progress=False)
+    assert first.run() == 0
     ckpt = base / "checkpoints" / "last.pt"
     baseline, _ = load_checkpoint(ckpt)
     tuned = Trainer(TrainConfig.from_dict({**tiny_config("no-scale", steps=1, objects={"pretrained": objnet}),
