@@ -209,10 +209,10 @@ def main() -> int:
             starts[m] = time.time()
             # a resumed run keeps the config it saved (the table's config with its model resolved)
             start = ["--resume"] if (out / m / "checkpoints" / "last.pt").exists() else ["--config", str(cfg_path)]
+            init = ["--init", args.init] if args.init and m != "baseline" else []
             running[m] = objdepth("train", *start, "--data", *train_bags, "--out", str(out / m),
                                   "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
-                                  "--val", test_bags[0], "--no-progress", *extra,
-                                  *(["--init", args.init] if args.init and m != "baseline" else []), threads=args.threads,
+                                  "--val", test_bags[0], "--no-progress", *extra, *init, threads=args.threads,
                                   log=out / f"{m}.log")
         for m, p in list(running.items()):
             if p.poll() is not None:
