@@ -53,7 +53,7 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
     html = (report_dir / "report.html").read_text()
     separators = sum(line.startswith("| --- |") for line in report.splitlines())
     assert html.count("<table>") == separators >= 6 and "scale_curve.png" in html
-    for command in ("objdepth synth", "objdepth train-objects", "objdepth train --config", "--mode full",
+    for command in ("objdepth synth", "objdepth train-objects", "objdepth train --config", "--mode full", "--init",
                     "--mode baseline", "objdepth infer", "objdepth eval depth", "objdepth eval odom",
                     "objdepth eval objects", "objdepth viz", "objdepth_node --ros-args", "objdepth play"):
         assert command in report, command

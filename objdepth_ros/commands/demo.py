@@ -26,8 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(what the test suite runs); the numbers mean nothing")
     p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 400)")
     p.add_argument("--depth-steps", type=int, metavar="N",
-                   help="training steps of each depth model (default 600; docs/training.md measures what longer "
+                   help="training steps of the baseline (default 600; docs/training.md measures what longer "
                    "schedules give)")
+    p.add_argument("--finetune-steps", type=int, metavar="N",
+                   help="steps of the full model, the baseline fine-tuned with objects (default 300)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
@@ -52,7 +54,7 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
     from ..demo.pipeline import QUICK, DemoError, DemoSettings, run_demo
 
     settings = QUICK if args.quick else DemoSettings()
-    for name in ("objects_steps", "depth_steps"):
+    for name in ("objects_steps", "depth_steps", "finetune_steps"):
         value = getattr(args, name)
         if value is not None and value < 1:
             print(f"objdepth demo: --{name.replace('_', '-')} must be at least 1, got {value}", file=sys.stderr)

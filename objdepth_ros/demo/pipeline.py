@@ -51,7 +51,8 @@ class DemoSettings:
     train_frames: int = 100
     test_frames: int = 50
     objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
-    depth_steps: int = 600  # each of full and baseline
+    depth_steps: int = 600  # the baseline (Monodepth2), from scratch
+    finetune_steps: int = 300  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
@@ -60,7 +61,7 @@ class DemoSettings:
 
 
 QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2, 3), train_frames=6, test_frames=5,
-                     objects_steps=2, depth_steps=2, viz_every=2, replay_rate=4.0, train_config="")
+                     objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0, train_config="")
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
 QUICK_MODEL = {
@@ -163,13 +164,17 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
                       ["train-objects", *common, "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
                       [lay.checkpoint(lay.objnet)], list(lay.train)))
     objnet = lay.checkpoint(lay.objnet)
-    for model in MODELS:
-        argv = ["train", *common, "--out", str(lay.run(model)), "--steps", str(s.depth_steps), "--mode", model]
+    baseline = lay.checkpoint(lay.run("baseline"))
+    for model in MODELS:  # the baseline first: full starts from it
+        steps_n = s.depth_steps if model == "baseline" else s.finetune_steps
+        argv = ["train", *common, "--out", str(lay.run(model)), "--steps", str(steps_n), "--mode", model]
         inputs = list(lay.train)
+        name = f"depth + pose training, mode {model}"
         if model != "baseline":
-            argv += ["--objects-checkpoint", str(objnet)]
-            inputs.append(objnet)
-        steps.append(Step(f"depth + pose training, mode {model}", argv, [lay.checkpoint(lay.run(model))], inputs))
+            argv += ["--objects-checkpoint", str(objnet), "--init", str(baseline)]
+            inputs += [objnet, baseline]
+            name = f"mode {model}: the baseline fine-tuned with objects"
+        steps.append(Step(name, argv, [lay.checkpoint(lay.run(model))], inputs))
     for model in MODELS:
         for test in lay.test:
             out = lay.pred(model, test)

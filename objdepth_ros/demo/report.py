@@ -194,8 +194,9 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
           f"Synthetic drives at {w}x{h}: {len(settings.train_seeds)} for training (seeds "
           f"{', '.join(map(str, settings.train_seeds))}, {settings.train_frames} frames each), "
           f"{len(settings.test_seeds)} held out for testing (seeds {', '.join(map(str, settings.test_seeds))}, "
-          f"{settings.test_frames} frames each). ObjectNet pretrained {settings.objects_steps} steps; both depth "
-          f"models trained {settings.depth_steps} steps with {Path(settings.train_config).name}. Short schedules: "
+          f"{settings.test_frames} frames each). ObjectNet pretrained {settings.objects_steps} steps; the baseline "
+          f"trained {settings.depth_steps} steps, then fine-tuned with objects for {settings.finetune_steps} steps "
+          f"into the full model, both with {Path(settings.train_config).name}. Short schedules: "
           "these numbers show the system working end to end, not the paper's converged results.")
     depth = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "depth")))}
     odom = {m: r for m in ("baseline", "full") if (r := _load(lay.eval_json(m, "odom")))}
