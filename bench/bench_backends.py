@@ -6,12 +6,12 @@ installed here: PyTorch fp32 (NCHW, as `precision: auto` resolves on a CPU witho
 adds PyTorch bf16 channels-last), ONNX Runtime (CPU provider) and OpenVINO (CPU, f32). Each also runs
 "parallel" (runtime.parallel: the networks side by side in lanes with a share of the threads each; the
 single-network rows then give one network on its lane's share, depth+pose has DepthNet and PoseNet side by
-side), and the ONNX backends run "int8" (DepthNet, PoseNet and ObjectNet from ONNX Runtime's static QDQ
-int8 files, runtime.int8, calibrated on the synthetic frames: random weights, so the accuracy cost is not
-measured here, `objdepth export --int8` measures it; OpenVINO runs the same QDQ files). The variants run
-interleaved, one call each in turn, so machine load hits them alike; the table gives medians. "pipeline"
-is `Perception.process` on real synthetic frames (resize, networks, decoding with NMS at score threshold
-0.5, tracking, scale correction). FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); the share
+side), and the ONNX backends run "int8" (DepthNet and PoseNet from ONNX Runtime's static QDQ int8 files,
+runtime.int8, calibrated on the synthetic frames: random weights, so the accuracy cost is not measured
+here; ObjectNet stays fp32; OpenVINO runs the same QDQ files). The variants run interleaved, one call each
+in turn, so machine load hits them alike; the table gives medians. "pipeline" is `Perception.process` on
+real synthetic frames (resize, networks, decoding with NMS at score threshold 0.5, tracking, scale
+correction). FLOPs from torch.utils.flop_counter (multiply-add = 2 FLOPs); the share
 of peak is against `--core-peak` GFLOP/s times the threads (default 95 per core: 2 AVX2 cores ~ 190 GFLOP/s
 fp32 FMA).
 
@@ -37,7 +37,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -146,16 +145,12 @@ def bench_model(label: str, config: ModelConfig, args: argparse.Namespace, drive
     manifests = {"fp32": manifest}
     if args.int8 and available("onnxruntime"):
         t0 = time.perf_counter()
-        def tensors(frames_size):
-            return [np.ascontiguousarray(cv2.resize(f.image, frames_size, interpolation=cv2.INTER_AREA)
-                                         .transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
-
-        calib = tensors(size)
-        files = quantize_files(folder, calib, tensors(osize))
+        calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
+        files = quantize_files(folder, calib)
         accept_int8(folder, files, {"calibration_frames": len(calib), "source": "bench_backends.py: synthetic "
                                     "frames, random weights; accuracy not measured"})
         manifests["int8"] = int8_manifest(read_manifest(folder), folder)
-        print(f"{label}: int8 DepthNet, PoseNet and ObjectNet calibrated on {len(calib)} frames in "
+        print(f"{label}: int8 DepthNet and PoseNet calibrated on {len(calib)} frames in "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
     modes = (False, True) if args.parallel else (False,)
     variants: dict[str, dict[str, Callable]] = {}
@@ -218,7 +213,7 @@ def main() -> int:
     parser.add_argument("--no-parallel", dest="parallel", action="store_false",
                         help="leave out the parallel rows (networks side by side in lanes)")
     parser.add_argument("--no-int8", dest="int8", action="store_false",
-                        help="leave out the int8 rows (ONNX Runtime static int8 DepthNet, PoseNet and ObjectNet)")
+                        help="leave out the int8 rows (ONNX Runtime static int8 DepthNet and PoseNet)")
     parser.add_argument("--frames", type=int, default=16,
                         help="synthetic frames: the pipeline drive, the int8 calibration (default 16; int8 needs 16)")
     parser.add_argument("--models", nargs="+", default=["paper", "lite"], choices=("paper", "lite"))

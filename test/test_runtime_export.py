@@ -248,19 +248,7 @@ def test_int8_is_measured_kept_or_refused_and_runs(exported, models, drive, tmp_
     report = int8.quantize_export(folder, calib, held, force=True)
     assert report["accepted"] and report["calibration_frames"] == 16 and report["heldout_frames"] == 3
     assert report["abs_rel_fp32"] > 0 and report["abs_rel_int8"] > 0 and report["pose_max_abs_diff"] >= 0
-    assert set(read_manifest(folder)["int8"]["files"]) == {"depth", "pose"} and "objects" not in report
-    # with the checkpoint's networks ObjectNet is quantized too, and judged by its detections' AP
-    monkeypatch.setattr(int8, "MAX_ABS_REL_LOSS", 10.0)
-    monkeypatch.setattr(int8, "MAX_AP_LOSS", -1.0)  # the AP must rise by a point: ObjectNet refused alone
-    report = int8.quantize_export(folder, calib, held, models=models)
-    assert report["accepted"] and not report["objects"]["accepted"]
     assert set(read_manifest(folder)["int8"]["files"]) == {"depth", "pose"}
-    assert not (folder / "objects.int8.onnx").exists()
-    monkeypatch.setattr(int8, "MAX_AP_LOSS", 100.0)
-    report = int8.quantize_export(folder, calib, held, models=models)
-    ap = report["objects"]["bev_ap_r40_moderate_iou05"]
-    assert report["objects"]["accepted"] and 0 <= ap["fp32"] <= 100 and 0 <= ap["int8"] <= 100
-    assert read_manifest(folder)["int8"]["files"]["objects"]["file"] == "objects.int8.onnx"
     p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", onnx_dir=str(folder), int8=True))
     assert "int8" in p.backend_choice.reason
     ref = Perception(copy.deepcopy(models), PerceptionConfig(precision="fp32"))

@@ -37,8 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-check", action="store_true", help="skip the comparison with PyTorch")
     p.add_argument("--int8", action="store_true",
                    help="also int8 DepthNet and PoseNet (ONNX Runtime static quantization), kept only if abs rel on "
-                   "--heldout worsens by at most 2 %% relative, and int8 ObjectNet, kept only if its BEV AP at IoU "
-                   "0.5 there drops by at most 1 point (use them with int8: true / objdepth infer --int8)")
+                   "--heldout worsens by at most 2 %% relative (use them with int8: true / objdepth infer --int8)")
     p.add_argument("--calib", type=Path, metavar="BAG", help="with --int8: calibration frames (>= 16) from this bag")
     p.add_argument("--heldout", type=Path, metavar="BAG",
                    help="with --int8: a drive with ground-truth depth, other than the calibration one "
@@ -82,15 +81,13 @@ def _int8(args: argparse.Namespace) -> int:
     import torch
 
     from ..bag.schema import BagSchemaError
-    from ..model.checkpoint import CheckpointError, load_checkpoint
     from ..runtime.backends import BackendError
-    from ..runtime.int8 import MAX_AP_LOSS, Int8Error, quantize_export
+    from ..runtime.int8 import Int8Error, quantize_export
 
     try:
-        models, _ = load_checkpoint(args.checkpoint)
         r = quantize_export(args.out, args.calib, args.heldout, threads=torch.get_num_threads(),
-                            force=args.force_int8, models=models)
-    except (Int8Error, BackendError, BagSchemaError, CheckpointError, FileNotFoundError, ValueError) as exc:
+                            force=args.force_int8)
+    except (Int8Error, BackendError, BagSchemaError, FileNotFoundError, ValueError) as exc:
         print(f"objdepth export: {exc}", file=sys.stderr)
         return 1
     print(f"objdepth export: int8 depth/pose kept (calibrated on {r['calibration_frames']} frames in "
@@ -100,13 +97,6 @@ def _int8(args: argparse.Namespace) -> int:
           f"{r['depth_ms']['int8']:.0f} ms, "
           f"PoseNet {r['pose_ms']['fp32']:.0f} -> {r['pose_ms']['int8']:.0f} ms ({r['threads']} thread(s))",
           file=sys.stderr)
-    o = r.get("objects")
-    if o:
-        ap = o["bev_ap_r40_moderate_iou05"]
-        verdict = "kept" if o["accepted"] else f"not kept (limit -{MAX_AP_LOSS:g} point), ObjectNet stays fp32"
-        print(f"objdepth export: int8 ObjectNet {verdict}: BEV AP|R40 moderate at IoU 0.5 {ap['fp32']:.1f} fp32 -> "
-              f"{ap['int8']:.1f} int8 on the held-out drive; {o['ms']['fp32']:.0f} -> {o['ms']['int8']:.0f} ms",
-              file=sys.stderr)
     return 0
 
 

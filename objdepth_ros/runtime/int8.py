@@ -6,13 +6,9 @@ per-channel int8 weights, uint8 activations), and measures on `heldout_bag` (a d
 e.g. `objdepth synth --seed 102`) the abs rel of fp32 and int8 depth against the ground truth (metric, no
 scaling, evaluation mask 1e-3 < gt < 80 m), the pose difference, and both latencies. The int8 files enter the
 manifest only when abs rel worsens by at most MAX_ABS_REL_LOSS relative (or with `force`); otherwise they
-are removed and Int8Error says by how much. Given the checkpoint's `models` (for the anchors and the
-decoding), ObjectNet is quantized too, on the calibration frames at its own input size, and its cost
-measured as the change of BEV AP|R40 moderate at IoU 0.5 on the held-out drive's ground-truth boxes (fp32
-against int8, the same decoding and NMS); it is kept only if that AP drops by at most MAX_AP_LOSS points
-(its scores feed the NMS threshold, so a shift in them is what this measures). `quantize_files` and
-`accept_int8` are the steps without the bags (bench/bench_backends.py calibrates on synthetic frames in
-memory).
+are removed and Int8Error says by how much. ObjectNet stays fp32 (its scores feed NMS thresholds).
+`quantize_files` and `accept_int8` are its two steps without the bags (bench/bench_backends.py calibrates
+on synthetic frames in memory).
 """
 
 from __future__ import annotations
@@ -30,7 +26,6 @@ from .onnx_export import MANIFEST, file_sha256, read_manifest
 
 MIN_CALIB_FRAMES = 16
 MAX_ABS_REL_LOSS = 0.02  # refuse int8 if abs rel grows by more than 2 % of the fp32 abs rel
-MAX_AP_LOSS = 1.0  # refuse int8 ObjectNet if BEV AP|R40 moderate at IoU 0.5 drops by more than 1 point
 
 
 class Int8Error(RuntimeError):
@@ -88,12 +83,10 @@ def abs_rel(pred: np.ndarray, gt: np.ndarray, max_depth: float = 80.0) -> tuple[
     return float((np.abs(pred[m] - gt[m]) / gt[m]).sum()), int(m.sum())
 
 
-def quantize_files(folder: str | Path, calib: list[np.ndarray],
-                   objects_calib: list[np.ndarray] | None = None) -> dict[str, dict[str, Any]]:
+def quantize_files(folder: str | Path, calib: list[np.ndarray]) -> dict[str, dict[str, Any]]:
     """Write depth.int8.onnx and pose.int8.onnx of the export in `folder`, calibrated on `calib` ((1, 3, h, w)
-    float32 RGB in [0, 1] at the export's input size, at least MIN_CALIB_FRAMES; PoseNet on consecutive pairs),
-    and objects.int8.onnx when `objects_calib` (the same at the objects' input size) is given and the export
-    has ObjectNet; returns their manifest entries (not yet in the manifest: `accept_int8`)."""
+    float32 RGB in [0, 1] at the export's input size, at least MIN_CALIB_FRAMES; PoseNet on consecutive pairs);
+    returns their manifest entries (not yet in the manifest: `accept_int8`)."""
     if len(calib) < MIN_CALIB_FRAMES:
         raise Int8Error(f"{len(calib)} calibration frames; int8 calibration needs at least {MIN_CALIB_FRAMES}")
     folder = Path(folder)
@@ -101,35 +94,8 @@ def quantize_files(folder: str | Path, calib: list[np.ndarray],
     _quantize(folder / "depth.onnx", folder / "depth.int8.onnx", [{"image": x} for x in calib])
     _quantize(folder / "pose.onnx", folder / "pose.int8.onnx",
               [{"earlier": a, "later": b} for a, b in zip(calib, calib[1:])])
-    names = ["depth", "pose"]
-    if objects_calib is not None and "objects" in manifest["files"]:
-        _quantize(folder / "objects.onnx", folder / "objects.int8.onnx", [{"image": x} for x in objects_calib])
-        names.append("objects")
     return {name: {**manifest["files"][name], "file": f"{name}.int8.onnx",
-                   "sha256": file_sha256(folder / f"{name}.int8.onnx")} for name in names}
-
-
-def detection_ap(engine: OnnxEngine, models: Any, frames: list[tuple[np.ndarray, Any]]) -> float:
-    """BEV AP|R40 moderate at IoU 0.5 of the first class, over `frames` ((1, 3, h, w) input at the objects'
-    size, the bag frame with its K and ground-truth objects), for `engine`'s ObjectNet decoded by `models`."""
-    import torch
-
-    from ..evaluation.detection import LOOSE_OVERLAP, Boxes, evaluate_detection
-    from ..model.anchors import STRIDE
-    from ..model.objects import ObjectOutputs
-
-    gt, dt = [], []
-    for x, frame in frames:
-        oh, ow = x.shape[2:]
-        cls, box2d, box3d = (torch.from_numpy(a) for a in engine.objects(x))
-        out = ObjectOutputs(cls, box2d, box3d, (oh // STRIDE, ow // STRIDE), (ow, oh))
-        size = (frame.image.shape[1], frame.image.shape[0])
-        dt.append(Boxes.from_objects(models.objects.decode(out, frame.K, size)[0].objects))
-        gt.append(Boxes.from_objects(frame.objects))
-    cls = models.config.objects.classes[0]
-    res = evaluate_detection(gt, dt, classes=(cls,), metrics=("bev",), min_overlaps=LOOSE_OVERLAP,
-                             compute_aos=False)
-    return float(res.ap(cls, "bev", "moderate") or 0.0)
+                   "sha256": file_sha256(folder / f"{name}.int8.onnx")} for name in ("depth", "pose")}
 
 
 def accept_int8(folder: str | Path, files: dict[str, dict[str, Any]], report: dict[str, Any]) -> None:
@@ -141,9 +107,8 @@ def accept_int8(folder: str | Path, files: dict[str, dict[str, Any]], report: di
 
 
 def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str | Path, threads: int = 1,
-                    force: bool = False, max_calib: int = 64, models: Any = None) -> dict[str, Any]:
-    """Quantize DepthNet and PoseNet of the export in `folder`, and ObjectNet with the checkpoint's `models`
-    (module docstring); returns the int8 report."""
+                    force: bool = False, max_calib: int = 64) -> dict[str, Any]:
+    """Quantize DepthNet and PoseNet of the export in `folder` (module docstring); returns the int8 report."""
     import cv2
 
     require("onnxruntime")
@@ -158,11 +123,8 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
     if not heldout or heldout[0][1].depth is None:
         raise Int8Error(f"held-out bag {heldout_bag} has no ground-truth depth to measure the int8 cost on; "
                         "give a drive with /gt/depth (objdepth synth)")
-    with_objects = models is not None and "objects" in manifest["files"]
-    objects_size = tuple(manifest.get("objects_input_size", (w, h)))
-    objects_calib = [x for x, _ in bag_tensors(calib_bag, objects_size, max_calib)] if with_objects else None
     t0 = time.perf_counter()
-    files = quantize_files(folder, calib, objects_calib)
+    files = quantize_files(folder, calib)
     seconds = time.perf_counter() - t0
     fp32 = OnnxEngine("onnxruntime", folder, {**manifest, "files": {k: manifest["files"][k] for k in files}}, threads)
     int8 = OnnxEngine("onnxruntime", folder, {**manifest, "files": files}, threads)
@@ -194,18 +156,6 @@ def quantize_export(folder: str | Path, calib_bag: str | Path, heldout_bag: str 
         "pose_ms": {"fp32": time_frames(lambda: fp32.pose(x, x)), "int8": time_frames(lambda: int8.pose(x, x))},
         "accepted": False,
     }
-    if with_objects:
-        held_objects = bag_tensors(heldout_bag, objects_size)
-        ap = {"fp32": detection_ap(fp32, models, held_objects), "int8": detection_ap(int8, models, held_objects)}
-        x_obj = held_objects[0][0]
-        report["objects"] = {
-            "bev_ap_r40_moderate_iou05": ap, "ap_change": ap["int8"] - ap["fp32"],
-            "ms": {"fp32": time_frames(lambda: fp32.objects(x_obj)), "int8": time_frames(lambda: int8.objects(x_obj))},
-            "accepted": ap["int8"] - ap["fp32"] >= -MAX_AP_LOSS or force,
-        }
-        if not report["objects"]["accepted"]:  # DepthNet and PoseNet may still be kept: only ObjectNet goes
-            (folder / "objects.int8.onnx").unlink(missing_ok=True)
-            files = {k: v for k, v in files.items() if k != "objects"}
     if report["abs_rel_change"] > MAX_ABS_REL_LOSS and not force:
         for name in files:
             (folder / f"{name}.int8.onnx").unlink(missing_ok=True)
