@@ -34,17 +34,22 @@ def test_ray_enters_the_box_at_its_near_face_by_hand():
     assert hits.numel() > 100 and torch.allclose(hits.min(), torch.tensor(9.0, dtype=F64))
 
 
-def test_cuboid_depth_of_the_true_boxes_is_the_rendered_depth_of_the_cars():
+def _frames_with_boxes(keep):
+    """Frames of a 3-frame 192x64 synthetic drive with their cars that `keep` accepts: (frame, boxes, L, size)."""
     cfg = SynthConfig()
     cfg.frames = 3
     cfg.camera.width, cfg.camera.height = 192, 64
-    checked = 0
     for frame in generate_drive(cfg, 3):
-        boxes = [o for o in frame.objects if o.track_id > 0 and (frame.instances == o.track_id).any()]
-        if not boxes:
-            continue
-        L = torch.stack([torch.from_numpy(o.pose()) for o in boxes])[None]
-        size = torch.tensor(np.stack([o.size for o in boxes]))[None]
+        boxes = [o for o in frame.objects if o.track_id > 0 and keep(frame, o)]
+        if boxes:
+            L = torch.stack([torch.from_numpy(o.pose()) for o in boxes])
+            yield frame, boxes, L, torch.tensor(np.stack([o.size for o in boxes]))
+
+
+def test_cuboid_depth_of_the_true_boxes_is_the_rendered_depth_of_the_cars():
+    checked = 0
+    for frame, boxes, L, size in _frames_with_boxes(lambda f, o: (f.instances == o.track_id).any()):
+        L, size = L[None], size[None]
         slot = torch.zeros(1, *frame.instances.shape, dtype=torch.long)
         for i, o in enumerate(boxes):
             slot[0][torch.from_numpy(frame.instances.astype(np.int64)) == o.track_id] = i + 1
@@ -92,16 +97,8 @@ def test_render_cuboids_keeps_the_nearest_box_where_two_overlap():
 
 
 def test_render_cuboids_of_the_true_boxes_is_the_rendered_depth_where_a_car_is_in_front():
-    cfg = SynthConfig()
-    cfg.frames = 3
-    cfg.camera.width, cfg.camera.height = 192, 64
     checked = 0
-    for frame in generate_drive(cfg, 3):
-        boxes = [o for o in frame.objects if o.track_id > 0 and o.center[2] > 1.0]
-        if not boxes:
-            continue
-        L = torch.stack([torch.from_numpy(o.pose()) for o in boxes])
-        size = torch.tensor(np.stack([o.size for o in boxes]))
+    for frame, boxes, L, size in _frames_with_boxes(lambda f, o: o.center[2] > 1.0):
         depth, slot = render_cuboids(L, size, torch.from_numpy(frame.K), *frame.instances.shape)
         ids = np.array([0] + [o.track_id for o in boxes])[slot.numpy()]
         car = (slot.numpy() > 0) & (frame.instances == ids) & np.isfinite(frame.depth)
