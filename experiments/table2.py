@@ -154,8 +154,9 @@ def main() -> int:
     ap.add_argument("--forward-init", type=float, help="override pose.forward_init (0: Monodepth2's start)")
     ap.add_argument("--val-every", type=int, default=250, help="steps between learning-curve points")
     ap.add_argument("--objects-checkpoint", help="a pretrained ObjectNet to use instead of pretraining one")
-    ap.add_argument("--init", help="start the object modes' DepthNet and PoseNet from this checkpoint (a baseline "
-                    "run: `objdepth train --init`); their budget is then --steps on top of that run's")
+    ap.add_argument("--init", help="start every mode's DepthNet and PoseNet from this checkpoint (a baseline run: "
+                    "`objdepth train --init`; for `baseline` itself that is its control: the same steps without "
+                    "objects); the budget is then --steps on top of that run's")
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     ap.add_argument("--objects-source", default="gt", choices=("gt", "objectnet"))
     ap.add_argument("--pretrain-steps", type=int, default=2000)
@@ -209,7 +210,7 @@ def main() -> int:
             starts[m] = time.time()
             # a resumed run keeps the config it saved (the table's config with its model resolved)
             start = ["--resume"] if (out / m / "checkpoints" / "last.pt").exists() else ["--config", str(cfg_path)]
-            init = ["--init", args.init] if args.init and m != "baseline" else []
+            init = ["--init", args.init] if args.init else []
             running[m] = objdepth("train", *start, "--data", *train_bags, "--out", str(out / m),
                                   "--mode", m, "--steps", str(args.steps), "--threads", str(args.threads),
                                   "--val", test_bags[0], "--no-progress", *extra, *init, threads=args.threads,
