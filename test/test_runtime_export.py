@@ -184,7 +184,9 @@ def test_auto_exports_measures_caches_and_logs(models, drive, tmp_path):
 
 
 def test_weight_swap_reexports_the_onnx_networks(models, drive):
-    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", precision="fp32"))
+    # the networks' own depth: the scale correction would fold two frames' estimates into one side only
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", precision="fp32",
+                                                           scale_correction=False))
     f = drive[0]
     before = p.process(f.stamp_ns, f.image, f.K, f.frame_id).prediction.depth
     new = copy.deepcopy(models)
@@ -196,7 +198,8 @@ def test_weight_swap_reexports_the_onnx_networks(models, drive):
     assert p.swaps == 1 and p.last_swap_s > 0
     p.reset()
     after = p.process(f.stamp_ns + 10**8, f.image, f.K, f.frame_id).prediction.depth
-    ref = Perception(new, PerceptionConfig(precision="fp32")).process(f.stamp_ns, f.image, f.K, f.frame_id)
+    ref = Perception(new, PerceptionConfig(precision="fp32", scale_correction=False)).process(
+        f.stamp_ns, f.image, f.K, f.frame_id)
     assert (np.abs(after - before) / before).max() > 0.1  # the swap changed the ONNX outputs
     assert (np.abs(after - ref.prediction.depth) / ref.prediction.depth).max() < TOL
 
