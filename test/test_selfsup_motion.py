@@ -216,7 +216,7 @@ def test_depth_scale_loss_moves_log_depth_and_translation_alike_by_the_hand_comp
     k = torch.tensor(2.0, dtype=torch.float64)
     loss = depth_scale_loss(depth, t, k, weight=0.1, push=push)
     terms = 2 if push == "both" else 1
-    assert float(loss) == pytest.approx(terms * 0.1 * np.log(2.0), rel=1e-12)  # 0.1 |log 2| per term
+    assert float(loss.detach()) == pytest.approx(terms * 0.1 * np.log(2.0), rel=1e-12)  # 0.1 |log 2| per term
     loss.backward()
     # d/dD of 0.1 |log D - c - log 2| at log D = c, mean over 4 pixels: -0.1 / (4 D): every log depth steps alike
     np.testing.assert_allclose((depth.grad * depth).detach().numpy().ravel(), [-0.025] * 4, rtol=1e-12)
