@@ -223,9 +223,9 @@ def test_depth_scale_loss_moves_log_depth_and_translation_alike_by_the_hand_comp
     if push == "depth":
         assert t.grad is None or float(t.grad.abs().max()) == 0.0
     else:  # along each translation, -0.1 / (2 |t|) per unit of log |t|: the same step as the depth's
-        dlog_t = (t.grad * t).sum(-1)
-        np.testing.assert_allclose(dlog_t.detach().numpy().ravel(), [-0.05, -0.05], rtol=1e-12)
-        perpendicular = t.grad - (t.grad * t).sum(-1, keepdim=True) * t / (t * t).sum(-1, keepdim=True)
+        g, tv = t.grad, t.detach()
+        np.testing.assert_allclose((g * tv).sum(-1).numpy().ravel(), [-0.05, -0.05], rtol=1e-12)
+        perpendicular = g - (g * tv).sum(-1, keepdim=True) * tv / (tv * tv).sum(-1, keepdim=True)
         assert float(perpendicular.abs().max()) < 1e-15  # the direction of t is left alone
     with pytest.raises(ValueError, match="loss.scale_push"):
         depth_scale_loss(depth, t, k, weight=0.1, push="translation")
