@@ -30,6 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "schedules give)")
     p.add_argument("--finetune-steps", type=int, metavar="N",
                    help="steps of the full model, the baseline fine-tuned with objects (default 300)")
+    p.add_argument("--train-frames", type=int, metavar="N",
+                   help="frames per training drive (default 100; 200: a better ObjectNet, docs/demo.md)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
@@ -54,7 +56,7 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
     from ..demo.pipeline import QUICK, DemoError, DemoSettings, run_demo
 
     settings = QUICK if args.quick else DemoSettings()
-    for name in ("objects_steps", "depth_steps", "finetune_steps"):
+    for name in ("objects_steps", "depth_steps", "finetune_steps", "train_frames"):
         value = getattr(args, name)
         if value is not None and value < 1:
             print(f"objdepth demo: --{name.replace('_', '-')} must be at least 1, got {value}", file=sys.stderr)

@@ -48,7 +48,7 @@ class DemoSettings:
     size: tuple[int, int] = (640, 192)  # rendered drives = ObjectNet's input (depth networks: 192x64)
     train_seeds: tuple[int, ...] = (11, 12, 13, 14)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
-    train_frames: int = 100
+    train_frames: int = 100  # per training drive; 200: a better ObjectNet, worse depth (docs/demo.md)
     test_frames: int = 50
     objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
     depth_steps: int = 600  # the baseline (Monodepth2), from scratch
