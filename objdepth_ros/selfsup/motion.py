@@ -252,7 +252,7 @@ def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map:
     `geometry.cuboid.box_corners`), K (B, 3, 3), slot_map (B, H, W) with 0 = background, i + 1 = slot i.
     """
     B, H, W = slot_map.shape
-    rays = _pixel_rays(K[:, None], H, W, L.dtype)[:, 0]  # (B, HW, 3)
+    rays = _pixel_rays(K, H, W, L.dtype)  # (B, HW, 3)
     slot = (slot_map.reshape(B, -1) - 1).clamp(min=0)
     Lp = L.gather(1, slot[..., None, None].expand(B, H * W, 4, 4))
     half = size.gather(1, slot[..., None].expand(B, H * W, 3)) / 2
@@ -269,10 +269,10 @@ def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height:
 
     L (N, 4, 4), size (N, 3) as `cuboid_depth`, K (3, 3) of the (height, width) image.
     """
-    rays = _pixel_rays(K, height, width, L.dtype)  # (HW, 3)
     if L.shape[0] == 0:
         return (torch.full((height, width), float("nan"), dtype=L.dtype, device=L.device),
                 torch.zeros(height, width, dtype=torch.long, device=L.device))
+    rays = _pixel_rays(K, height, width, L.dtype)  # (HW, 3)
     near = _ray_entry_depth(L[:, None], size[:, None] / 2, rays[None])  # (N, HW)
     ordered = torch.where(torch.isnan(near), torch.full_like(near, float("inf")), near)
     depth, nearest = ordered.min(0)
