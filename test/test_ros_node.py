@@ -331,7 +331,12 @@ def test_online_finetuning_steps_swaps_weights_and_writes_a_loadable_checkpoint(
     assert any(not torch.equal(before[k], after[k]) for k in before)
     models, meta = load_checkpoint(ft)
     assert meta["extra"]["online_finetune"]["steps"] >= 1
+    # the status is periodic: the newest one received may have left before the steps; wait for a later one
+    end = time.monotonic() + 30
     status = json.loads(out.wait("finetune/status", 1)[-1].data)
+    while status["steps"] < 1 and time.monotonic() < end:
+        time.sleep(0.05)
+        status = json.loads(out.got["finetune/status"][-1].data)
     assert status["steps"] >= 1 and np.isfinite(status["loss"])
 
 
