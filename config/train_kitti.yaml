@@ -34,6 +34,7 @@ optim:
   lr_factor: 0.1
   batch_size: 6                # the paper's batch (its scale curve's median is over 6 images)
   weight_decay: 0.0
+  head_lr_scale: 1.0            # mode full, joint stage: the ObjectNet head learns at lr * this
 
 run:
   precision: fp32

@@ -41,6 +41,7 @@ optim:
   lr_factor: 0.1
   batch_size: 4
   weight_decay: 0.0
+  head_lr_scale: 1.0           # mode full, joint stage: the ObjectNet head learns at lr * this (docs/training.md)
 
 run:
   precision: auto              # bf16 only where the CPU computes it natively and faster (docs/training.md)

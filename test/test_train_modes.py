@@ -65,6 +65,26 @@ def test_a_few_steps_of_each_mode_lower_the_loss(mode, drive, objnet, tmp_path):
     assert (tmp_path / "checkpoints" / "best.pt").is_file() and (tmp_path / "config.yaml").is_file()
 
 
+def test_head_lr_scale_sets_the_objectnet_heads_step_in_the_joint_stage(drive, objnet, tmp_path):
+    # one joint step (the 4th), the same gradients for both runs: Adam's first update of each weight is
+    # lr * g / (|g| + eps), never more than lr, so the head's largest change scales exactly with its lr.
+    moved = {}
+    for k in (1.0, 10.0):
+        cfg = TrainConfig.from_dict(tiny_config("full", steps=4, schedule={"joint_start": 3},
+                                                optim={"head_lr_scale": k}, objects={"pretrained": objnet}))
+        trainer = Trainer(cfg, [drive], tmp_path / str(k), show_progress=False)
+        before = {n: p.detach().clone() for n, p in trainer.models.objects.head.named_parameters()}
+        assert trainer.run() == 0
+        after = {n: p.detach() for n, p in trainer.models.objects.head.named_parameters()}
+        moved[k] = max(float((after[n] - before[n]).abs().max()) for n in before)
+        lrs = [g["lr"] for g in trainer.optimizer.param_groups]
+        assert lrs == [pytest.approx(cfg.optim.lr), pytest.approx(k * cfg.optim.lr)]
+        assert 0 < moved[k] <= k * cfg.optim.lr * (1 + 1e-5)
+    assert moved[10.0] / moved[1.0] == pytest.approx(10.0, rel=1e-4)
+    with pytest.raises(ValueError, match="optim.head_lr_scale must be > 0"):
+        TrainConfig.from_dict(tiny_config("full", optim={"head_lr_scale": 0}))
+
+
 def test_ground_truth_boxes_as_the_object_source(drive, tmp_path):
     cfg = TrainConfig.from_dict(tiny_config("no-joint", steps=2, objects={"source": "gt"}))
     assert Trainer(cfg, [drive], tmp_path, show_progress=False).run() == 0

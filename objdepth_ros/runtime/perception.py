@@ -262,7 +262,11 @@ class Perception:
     # ------------------------------------------------------------------------------------------ state
 
     def reset(self, odometry: bool = True) -> None:
-        """Forget the window and the tracks (and, with `odometry`, restart odometry at the identity)."""
+        """Forget the window and the tracks (and, with `odometry`, restart odometry at the identity).
+
+        The scale estimate is kept: it is a property of the networks (their joint depth/translation
+        scale), not of the scene, so a bag loop or a gap does not make it wrong.
+        """
         self.window.clear()
         self._speeds.clear()
         if odometry:

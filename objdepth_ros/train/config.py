@@ -50,6 +50,7 @@ class OptimConfig:
     lr_factor: float = 0.1  # multiplier after schedule.lr_drop (1e-4 -> 1e-5)
     batch_size: int = 12  # global batch: split over DDP processes
     weight_decay: float = 0.0
+    head_lr_scale: float = 1.0  # mode full, joint stage: the ObjectNet head learns at lr * this
 
 
 @dataclass
@@ -185,6 +186,9 @@ class TrainConfig:
             raise ValueError(f"schedule.unit must be one of {UNITS}, got '{s.unit}'")
         if s.length <= 0 or not 0 <= s.lr_drop <= s.length or not 0 <= s.joint_start <= s.length:
             raise ValueError(f"need 0 < schedule.length and lr_drop, joint_start in [0, length]; got {s}")
+        if not self.optim.head_lr_scale > 0:
+            raise ValueError(f"optim.head_lr_scale must be > 0 (1: the head learns at optim.lr), "
+                             f"got {self.optim.head_lr_scale}")
         if self.run.precision not in PRECISION_CHOICES:
             raise ValueError(f"run.precision must be one of {PRECISION_CHOICES}, got '{self.run.precision}'")
         if not 0 < self.objects.scale <= 1:

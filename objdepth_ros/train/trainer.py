@@ -257,14 +257,18 @@ class Trainer(TrainingLoop):
     def _make_optimizer(self, joint: bool) -> torch.optim.Optimizer:
         groups = self._trainable(joint)
         o = self.cfg.optim
-        return torch.optim.Adam([{"params": g} for g in groups], lr=o.lr, weight_decay=o.weight_decay)
+        scales = [1.0, o.head_lr_scale]  # depth + pose, then the ObjectNet head (joint stage)
+        return torch.optim.Adam([{"params": g, "lr_scale": k} for g, k in zip(groups, scales)],
+                                lr=o.lr, weight_decay=o.weight_decay)
 
     def before_step(self) -> None:
         """Enter the joint stage when the schedule says so (mode full); (re)wrap for DDP when needed."""
         joint = self.cfg.joint and self.schedule.joint_at(self.step)
         if joint and not self.joint:
             head = self._trainable(True)[1]
-            self.optimizer.add_param_group({"params": head, "lr": self.optimizer.param_groups[0]["lr"]})
+            k = self.cfg.optim.head_lr_scale
+            lr = self.optimizer.param_groups[0]["lr"]
+            self.optimizer.add_param_group({"params": head, "lr": k * lr, "lr_scale": k})
             self.joint = True
             self._wrapped_once = False
         if not self._wrapped_once:
@@ -385,7 +389,7 @@ class Trainer(TrainingLoop):
     def train_step(self, batch: dict) -> dict[str, float]:
         lr = self.schedule.lr_at(self.step)
         for g in self.optimizer.param_groups:
-            g["lr"] = lr
+            g["lr"] = lr * g.setdefault("lr_scale", 1.0)  # checkpoints from before head_lr_scale: 1
         self.models.depth.train()
         self.models.pose.train()
         self.models.objects.eval()
