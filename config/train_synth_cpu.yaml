@@ -59,6 +59,7 @@ loss:
     ssim_weight: 0.85
     smoothness_weight: 1.0e-3
     automask: true
+    camera_candidates: false   # true: camera-only reprojections also compete in the per-pixel minimum (docs/training.md)
   static_test:
     ratio: 1.25
     margin: 0.01

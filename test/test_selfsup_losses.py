@@ -113,6 +113,33 @@ def test_per_pixel_minimum_over_sources_and_automask():
     assert out.automask.all() and out.total.item() == pytest.approx(0.0, abs=1e-12)
 
 
+def test_camera_candidates_let_a_wrong_object_motion_do_no_harm():
+    target, source, depth, K, T = _shift_scene()
+    H, W = target.shape[-2:]
+    # one object over rows 4-9, columns 6-13, whose detected motion is wrong: 3 px sideways in the source
+    slot_map = torch.zeros(1, H, W, dtype=torch.long)
+    slot_map[0, 4:10, 6:14] = 1
+    L_t = torch.eye(4, dtype=torch.float64)[None, None].clone()
+    L_t[0, 0, 2, 3] = 10.0
+    L_s = L_t.clone()[:, None]
+    L_s[0, 0, 0, 0, 3] += 3.0
+    valid = torch.ones(1, 1, 1, dtype=torch.bool)
+
+    def loss(**kwargs):
+        cfg = PhotometricConfig(identity_noise=0.0, **kwargs)
+        return photometric_loss(target, source[:, None], [depth], K, T[:, None], L_t, L_s, valid, slot_map, config=cfg)
+
+    objects, camera = loss(), loss(use_objects=False)
+    both = loss(camera_candidates=True)
+    assert (objects.min_loss[0, 0, 4:10, 6:14] > 1e-3).all()  # the wrong object warp costs error on its pixels
+    np.testing.assert_allclose(camera.min_loss[0, 0, :, : W - 2].numpy(), 0.0, atol=1e-12)  # the true motion
+    # the minimum over the union of candidates is the smaller of the two minima, pixel by pixel
+    np.testing.assert_allclose(both.min_loss.numpy(), torch.minimum(objects.min_loss, camera.min_loss).numpy(),
+                               rtol=0, atol=0)
+    assert both.total.item() == pytest.approx(camera.total.item(), rel=1e-12)  # here the camera warp is exact
+    assert (both.synthesized == objects.synthesized).all()  # the pictures keep the object-aware view
+
+
 def test_scale_weights_and_bad_inputs():
     target, source, depth, K, T = _shift_scene()
     rng = torch.Generator().manual_seed(1)

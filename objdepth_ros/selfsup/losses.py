@@ -18,6 +18,8 @@ constant factor 4, so its beta = 0.05 for the scale loss is taken relative to th
 
 One addition to Monodepth2: reprojections that leave the source image (the `valid` mask of the warp)
 never win the minimum; a pixel with no valid reprojection and no automasking is left out of the mean.
+With `camera_candidates` the camera-only reprojections of the sources join the minimum next to the
+object-aware ones (an option for noisy detections; off by default).
 """
 
 from __future__ import annotations
@@ -83,6 +85,9 @@ class PhotometricConfig:
     automask: bool = True  # identity-reprojection automasking (Monodepth2)
     identity_noise: float = 1e-5  # std of the tie-break noise added to the identity errors
     use_objects: bool = True  # object-aware warping (False: the Monodepth2 baseline)
+    # with objects, each source's camera-only reprojection also competes in the per-pixel minimum, so a pixel
+    # whose detected object motion is wrong is no worse off than without objects (docs/self-supervision.md)
+    camera_candidates: bool = False
     mask_out_of_view: bool = True  # reprojections outside the source image never win the minimum
     padding_mode: str = "border"
 
@@ -175,10 +180,14 @@ def photometric_loss(
                 )
             else:
                 res = synthesize_view(sources[:, j], full_depth, K, T[:, j], padding_mode=cfg.padding_mode)
-            pe = photometric_error(res.image, target, cfg.ssim_weight)
-            if cfg.mask_out_of_view:
-                pe = torch.where(res.valid, pe, torch.full_like(pe, _INVALID))
-            errors.append(pe)
+            views = [res]
+            if objects and cfg.camera_candidates:
+                views.append(synthesize_view(sources[:, j], full_depth, K, T[:, j], padding_mode=cfg.padding_mode))
+            for view in views:
+                pe = photometric_error(view.image, target, cfg.ssim_weight)
+                if cfg.mask_out_of_view:
+                    pe = torch.where(view.valid, pe, torch.full_like(pe, _INVALID))
+                errors.append(pe)
             warped.append(res.image)
         candidates = torch.cat(errors if identity is None else [identity, *errors], 1)
         min_loss, argmin = candidates.min(1, keepdim=True)
