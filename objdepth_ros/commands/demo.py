@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "with the object-aware losses (mode full) and the Monodepth2 baseline (config/train_synth_cpu.yaml), "
         "evaluate both on the test drives (depth, ego-motion, 3D objects), replay a test drive through the "
         "ROS 2 node with recording on, and write OUT/report/report.md and report.html with the tables, the "
-        "scale curve, figures and the exact commands. About 22 minutes on 2 idle CPU cores (estimated; docs/demo.md)",
+        "scale curve, figures and the exact commands. About 14 minutes on 2 idle AVX2 cores (measured; docs/demo.md)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder (default: runs/demo)")
     p.add_argument("--reuse", action="store_true",
