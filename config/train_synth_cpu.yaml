@@ -59,7 +59,9 @@ loss:
     ssim_weight: 0.85
     smoothness_weight: 1.0e-3
     automask: true
-    camera_candidates: false   # true: camera-only reprojections also compete in the per-pixel minimum (docs/training.md)
+    camera_candidates: false   # true: camera-only reprojections also compete in the per-pixel minimum: with
+                               # detections 0.177 vs 0.195 abs rel after 1000 fine-tuning steps, no gain in the
+                               # demo's 300 and 1.5x its step time (docs/training.md)
   static_test:
     ratio: 1.25
     margin: 0.01

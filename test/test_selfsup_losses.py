@@ -138,6 +138,8 @@ def test_camera_candidates_let_a_wrong_object_motion_do_no_harm():
                                rtol=0, atol=0)
     assert both.total.item() == pytest.approx(camera.total.item(), rel=1e-12)  # here the camera warp is exact
     assert (both.synthesized == objects.synthesized).all()  # the pictures keep the object-aware view
+    valid[:] = False  # no object warped: the object-aware view is the camera's, the extra candidate is skipped
+    np.testing.assert_allclose(loss(camera_candidates=True).min_loss.numpy(), camera.min_loss.numpy(), rtol=0, atol=0)
 
 
 def test_scale_weights_and_bad_inputs():

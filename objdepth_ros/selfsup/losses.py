@@ -181,7 +181,8 @@ def photometric_loss(
             else:
                 res = synthesize_view(sources[:, j], full_depth, K, T[:, j], padding_mode=cfg.padding_mode)
             views = [res]
-            if objects and cfg.camera_candidates:
+            if objects and cfg.camera_candidates and (object_valid is None or object_valid[:, j].any()):
+                # (with no object warped from this source, the object-aware view is the camera's already)
                 views.append(synthesize_view(sources[:, j], full_depth, K, T[:, j], padding_mode=cfg.padding_mode))
             for view in views:
                 pe = photometric_error(view.image, target, cfg.ssim_weight)
