@@ -4,7 +4,8 @@ Monodepth2's networks come from a checkout of nianticlabs/monodepth2 given with 
 there, not copied: ResNet18 encoder + depth decoder, and the separate ResNet18 pose encoder on two stacked
 frames + pose decoder, random weights, as its trainer builds them with `--pose_model_type separate_resnet`);
 it needs torchvision, which this project does not. Ours are the paper networks (config/model_paper.yaml)
-on PyTorch fp32 and, where installed, exported to ONNX Runtime and OpenVINO (runtime.onnx_export). Every
+on PyTorch fp32 and, where installed, exported to ONNX Runtime and OpenVINO (runtime.onnx_export), fp32 and
+int8 (runtime.int8's static QDQ files, calibrated on 16 synthetic frames; random weights). Every
 variant runs one call in turn, so machine load hits them alike; medians of `--repeats`.
 
     OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. VENV/bin/python bench/bench_monodepth2.py --md2 ../monodepth2 \\
@@ -26,12 +27,16 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.backends import OnnxEngine, available, cpu_model
+from objdepth_ros.runtime.int8 import accept_int8, int8_manifest, quantize_files
 from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
+from objdepth_ros.synth.config import config_from_dict
+from objdepth_ros.synth.world import generate_drive
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,8 +61,8 @@ def monodepth2_calls(md2: Path, size: tuple[int, int]) -> Callable[[], None]:
     return call
 
 
-def ours_calls(size: tuple[int, int], threads: int) -> dict[str, Callable[[], None]]:
-    """This project's paper DepthNet + PoseNet: PyTorch fp32 and each installed ONNX backend."""
+def ours_calls(size: tuple[int, int], threads: int, int8: bool) -> dict[str, Callable[[], None]]:
+    """This project's paper DepthNet + PoseNet: PyTorch fp32 and each installed ONNX backend (fp32, int8)."""
     data = ModelConfig.from_yaml(ROOT / "config" / "model_paper.yaml").to_dict()
     data["input_size"] = list(size)
     data.setdefault("objects", {})["input_size"] = list(size)
@@ -75,11 +80,18 @@ def ours_calls(size: tuple[int, int], threads: int) -> dict[str, Callable[[], No
     if backends:
         folder = Path(tempfile.mkdtemp(prefix="bench_md2_"))
         export_onnx(models, folder)
-        files = read_manifest(folder)
+        manifests = {"fp32": read_manifest(folder)}
+        if int8 and available("onnxruntime"):  # the node's int8 files: static QDQ, calibrated on synthetic frames
+            drive = generate_drive(config_from_dict({"frames": 16, "camera": {"width": size[0], "height": size[1]}}), 3)
+            calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
+            accept_int8(folder, quantize_files(folder, calib), {"calibration_frames": len(calib),
+                        "source": "bench_monodepth2.py: synthetic frames, random weights; accuracy not measured"})
+            manifests["int8"] = int8_manifest(read_manifest(folder), folder)
         xn, yn = x.numpy(), y.numpy()
         for backend in backends:
-            engine = OnnxEngine(backend, folder, files, threads)
-            calls[f"ours, {backend} fp32"] = (lambda e: lambda: (e.depth_disp(xn), e.pose(yn, xn)))(engine)
+            for arithmetic, files in manifests.items():
+                engine = OnnxEngine(backend, folder, files, threads)
+                calls[f"ours, {backend} {arithmetic}"] = (lambda e: lambda: (e.depth_disp(xn), e.pose(yn, xn)))(engine)
     return calls
 
 
@@ -89,6 +101,7 @@ def main() -> int:
     ap.add_argument("--sizes", nargs="+", default=["640x192", "320x96"])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--no-int8", action="store_true", help="leave out the int8 rows (ONNX Runtime's QDQ files)")
     ap.add_argument("--out", type=Path, help="write the rows as JSON here")
     args = ap.parse_args()
     if not (args.md2 / "networks" / "resnet_encoder.py").is_file():
@@ -97,7 +110,8 @@ def main() -> int:
     rows = []
     for text in args.sizes:
         size = tuple(int(v) for v in text.lower().split("x"))
-        variants = {"Monodepth2, PyTorch fp32": monodepth2_calls(args.md2, size), **ours_calls(size, args.threads)}
+        variants = {"Monodepth2, PyTorch fp32": monodepth2_calls(args.md2, size),
+                    **ours_calls(size, args.threads, not args.no_int8)}
         times: dict[str, list[float]] = {name: [] for name in variants}
         for call in variants.values():  # warm-up
             call()
