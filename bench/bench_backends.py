@@ -62,6 +62,16 @@ def gflops(fn: Callable[[], object]) -> float:
     return counter.get_total_flops() / 1e9
 
 
+def synthetic_int8(folder: Path, drive: list, bench: str) -> dict:
+    """Quantise the exported DepthNet and PoseNet in `folder` (runtime.int8's static QDQ files) calibrated
+    on the synthetic `drive`'s frames; the int8 manifest. Random weights: the accuracy is not measured."""
+    calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
+    report = {"calibration_frames": len(calib), "source": f"{bench}: synthetic frames, random weights; accuracy "
+              "not measured"}
+    accept_int8(folder, quantize_files(folder, calib), report)
+    return int8_manifest(read_manifest(folder), folder)
+
+
 def torch_calls(models, precision: str, size: tuple[int, int], osize: tuple[int, int]) -> dict[str, Callable]:
     """The four network parts on PyTorch in `precision` (bf16: channels-last with bf16 weights)."""
     cl = precision == "bf16"
@@ -145,12 +155,8 @@ def bench_model(label: str, config: ModelConfig, args: argparse.Namespace, drive
     manifests = {"fp32": manifest}
     if args.int8 and available("onnxruntime"):
         t0 = time.perf_counter()
-        calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
-        files = quantize_files(folder, calib)
-        accept_int8(folder, files, {"calibration_frames": len(calib), "source": "bench_backends.py: synthetic "
-                                    "frames, random weights; accuracy not measured"})
-        manifests["int8"] = int8_manifest(read_manifest(folder), folder)
-        print(f"{label}: int8 DepthNet and PoseNet calibrated on {len(calib)} frames in "
+        manifests["int8"] = synthetic_int8(folder, drive, "bench_backends.py")
+        print(f"{label}: int8 DepthNet and PoseNet calibrated on {len(drive)} frames in "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
     modes = (False, True) if args.parallel else (False,)
     variants: dict[str, dict[str, Callable]] = {}

@@ -27,13 +27,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
+from bench_backends import synthetic_int8  # this folder (run as a script)
 
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.runtime.backends import OnnxEngine, available, cpu_model
-from objdepth_ros.runtime.int8 import accept_int8, int8_manifest, quantize_files
 from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
@@ -82,11 +81,9 @@ def ours_calls(size: tuple[int, int], threads: int, int8: bool) -> dict[str, Cal
         export_onnx(models, folder)
         manifests = {"fp32": read_manifest(folder)}
         if int8 and available("onnxruntime"):  # the node's int8 files: static QDQ, calibrated on synthetic frames
-            drive = generate_drive(config_from_dict({"frames": 16, "camera": {"width": size[0], "height": size[1]}}), 3)
-            calib = [np.ascontiguousarray(f.image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0 for f in drive]
-            accept_int8(folder, quantize_files(folder, calib), {"calibration_frames": len(calib),
-                        "source": "bench_monodepth2.py: synthetic frames, random weights; accuracy not measured"})
-            manifests["int8"] = int8_manifest(read_manifest(folder), folder)
+            cam = {"width": size[0], "height": size[1]}
+            drive = list(generate_drive(config_from_dict({"frames": 16, "camera": cam}), 3))
+            manifests["int8"] = synthetic_int8(folder, drive, "bench_monodepth2.py")
         xn, yn = x.numpy(), y.numpy()
         for backend in backends:
             for arithmetic, files in manifests.items():

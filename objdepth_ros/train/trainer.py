@@ -254,21 +254,22 @@ class Trainer(TrainingLoop):
             groups.append(head)
         return groups
 
+    def _param_groups(self, joint: bool) -> list[dict[str, Any]]:
+        """Depth + pose at the schedule's lr, then (joint stage) the ObjectNet head at `optim.head_lr_scale` x it."""
+        scales = [1.0, self.cfg.optim.head_lr_scale]
+        return [{"params": g, "lr_scale": k} for g, k in zip(self._trainable(joint), scales)]
+
     def _make_optimizer(self, joint: bool) -> torch.optim.Optimizer:
-        groups = self._trainable(joint)
         o = self.cfg.optim
-        scales = [1.0, o.head_lr_scale]  # depth + pose, then the ObjectNet head (joint stage)
-        return torch.optim.Adam([{"params": g, "lr_scale": k} for g, k in zip(groups, scales)],
-                                lr=o.lr, weight_decay=o.weight_decay)
+        return torch.optim.Adam(self._param_groups(joint), lr=o.lr, weight_decay=o.weight_decay)
 
     def before_step(self) -> None:
         """Enter the joint stage when the schedule says so (mode full); (re)wrap for DDP when needed."""
         joint = self.cfg.joint and self.schedule.joint_at(self.step)
         if joint and not self.joint:
-            head = self._trainable(True)[1]
-            k = self.cfg.optim.head_lr_scale
-            lr = self.optimizer.param_groups[0]["lr"]
-            self.optimizer.add_param_group({"params": head, "lr": k * lr, "lr_scale": k})
+            head = self._param_groups(True)[1]
+            head["lr"] = head["lr_scale"] * self.optimizer.param_groups[0]["lr"]
+            self.optimizer.add_param_group(head)
             self.joint = True
             self._wrapped_once = False
         if not self._wrapped_once:
