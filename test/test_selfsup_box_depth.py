@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
-from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, object_depth_loss, render_cuboids
+from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, render_cuboids
 from objdepth_ros.synth.config import SynthConfig
 from objdepth_ros.synth.world import generate_drive
 
@@ -78,33 +78,6 @@ def test_depth_scale_factor_is_the_median_over_objects_of_their_median_ratio():
     assert n == 1 and k.item() == pytest.approx(2.0)  # objects 2 and 3 have too few pixels
     k, n = depth_scale_factor(depth, box_depth * float("nan"), slot, 3)
     assert n == 0 and k.item() == 1.0
-
-
-def test_object_depth_loss_shifts_each_object_toward_its_box_relative_to_the_common_factor():
-    # three objects with box/depth ratios 2, 3 and 4.5 (k = 3): c = log(2/3), 0, log(1.5)
-    box_depth = torch.full((1, 1, 4, 9), 10.0, dtype=F64)
-    slot = torch.zeros(1, 4, 9, dtype=torch.long)
-    slot[0, :, :3], slot[0, :, 3:6], slot[0, :, 6:] = 1, 2, 3
-    depth = torch.full((1, 1, 4, 9), 5.0, dtype=F64)
-    depth[..., 3:6] = 10.0 / 3
-    depth[..., 6:] = 10.0 / 4.5
-    depth[0, 0, 0, 8] = 1.0  # one outlier pixel of object 3: the median ignores it
-    depth.requires_grad_(True)
-    loss = object_depth_loss(depth, box_depth, slot, 3, weight=0.5, min_pixels=12)
-    c = [np.log(2 / 3), 0.0, np.log(1.5)]
-    assert loss.item() == pytest.approx(0.5 * np.mean(np.abs(c)))
-    loss.backward()
-    g = depth.grad[0, 0] * depth.detach()[0, 0]  # d loss / d log D
-    # object 1 is too far for its box at the common factor (ratio 2 < 3): a positive gradient on log D, so a
-    # descent step brings it nearer; object 3 (ratio 4.5) is pushed farther; 12 pixels each
-    assert torch.allclose(g[:, :3], torch.full((4, 3), 0.5 / 3 / 12, dtype=F64))
-    assert torch.all(g[:, 3:6] == 0)  # |0| at the kink: the object sits where the scene's factor puts it
-    assert torch.allclose(g[:, 6:], torch.full((4, 3), -0.5 / 3 / 12, dtype=F64))
-    # scale-free: the same scene at any common scale gives the same loss
-    assert object_depth_loss(depth.detach() * 7, box_depth, slot, 3, 0.5, 12).item() == pytest.approx(loss.item())
-    # no object with enough pixels: zero, and still differentiable
-    empty = object_depth_loss(depth, box_depth, slot, 3, 0.5, min_pixels=13)
-    assert empty.item() == 0.0 and empty.requires_grad
 
 
 def test_render_cuboids_keeps_the_nearest_box_where_two_overlap():

@@ -264,21 +264,6 @@ def test_scale_target_from_object_depth_trains_and_logs_its_factor(drive, tmp_pa
         TrainConfig.from_dict(tiny_config("full", loss={"scale_push": "translation"}))
 
 
-@pytest.mark.parametrize("mode", ["no-scale", "full"])
-def test_object_depth_loss_trains_in_the_object_modes_and_is_off_by_default(mode, drive, tmp_path):
-    cfg = TrainConfig.from_dict(tiny_config(mode, steps=2, objects={"source": "gt"},
-                                            loss={"object_depth_weight": 0.05}))
-    assert Trainer(cfg, [drive], tmp_path / "on", show_progress=False).run() == 0
-    metrics = [m for m in RunFolder(tmp_path / "on").read_metrics() if "loss/total" in m]
-    assert len(metrics) == 2 and all(m["loss/object_depth"] > 0 for m in metrics)
-    cfg = TrainConfig.from_dict(tiny_config(mode, steps=1, objects={"source": "gt"}))
-    assert cfg.loss.object_depth_weight == 0.0
-    assert Trainer(cfg, [drive], tmp_path / "off", show_progress=False).run() == 0
-    assert not any("loss/object_depth" in m for m in RunFolder(tmp_path / "off").read_metrics())
-    with pytest.raises(ValueError, match="loss.object_depth_weight"):
-        TrainConfig.from_dict(tiny_config(mode, loss={"object_depth_weight": -1.0}))
-
-
 def test_init_starts_an_object_mode_from_a_baseline_run_at_fifty_times_its_depth(drive, objnet, tmp_path):
     base = tmp_path / "baseline"
     first = Trainer(TrainConfig.from_dict(tiny_config("baseline", steps=2)), [drive], base, show_progress=False)

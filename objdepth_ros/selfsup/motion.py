@@ -282,57 +282,24 @@ def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height:
     return depth.reshape(height, width), slot.reshape(height, width)
 
 
-def _object_log_ratios(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
-                       min_pixels: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """(pixel mask (B*H*W,), median of log(box_depth / depth) over it) for every object with >= min_pixels
-    pixels where its ray meets the box; the depth is detached."""
-    B = depth.shape[0]
-    log_ratio = (torch.log(box_depth) - torch.log(depth.detach().to(box_depth.dtype))).reshape(B, -1)
-    index = slot_map.reshape(B, -1)
-    found = []
-    for b in range(B):
-        for i in range(1, slots + 1):
-            mask = torch.zeros_like(log_ratio, dtype=torch.bool)
-            mask[b] = (index[b] == i) & torch.isfinite(log_ratio[b])
-            if int(mask[b].sum()) >= min_pixels:
-                found.append((mask.reshape(-1), log_ratio[b][mask[b]].median()))
-    return found
-
-
 def depth_scale_factor(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
                        min_pixels: int = 20) -> tuple[torch.Tensor, int]:
     """The metric scale the detected boxes give the predicted depth: the median over objects of the median
     over each object's pixels of box_depth / depth, and the number of objects it came from (>= min_pixels
     pixels where the ray meets the box). 1 (and 0 objects) when there is none. depth, box_depth (B, 1, H,
     W); slot_map (B, H, W)."""
-    found = _object_log_ratios(depth, box_depth, slot_map, slots, min_pixels)
-    if not found:
+    B = depth.shape[0]
+    ratio = (box_depth / depth.detach().to(box_depth.dtype)).reshape(B, -1)
+    index = slot_map.reshape(B, -1)
+    values = []
+    for b in range(B):
+        for i in range(1, slots + 1):
+            r = ratio[b][(index[b] == i) & torch.isfinite(ratio[b])]
+            if r.numel() >= min_pixels:
+                values.append(r.median())
+    if not values:
         return torch.ones((), dtype=box_depth.dtype, device=depth.device), 0
-    return torch.exp(torch.stack([r for _, r in found]).median()), len(found)
-
-
-def object_depth_loss(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
-                      weight: float, min_pixels: int = 20) -> torch.Tensor:
-    """Each detected object's depth, as a whole, moved to where its box puts it relative to the scene.
-
-    Photometric training leaves cars too far (their pixels follow the background behind them: median 18 %
-    too far on the test drives, docs/training.md), and the scale loss moves every pixel alike. Per object i,
-    c_i = log k_i - log k, with k_i the median of box_depth / depth over its pixels and k the median of the
-    k_i (the batch's common factor, so the term is scale-free and gives no-scale no metric scale); the loss
-    is weight * mean_i |mean_i(log D) - (mean_i(log D) + c_i).detach()| = weight * mean_i |c_i| in value, and
-    its gradient shifts every pixel of object i by the same step in log depth. Zero without objects.
-    depth, box_depth (B, 1, H, W); slot_map (B, H, W).
-    """
-    found = _object_log_ratios(depth, box_depth, slot_map, slots, min_pixels)
-    if not found:
-        return (depth * 0.0).sum()
-    log_k = torch.stack([r for _, r in found]).median()
-    log_d = torch.log(depth).reshape(-1)
-    terms = []
-    for mask, log_ki in found:
-        mean = log_d[mask].mean()
-        terms.append((mean - (mean.detach() + (log_ki - log_k).to(mean.dtype))).abs())
-    return weight * torch.stack(terms).mean()
+    return torch.stack(values).median(), len(values)
 
 
 def depth_scale_loss(depth: torch.Tensor, translation: torch.Tensor, k: torch.Tensor, weight: float,

@@ -80,8 +80,6 @@ class LossConfig:
     # PoseNet's translation together, the direction the photometric loss is blind to; selfsup.motion.depth_scale_loss)
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
-    object_depth_weight: float = 0.0  # > 0: each detected object's depth is shifted toward where its box puts
-    # it relative to the scene (selfsup.motion.object_depth_loss; scale-free; an addition to the paper, off there)
 
 
 @dataclass
@@ -201,8 +199,6 @@ class TrainConfig:
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
         if self.loss.scale_push not in SCALE_PUSHES:
             raise ValueError(f"loss.scale_push must be one of {SCALE_PUSHES}, got '{self.loss.scale_push}'")
-        if not self.loss.object_depth_weight >= 0:
-            raise ValueError(f"loss.object_depth_weight must be >= 0 (0: off), got {self.loss.object_depth_weight}")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.mode == "baseline":

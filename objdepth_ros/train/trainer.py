@@ -11,9 +11,8 @@ One step on a batch of windows (t-1, t, t+1):
    un-augmented frames, where the objects the test finds moving take their own warp and every other
    pixel the camera's (`loss.object_warp: moving`, the paper's "moving-object pixels"; `all` warps every
    associated object with its detected pose change); in scale-loss modes `scale_loss` over the static
-   objects (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); with
-   `loss.object_depth_weight` > 0 also `object_depth_loss` (each object's depth toward its box, relative to
-   the scene); total = photometric + scale (+ object depth).
+   objects (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); total = photometric +
+   scale.
 4. Adam step; lr from the schedule (1e-4, then 1e-5). In mode `full` the ObjectNet head joins the
    optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode).
 
@@ -43,14 +42,7 @@ from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
-from ..selfsup.motion import (
-    cuboid_depth,
-    depth_scale_factor,
-    depth_scale_loss,
-    object_depth_loss,
-    scale_loss,
-    static_test,
-)
+from ..selfsup.motion import cuboid_depth, depth_scale_factor, depth_scale_loss, scale_loss, static_test
 from . import distributed as dist_utils
 from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
@@ -368,13 +360,10 @@ class Trainer(TrainingLoop):
         logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
-        box_depth = None
-        if objs is not None and (cfg.loss.object_depth_weight > 0 or
-                                 (cfg.uses_scale_loss and cfg.loss.scale_target == "depth")):
-            box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
         if objs is not None and cfg.uses_scale_loss:
             weight = cfg.loss.scale_weight * cfg.objects.scale
             if cfg.loss.scale_target == "depth":
+                box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
                 k, n = depth_scale_factor(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
                                           cfg.loss.static_test.min_pixels)
                 sl = (depth_scale_loss(depths[0], T[..., :3, 3], k, weight, cfg.loss.scale_push) if n
@@ -386,11 +375,6 @@ class Trainer(TrainingLoop):
                                 target=cfg.loss.scale_target)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
-        if box_depth is not None and cfg.loss.object_depth_weight > 0:
-            od = object_depth_loss(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
-                                   cfg.loss.object_depth_weight, cfg.loss.static_test.min_pixels)
-            total = total + od
-            logs["loss/object_depth"] = float(od.detach())
         if static is not None:
             logs["objects/static"] = float(static.float().sum() / max(1, static.shape[0] * 2))
         logs["loss/total"] = float(total.detach())
