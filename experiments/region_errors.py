@@ -7,7 +7,8 @@ per frame, as the Table II columns; every other window of the drives, at the net
 depth in (1e-3, 80) m.
 
     .venv/bin/python experiments/region_errors.py --bags bags/table2/drive_101 bags/table2/drive_102 \
-        --checkpoints runs/table2_det_init3000/full/checkpoints/last.pt runs/table2_det_init3000/baseline/checkpoints/last.pt
+        --checkpoints runs/table2_det_init3000/full/checkpoints/last.pt \
+        runs/table2_det_init3000/baseline/checkpoints/last.pt
 """
 
 from __future__ import annotations
