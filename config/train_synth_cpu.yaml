@@ -81,7 +81,7 @@ objects:
   scale: 0.02                  # the paper's object scaling (Sec. IV-C), in the object modes only
 
 pretrain:                      # from scratch on a CPU: AdamW converges in far fewer steps than SGD
-  steps: 5000                  # Car BEV / 3D AP|R40 moderate at IoU 0.7: 12.2 / 9.0 at step 1500, 24.4 / 21.0 at
+  steps: 5000                  # Car BEV / 3D AP|R40 moderate at IoU 0.7: 12.2 / 9.0 at step 1500, 27.5 / 21.3 at
                                # 5000 (docs/models.md); about 45 min on 2 idle AVX2 cores (0.52 s a step)
   batch_size: 4
   optimizer: adamw
