@@ -20,10 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
 import torch
 
+from objdepth_ros.evaluation.depth import motion_masks
 from objdepth_ros.model.checkpoint import load_checkpoint
-from objdepth_ros.selfsup.losses import photometric_error
+from objdepth_ros.selfsup.losses import PhotometricConfig, photometric_error
 from objdepth_ros.selfsup.warp import synthesize_view
 from objdepth_ros.train.augment import AugmentConfig
 from objdepth_ros.train.objects import FrameObjects, build_object_inputs
@@ -37,26 +39,21 @@ def identity_share(batch: dict, depth: torch.Tensor, T: torch.Tensor) -> dict[st
               for win in batch["boxes"]]
     objs = build_object_inputs(frames, batch["instances"], max_objects=64)
     target = color[:, 1]
+    alpha = PhotometricConfig().ssim_weight
     errors, identity = [], []
     for j, f in enumerate((0, 2)):
         view = synthesize_view(color[:, f], depth, K, T[:, j], objs.L_t, objs.L_s[:, j], objs.valid[:, j],
                                objs.slot_map)
-        pe = photometric_error(view.image, target, 0.85)
-        errors.append(torch.where(view.valid, pe, torch.full_like(pe, 10.0)))
-        identity.append(photometric_error(color[:, f], target, 0.85))
+        pe = photometric_error(view.image, target, alpha)
+        errors.append(torch.where(view.valid, pe, torch.full_like(pe, float("inf"))))  # outside: never wins
+        identity.append(photometric_error(color[:, f], target, alpha))
     wins = torch.cat(identity, 1).min(1).values < torch.cat(errors, 1).min(1).values  # (B, H, W)
     inst = batch["instances"][:, 1]
-    moving = torch.zeros_like(wins)
-    parked = torch.zeros_like(wins)
-    for b, boxes in enumerate(batch["boxes"]):
-        for box in boxes[1]:
-            m = inst[b] == box.track_id
-            if box.moving:
-                moving[b] |= m
-            elif box.moving is False:
-                parked[b] |= m
+    masks = [motion_masks(inst[b].numpy(), boxes[1]) for b, boxes in enumerate(batch["boxes"])]
+    moving = torch.as_tensor(np.stack([m for m, _ in masks]))
+    static = torch.as_tensor(np.stack([s for _, s in masks]))  # the background (id 0) and the parked cars
     has_gt = batch["depth"] > 0
-    regions = {"moving objects": moving & has_gt, "static objects": parked & has_gt,
+    regions = {"moving objects": moving & has_gt, "static objects": static & (inst > 0) & has_gt,
                "background": (inst == 0) & has_gt}
     return {k: (int((wins & m).sum()), int(m.sum())) for k, m in regions.items()}
 

@@ -11,20 +11,13 @@ metric) and the spread of the prediction (std of log depth), with a dashed line 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import matplotlib
+from table2 import learning_curve, trained_steps  # this folder (run as a script)
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
-
-def read_curve(run: Path) -> tuple[list[dict], int]:
-    """The validation rows of one run and its last training step."""
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
-    val = [r for r in rows if "val/depth/abs_rel_median_scaled" in r]
-    return val, max(r["step"] for r in rows)
 
 
 def main() -> int:
@@ -37,11 +30,11 @@ def main() -> int:
     offset = 0
     steps, scaled, spread = [], [], []
     for run in map(Path, args.runs):
-        val, last = read_curve(run)
-        steps += [offset + r["step"] for r in val]
-        scaled += [r["val/depth/abs_rel_median_scaled"] for r in val]
-        spread += [r["val/depth/log_std"] for r in val]
-        offset += last
+        curve = learning_curve(run)
+        steps += [offset + step for step in curve["step"]]
+        scaled += curve["abs_rel_median_scaled"]
+        spread += curve["log_std"]
+        offset += trained_steps(run)
         for ax in (ax_rel, ax_std):
             ax.axvline(offset, color="0.7", ls="--", lw=0.8)
     ax_rel.plot(steps, scaled, "o-", ms=3)

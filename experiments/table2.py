@@ -77,7 +77,8 @@ def depth_predictions(checkpoint: Path, bag: str, out: Path) -> None:
             writer.write_prediction(Prediction(int(store.stamps[i]), "camera", depth, store.K[i]), markers=False)
 
 
-CURVE_KEYS = ("val/depth/abs_rel", "val/depth/abs_rel_median_scaled", "val/depth/a1_median_scaled")
+CURVE_KEYS = ("val/depth/abs_rel", "val/depth/abs_rel_median_scaled", "val/depth/a1_median_scaled",
+              "val/depth/log_std")
 
 
 def learning_curve(run: Path) -> dict[str, list]:
