@@ -8,6 +8,7 @@ import torch
 
 from objdepth_ros.selfsup.losses import (
     PhotometricConfig,
+    box_mean3,
     photometric_error,
     photometric_loss,
     smoothness_loss,
@@ -42,6 +43,17 @@ def test_ssim_textured_centre_and_reflected_corner():
     assert out[0, 0] == pytest.approx(_ssim_window(x[np.ix_(r, c)], y[np.ix_(r, c)]), rel=1e-12)
     r, c = [2, 3, 2], [3, 4, 3]  # bottom-right corner
     assert out[3, 4] == pytest.approx(_ssim_window(x[np.ix_(r, c)], y[np.ix_(r, c)]), rel=1e-12)
+
+
+def test_box_mean3_is_3x3_mean_pooling_forward_and_backward():
+    x = torch.rand(2, 3, 5, 7, dtype=torch.float64, requires_grad=True)
+    ours = box_mean3(x)
+    ref = torch.nn.functional.avg_pool2d(x, 3, 1)
+    torch.testing.assert_close(ours, ref, rtol=1e-12, atol=1e-14)
+    weights = torch.rand_like(ref)
+    (g_ours,) = torch.autograd.grad((ours * weights).sum(), x)
+    (g_ref,) = torch.autograd.grad((ref * weights).sum(), x)
+    torch.testing.assert_close(g_ours, g_ref, rtol=1e-12, atol=1e-14)
 
 
 def test_photometric_error_weights():

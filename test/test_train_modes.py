@@ -185,7 +185,7 @@ def test_objectnet_at_its_own_input_size_detects_on_frames_decoded_at_that_size(
     batch = trainer.to_device(trainer.collate([trainer.dataset[0], trainer.dataset[1]]))
     with torch.no_grad():
         out = trainer.models.objects(trainer._object_images(batch))
-        frames = trainer._detections(out, batch)
+        frames = trainer._detections(out, batch, True)
     assert out.input_size == (256, 128)
     boxes = torch.cat([fo.box2d for win in frames for fo in win])
     assert len(boxes) and boxes[:, 2].max() <= 128 and boxes[:, 3].max() <= 64  # in the depth input's pixels
@@ -213,6 +213,37 @@ def test_feature_cache_returns_the_backbone_features_once_per_frame(drive, objne
     small = FeatureCache(max_mb=out[0].numel() * 4 / 2**20)  # room for one frame
     small(net, images, keys, "fp32")
     assert len(small.features) == 1 and cache(net, images, keys, "fp32").shape == out.shape
+
+
+def test_a_frozen_heads_detections_are_decoded_once_per_frame_and_equal_the_fresh_ones(drive, objnet, tmp_path):
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=4, schedule={"joint_start": 2},
+                                            objects={"pretrained": objnet}))
+    trainer = Trainer(cfg, [drive], tmp_path / "run", show_progress=False)
+    batch = trainer.to_device(trainer.collate([trainer.dataset[0], trainer.dataset[1]]))
+    for i, flip in enumerate([True, False]):  # one mirrored window, one not (as the augmentation flips)
+        if bool(batch["flipped"][i]) != flip:
+            batch["color"][i] = batch["color"][i].flip(-1)
+            batch["flipped"][i] = flip
+    trainer.models.objects.eval()  # as in every training step
+    with torch.no_grad():
+        fresh = trainer._detections(trainer.models.objects(trainer._object_images(batch)), batch, True)
+    decoded = []
+    original = trainer._decode
+    trainer._decode = lambda out, Ks, size: decoded.append(len(Ks)) or original(out, Ks, size)
+    cached, again = trainer._detections(None, batch, True), trainer._detections(None, batch, True)
+    frames = {tuple(k) for k in batch["frames"].reshape(-1, 2).tolist()}
+    assert decoded == [len(frames)]  # every distinct frame once, the second call from the cache
+    flat = [[fo for win in frames_ for fo in win] for frames_ in (fresh, cached, again)]
+    assert sum(len(fo) for fo in flat[0]) > 0
+    for a, b, c in zip(*flat):
+        for name in ("pose", "box2d", "size", "score"):
+            torch.testing.assert_close(getattr(b, name), getattr(a, name), rtol=1e-5, atol=1e-5)
+            assert torch.equal(getattr(c, name), getattr(b, name))
+    trainer.step = 2
+    trainer.before_step()  # the joint stage: the head trains, so its outputs are decoded every step
+    assert trainer.joint and not trainer.detection_cache.frames
+    trainer.train_step(batch)
+    assert not trainer.detection_cache.frames and decoded[1:] == [2 * 3]
 
 
 @pytest.mark.parametrize("object_warp", ["moving", "all"])

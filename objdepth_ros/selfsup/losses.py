@@ -35,6 +35,16 @@ from .warp import synthesize_view
 _INVALID = 10.0  # stands in for the error of a reprojection outside the image; any pe is <= 1 for [0, 1] images
 
 
+def box_mean3(x: torch.Tensor) -> torch.Tensor:
+    """Mean over every 3x3 window, no padding (= avg_pool2d(x, 3, 1)), as two separable sums of shifted slices.
+
+    On CPUs this is 4-10x faster than avg_pool2d at the photometric loss's sizes, forward and backward
+    (docs/training.md, "Speed"), and SSIM calls it five times per error image.
+    """
+    rows = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
+    return (rows[..., :-2, :] + rows[..., 1:-1, :] + rows[..., 2:, :]) / 9
+
+
 def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> torch.Tensor:
     """SSIM dissimilarity clamp((1 - SSIM) / 2, 0, 1) per pixel and channel (B, C, H, W).
 
@@ -44,11 +54,11 @@ def ssim(x: torch.Tensor, y: torch.Tensor, c1: float = 0.01**2, c2: float = 0.03
         raise ValueError(f"ssim needs two (B, C, H, W) tensors of one shape, got {tuple(x.shape)}, {tuple(y.shape)}")
     x = functional.pad(x, (1, 1, 1, 1), mode="reflect")
     y = functional.pad(y, (1, 1, 1, 1), mode="reflect")
-    mu_x = functional.avg_pool2d(x, 3, 1)
-    mu_y = functional.avg_pool2d(y, 3, 1)
-    sigma_x = functional.avg_pool2d(x * x, 3, 1) - mu_x**2
-    sigma_y = functional.avg_pool2d(y * y, 3, 1) - mu_y**2
-    sigma_xy = functional.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    mu_x = box_mean3(x)
+    mu_y = box_mean3(y)
+    sigma_x = box_mean3(x * x) - mu_x**2
+    sigma_y = box_mean3(y * y) - mu_y**2
+    sigma_xy = box_mean3(x * y) - mu_x * mu_y
     num = (2 * mu_x * mu_y + c1) * (2 * sigma_xy + c2)
     den = (mu_x**2 + mu_y**2 + c1) * (sigma_x + sigma_y + c2)
     return torch.clamp((1 - num / den) / 2, 0, 1)

@@ -139,6 +139,19 @@ class FeatureCache:
         return torch.stack([self.features.get(k, fresh.get(k)) for k in ids])
 
 
+class DetectionCache:
+    """ObjectNet's decoded detections per frame (unflipped, in the depth input's pixels) while its head is
+    frozen: before `full`'s joint stage, and in the other object modes, a frame's detections never change,
+    so decoding (NMS, rotation hill-climb) and the head run once per frame instead of 12 times a step.
+    Cleared when the head starts training (`Trainer.before_step`)."""
+
+    def __init__(self) -> None:
+        self.frames: dict[tuple[int, int], FrameObjects] = {}
+
+    def clear(self) -> None:
+        self.frames.clear()
+
+
 class StepNetworks(nn.Module):
     """The network forwards of one step in one module, so that DDP wraps all trainable parts at once."""
 
@@ -218,6 +231,7 @@ class Trainer(TrainingLoop):
         self.optimizer = self._make_optimizer(joint=False)
         self.precision = self.choose_precision(config.run.precision)
         self.feature_cache, self.val_feature_cache = FeatureCache(), FeatureCache()  # frames of train / val bags
+        self.detection_cache, self.val_detection_cache = DetectionCache(), DetectionCache()
         self.nets = StepNetworks(self.models, self.use_objectnet, self.precision)
         self.wrapped: nn.Module = self.nets
         self._wrapped_once = False
@@ -271,6 +285,8 @@ class Trainer(TrainingLoop):
             head["lr"] = head["lr_scale"] * self.optimizer.param_groups[0]["lr"]
             self.optimizer.add_param_group(head)
             self.joint = True
+            self.detection_cache.clear()
+            self.val_detection_cache.clear()
             self._wrapped_once = False
         if not self._wrapped_once:
             self.wrapped = dist_utils.wrap(self.nets, self.dist, find_unused=self.use_objectnet)
@@ -288,24 +304,51 @@ class Trainer(TrainingLoop):
 
     # -- one step ---------------------------------------------------------------------------------------
 
-    def _detections(self, out: ObjectOutputs, batch: dict) -> list[list[FrameObjects]]:
-        """Decode ObjectNet outputs of the 3 frames per window into FrameObjects of the (flipped) view, in the
-        pixels of the depth input (where the instance masks and the warps live)."""
-        net = self.models.objects
-        _, K = object_net_inputs(batch)
+    def _decode(self, out: ObjectOutputs, Ks: torch.Tensor, size: tuple[int, int]) -> list[FrameObjects]:
+        """ObjectNet outputs of N images -> N unflipped FrameObjects in the pixels of the depth input (`size`,
+        width x height: where the instance masks and the warps live), with intrinsics Ks (N, 3, 3)."""
+        dets = self.models.objects.decode(out, Ks, image_size=size)
+        return [FrameObjects(object_pose(d.center.float(), d.rotation_y.float()), d.box2d.float(), d.size.float(),
+                             d.score.float()) for d in dets]
+
+    def _frozen_detections(self, batch: dict, train: bool) -> list[FrameObjects]:
+        """Detections of the B * F frames of a batch while the head is frozen: decoded once per frame."""
+        cache = self.detection_cache if train else self.val_detection_cache
         B, F_, _, H, W = batch["color"].shape
-        Ks = K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)
-        dets = net.decode(out, Ks, image_size=(W, H))
+        ids = [tuple(int(v) for v in k) for k in batch["frames"].reshape(-1, 2).tolist()]
+        first = {k: i for i, k in reversed(list(enumerate(ids)))}
+        missing = [i for k, i in first.items() if k not in cache.frames]
+        if missing:
+            _, K = object_net_inputs(batch)
+            Ks = K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)[missing]
+            features = self.feature_cache if train else self.val_feature_cache
+            obj = self.models.objects
+            feats = features(obj, self._object_images(batch)[missing], batch["frames"].reshape(-1, 2)[missing],
+                             self.precision)
+            with torch.no_grad(), autocast(self.precision, feats.device):
+                out = obj.from_features(feats)
+            with torch.no_grad():
+                for i, fo in zip(missing, self._decode(out, Ks, (W, H))):
+                    cache.frames[ids[i]] = fo
+        return [cache.frames[k] for k in ids]
+
+    def _detections(self, out: ObjectOutputs | None, batch: dict, train: bool) -> list[list[FrameObjects]]:
+        """FrameObjects of the 3 frames per window in the (flipped) view of the depth input: from the head's
+        outputs `out` (joint stage: they carry its gradients), else from the frozen head's cache."""
+        B, F_, _, H, W = batch["color"].shape
+        if out is None:
+            flat = self._frozen_detections(batch, train)
+        else:
+            _, K = object_net_inputs(batch)
+            flat = self._decode(out, K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3), (W, H))
         frames: list[list[FrameObjects]] = []
         for b in range(B):
             row = []
             for f in range(F_):
-                d = dets[b * F_ + f]
-                pose = object_pose(d.center.float(), d.rotation_y.float())
-                box2d = d.box2d.float()
+                d = flat[b * F_ + f]
                 if bool(batch["flipped"][b]):
-                    pose, box2d = mirror_pose(pose), flip_boxes2d(box2d, W)
-                row.append(FrameObjects(pose, box2d, d.size.float(), d.score.float()))
+                    d = FrameObjects(mirror_pose(d.pose), flip_boxes2d(d.box2d, W), d.size, d.score)
+                row.append(d)
             frames.append(row)
         return frames
 
@@ -323,7 +366,7 @@ class Trainer(TrainingLoop):
         cfg = self.cfg
         color = batch["color"]
         obj_in = None
-        if self.use_objectnet:
+        if self.use_objectnet and self.joint:  # the head trains: its outputs on every frame, every step
             cache = self.feature_cache if train else self.val_feature_cache
             obj_in = cache(self.models.objects, self._object_images(batch), batch["frames"], self.precision)
         net = self.wrapped if train else self.nets
@@ -335,7 +378,7 @@ class Trainer(TrainingLoop):
         objs = None
         if cfg.uses_objects:
             if self.use_objectnet:
-                frames = self._detections(detected, batch)
+                frames = self._detections(detected, batch, train)
             else:
                 frames = [[FrameObjects.from_boxes(fr) for fr in win] for win in batch["boxes"]]
             objs = build_object_inputs(frames, batch["instances"], cfg.objects.max_objects,
