@@ -119,3 +119,24 @@ def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
     assert ModelConfig.from_dict({"objects": {"rotation_refine": False}}).objects.rotation_refine is False
     auto = by_car(net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99)[0])
     np.testing.assert_allclose([d.rotation_y for d in auto], [d.rotation_y for d in by_car(dets)])
+
+
+def test_a_batch_is_refined_as_each_image_alone_with_its_own_intrinsics():
+    rng = np.random.default_rng(4)
+    net = ObjectNet(tiny_config()).eval()
+    net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
+    cars = [make_car(np.array(c), s, r, track_id=i) for i, (c, s, r) in enumerate(CARS)]
+    one = _outputs_for(net, cars, alpha_offset=0.25)
+    two = ObjectOutputs(*(torch.cat([t, t]) for t in (one.cls_logits, one.box2d, one.box3d)), one.feature_size,
+                        one.input_size)
+    K_other = np.array(K_IMAGE, dtype=np.float64)
+    K_other[0, 0] *= 1.1  # the second image: another focal length and principal point
+    K_other[:2, 2] += [6.0, -3.0]
+    Ks = np.stack([K_IMAGE, K_other])
+    batch = net.decode(two, Ks, (256, 128), score_thresh=0.5, nms_iou=0.99)
+    for i in range(2):
+        alone = net.decode(one, Ks[i], (256, 128), score_thresh=0.5, nms_iou=0.99)[0]
+        torch.testing.assert_close(batch[i].rotation_y, alone.rotation_y, rtol=0, atol=1e-12)
+        torch.testing.assert_close(batch[i].alpha, alone.alpha, rtol=0, atol=1e-12)
+        torch.testing.assert_close(batch[i].center, alone.center, rtol=0, atol=1e-12)
+    assert not torch.allclose(batch[0].rotation_y, batch[1].rotation_y)  # the intrinsics mattered

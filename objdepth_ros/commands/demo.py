@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "with the object-aware losses (mode full) and the Monodepth2 baseline (config/train_synth_cpu.yaml), "
         "evaluate both on the test drives (depth, ego-motion, 3D objects), replay a test drive through the "
         "ROS 2 node with recording on, and write OUT/report/report.md and report.html with the tables, the "
-        "scale curve, figures and the exact commands. About 14 minutes on 2 idle AVX2 cores (measured; docs/demo.md)",
+        "scale curve, figures and the exact commands. About 15 minutes on 2 idle AVX2 cores (measured; docs/demo.md)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder (default: runs/demo)")
     p.add_argument("--reuse", action="store_true",
@@ -26,10 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(what the test suite runs); the numbers mean nothing")
     p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 400)")
     p.add_argument("--depth-steps", type=int, metavar="N",
-                   help="training steps of the baseline (default 600; docs/training.md measures what longer "
+                   help="training steps of the baseline (default 1100; docs/training.md measures what longer "
                    "schedules give)")
     p.add_argument("--finetune-steps", type=int, metavar="N",
-                   help="steps of the full model, the baseline fine-tuned with objects (default 300)")
+                   help="steps of the full model, the baseline fine-tuned with objects (default 500)")
     p.add_argument("--train-frames", type=int, metavar="N",
                    help="frames per training drive (default 100; 200: a better ObjectNet, docs/demo.md)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")

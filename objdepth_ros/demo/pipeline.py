@@ -51,8 +51,8 @@ class DemoSettings:
     train_frames: int = 100  # per training drive; 200: a better ObjectNet, worse depth (docs/demo.md)
     test_frames: int = 50
     objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
-    depth_steps: int = 600  # the baseline (Monodepth2), from scratch
-    finetune_steps: int = 300  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
+    depth_steps: int = 1100  # the baseline (Monodepth2), from scratch
+    finetune_steps: int = 500  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto

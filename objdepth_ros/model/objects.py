@@ -170,7 +170,8 @@ def refine_rotation(
 
     Coordinate search per box, all boxes at once: try ry +- step, move to the better one if it improves
     `cuboid_box_fit`, else halve the step, until the step is at most `min_step`; wrapped to [-pi, pi).
-    Boxes with a corner behind the camera keep their rotation. Centre and size stay as predicted.
+    Boxes with a corner behind the camera keep their rotation. Centre and size stay as predicted. K is
+    (3, 3), or (n, 3, 3) for boxes of several images (`ObjectNet.decode` searches a batch's boxes at once).
     """
     ry = ry.clone()
     best, valid = cuboid_box_fit(center, size, ry, box2d, K, image_size)
@@ -259,7 +260,7 @@ class ObjectNet(nn.Module):
         K = K.expand(n, 3, 3) if K.dim() == 2 else K
         anchors, priors = self.anchors.grid(*outputs.feature_size)
         anchors, priors = anchors.to(K.device), priors.to(K.device)
-        result = []
+        kept = []
         for b in range(n):
             probs = torch.softmax(outputs.cls_logits[b].float(), -1)
             score, cls = probs[:, 1:].max(-1)
@@ -268,14 +269,17 @@ class ObjectNet(nn.Module):
                 cand = cand[score[cand].argsort(descending=True)[: cfg.pre_nms]]
                 boxes2d = self._decode_targets(outputs, b, cand, anchors, priors)[0]
                 keep = cand[nms(boxes2d, score[cand], nms_iou, max_dets)]
-            result.append(self._detections(outputs, b, keep, score, cls, anchors, priors, K[b], (sx, sy), refine))
-        return result
+            kept.append((keep, score, cls, self._geometry(outputs, b, keep, anchors, priors, K[b], (sx, sy))))
+        if refine:  # one search over every image's boxes: each box's search is independent of the others
+            self._refine_all([g for _, _, _, g in kept], outputs.input_size)
+        return [self._detections(outputs, keep, score, cls, g, (sx, sy)) for keep, score, cls, g in kept]
 
     def _decode_targets(self, outputs, b, idx, anchors, priors):
         raw = torch.cat([outputs.box2d[b, idx], outputs.box3d[b, idx]], -1).to(torch.float64)
         return self.anchors.decode(self.anchors.destandardise(raw), anchors[idx], priors[idx])
 
-    def _detections(self, outputs, b, keep, score, cls, anchors, priors, K, scale, refine) -> Detections:
+    def _geometry(self, outputs, b, keep, anchors, priors, K, scale) -> dict[str, torch.Tensor]:
+        """The kept anchors' boxes (network input pixels) and cuboids (centre, size, rotation_y, alpha)."""
         boxes, values = self._decode_targets(outputs, b, keep, anchors, priors)
         Kin = scale_intrinsics(K, *scale)
         u, v, z = values[:, 0], values[:, 1], values[:, 2]
@@ -285,11 +289,23 @@ class ObjectNet(nn.Module):
         ry = alpha + torch.atan2(center[:, 0], center[:, 2])
         ry = torch.atan2(torch.sin(ry), torch.cos(ry))  # wrapped to [-pi, pi]
         size = torch.stack([values[:, 5], values[:, 4], values[:, 3]], -1)  # (l, h, w)
-        if refine and len(keep):
-            with torch.no_grad():
-                fitted = refine_rotation(center, size, ry, boxes, Kin, outputs.input_size)
-            delta = wrap_angle(fitted - ry.detach())
-            ry, alpha = wrap_angle(ry + delta), wrap_angle(alpha + delta)
+        return {"boxes": boxes, "center": center, "size": size, "ry": ry, "alpha": alpha, "K": Kin}
+
+    @staticmethod
+    def _refine_all(geometries: list[dict[str, torch.Tensor]], input_size: tuple[int, int]) -> None:
+        """`refine_rotation` of all images' cuboids in one search (in place: ry and alpha of each)."""
+        counts = [len(g["ry"]) for g in geometries]
+        if not sum(counts):
+            return
+        cat = {k: torch.cat([g[k].detach() for g in geometries]) for k in ("center", "size", "ry", "boxes")}
+        Ks = torch.cat([g["K"].expand(c, 3, 3) for g, c in zip(geometries, counts)])
+        with torch.no_grad():
+            fitted = refine_rotation(cat["center"], cat["size"], cat["ry"], cat["boxes"], Ks, input_size)
+        for g, delta in zip(geometries, wrap_angle(fitted - cat["ry"]).split(counts)):
+            g["ry"], g["alpha"] = wrap_angle(g["ry"] + delta), wrap_angle(g["alpha"] + delta)
+
+    def _detections(self, outputs, keep, score, cls, geometry, scale) -> Detections:
+        boxes, center, size, ry, alpha = (geometry[k] for k in ("boxes", "center", "size", "ry", "alpha"))
         sx, sy = scale
         box2d = boxes / boxes.new_tensor([sx, sy, sx, sy])
         iw, ih = outputs.input_size[0] / sx, outputs.input_size[1] / sy
