@@ -90,11 +90,16 @@ def _outputs_for(net: ObjectNet, cars, alpha_offset: float) -> ObjectOutputs:
     return ObjectOutputs(logits, box2d, box3d, (fh, fw), (128, 64))
 
 
-def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
-    rng = np.random.default_rng(3)
+def _net_and_cars(seed: int) -> tuple[ObjectNet, list]:
+    """A small ObjectNet with anchors fitted to random cars, and the test cars CARS as labels."""
+    rng = np.random.default_rng(seed)
     net = ObjectNet(tiny_config()).eval()
     net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
-    cars = [make_car(np.array(c), s, r, track_id=i) for i, (c, s, r) in enumerate(CARS)]
+    return net, [make_car(np.array(c), s, r, track_id=i) for i, (c, s, r) in enumerate(CARS)]
+
+
+def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
+    net, cars = _net_and_cars(3)
     outputs = _outputs_for(net, cars, alpha_offset=0.25)
     assert net.config.rotation_refine is True  # on by default (measured to help: docs/models.md)
 
@@ -122,10 +127,7 @@ def test_decode_refines_rotation_when_configured_and_keeps_the_alpha_gradient():
 
 
 def test_a_batch_is_refined_as_each_image_alone_with_its_own_intrinsics():
-    rng = np.random.default_rng(4)
-    net = ObjectNet(tiny_config()).eval()
-    net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
-    cars = [make_car(np.array(c), s, r, track_id=i) for i, (c, s, r) in enumerate(CARS)]
+    net, cars = _net_and_cars(4)
     one = _outputs_for(net, cars, alpha_offset=0.25)
     two = ObjectOutputs(*(torch.cat([t, t]) for t in (one.cls_logits, one.box2d, one.box3d)), one.feature_size,
                         one.input_size)
