@@ -38,8 +38,8 @@ _INVALID = 10.0  # stands in for the error of a reprojection outside the image; 
 def box_mean3(x: torch.Tensor) -> torch.Tensor:
     """Mean over every 3x3 window, no padding (= avg_pool2d(x, 3, 1)), as two separable sums of shifted slices.
 
-    On CPUs this is 4-10x faster than avg_pool2d at the photometric loss's sizes, forward and backward
-    (docs/training.md, "Speed"), and SSIM calls it five times per error image.
+    On CPUs this is about 5x faster than avg_pool2d at the photometric loss's sizes, forward + backward
+    (docs/training.md, "Two speed-ups of the training step"), and SSIM calls it five times per error image.
     """
     rows = x[..., :-2] + x[..., 1:-1] + x[..., 2:]
     return (rows[..., :-2, :] + rows[..., 1:-1, :] + rows[..., 2:, :]) / 9

@@ -27,6 +27,7 @@ always run in float32.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -110,6 +111,17 @@ def median_scale(depth: torch.Tensor, gt: torch.Tensor, max_depth: float = 80.0)
     return float(gt[valid].median() / d[valid].median())
 
 
+def frame_ids(keys: torch.Tensor) -> list[tuple[int, int]]:
+    """The (bag, frame) key of each image of a batch, from its `frames` tensor (..., 2)."""
+    return [tuple(int(v) for v in k) for k in keys.reshape(-1, 2).tolist()]
+
+
+def first_missing(ids: list[tuple[int, int]], present: dict) -> list[int]:
+    """Index of the first image of every frame not in `present` (a frame twice in a batch: once)."""
+    first = {k: i for i, k in reversed(list(enumerate(ids)))}
+    return [i for k, i in first.items() if k not in present]
+
+
 class FeatureCache:
     """ObjectNet's backbone features per frame, computed once: the backbone is frozen (and in eval mode) in
     depth training and sees every frame unflipped and un-jittered, so a frame's features never change. At
@@ -124,9 +136,8 @@ class FeatureCache:
 
     def __call__(self, net: nn.Module, images: torch.Tensor, keys: torch.Tensor, precision: str) -> torch.Tensor:
         """Features (B * F, C, h, w) of images (B * F, 3, H, W) whose frames are `keys` (B * F, 2)."""
-        ids = [tuple(int(v) for v in k) for k in keys.reshape(-1, 2).tolist()]
-        first = {k: i for i, k in reversed(list(enumerate(ids)))}  # a frame twice in a batch: once
-        missing = [i for k, i in first.items() if k not in self.features]
+        ids = frame_ids(keys)
+        missing = first_missing(ids, self.features)
         fresh = {}
         if missing:
             with torch.no_grad(), autocast(precision, images.device):
@@ -147,6 +158,16 @@ class DetectionCache:
 
     def __init__(self) -> None:
         self.frames: dict[tuple[int, int], FrameObjects] = {}
+
+    def __call__(self, keys: torch.Tensor, decode: Callable[[list[int]], list[FrameObjects]]) -> list[FrameObjects]:
+        """Detections of the images whose frames are `keys` (B * F, 2); `decode(indices)` gives those of the
+        images at `indices` whose frames are not cached yet."""
+        ids = frame_ids(keys)
+        missing = first_missing(ids, self.frames)
+        if missing:
+            for i, fo in zip(missing, decode(missing)):
+                self.frames[ids[i]] = fo
+        return [self.frames[k] for k in ids]
 
     def clear(self) -> None:
         self.frames.clear()
@@ -311,26 +332,28 @@ class Trainer(TrainingLoop):
         return [FrameObjects(object_pose(d.center.float(), d.rotation_y.float()), d.box2d.float(), d.size.float(),
                              d.score.float()) for d in dets]
 
+    @staticmethod
+    def _frame_intrinsics(batch: dict) -> torch.Tensor:
+        """The unflipped K of each of the B * F frames of a batch (B * F, 3, 3), as ObjectNet sees them."""
+        _, K = object_net_inputs(batch)
+        B, F_ = batch["color"].shape[:2]
+        return K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)
+
     def _frozen_detections(self, batch: dict, train: bool) -> list[FrameObjects]:
         """Detections of the B * F frames of a batch while the head is frozen: decoded once per frame."""
-        cache = self.detection_cache if train else self.val_detection_cache
-        B, F_, _, H, W = batch["color"].shape
-        ids = [tuple(int(v) for v in k) for k in batch["frames"].reshape(-1, 2).tolist()]
-        first = {k: i for i, k in reversed(list(enumerate(ids)))}
-        missing = [i for k, i in first.items() if k not in cache.frames]
-        if missing:
-            _, K = object_net_inputs(batch)
-            Ks = K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3)[missing]
-            features = self.feature_cache if train else self.val_feature_cache
-            obj = self.models.objects
-            feats = features(obj, self._object_images(batch)[missing], batch["frames"].reshape(-1, 2)[missing],
-                             self.precision)
-            with torch.no_grad(), autocast(self.precision, feats.device):
-                out = obj.from_features(feats)
+        H, W = batch["color"].shape[-2:]
+        features = self.feature_cache if train else self.val_feature_cache
+        obj = self.models.objects
+        keys = batch["frames"].reshape(-1, 2)
+
+        def decode(missing: list[int]) -> list[FrameObjects]:
+            feats = features(obj, self._object_images(batch)[missing], keys[missing], self.precision)
             with torch.no_grad():
-                for i, fo in zip(missing, self._decode(out, Ks, (W, H))):
-                    cache.frames[ids[i]] = fo
-        return [cache.frames[k] for k in ids]
+                with autocast(self.precision, feats.device):
+                    out = obj.from_features(feats)
+                return self._decode(out, self._frame_intrinsics(batch)[missing], (W, H))
+
+        return (self.detection_cache if train else self.val_detection_cache)(keys, decode)
 
     def _detections(self, out: ObjectOutputs | None, batch: dict, train: bool) -> list[list[FrameObjects]]:
         """FrameObjects of the 3 frames per window in the (flipped) view of the depth input: from the head's
@@ -339,8 +362,7 @@ class Trainer(TrainingLoop):
         if out is None:
             flat = self._frozen_detections(batch, train)
         else:
-            _, K = object_net_inputs(batch)
-            flat = self._decode(out, K[:, None].expand(B, F_, 3, 3).reshape(B * F_, 3, 3), (W, H))
+            flat = self._decode(out, self._frame_intrinsics(batch), (W, H))
         frames: list[list[FrameObjects]] = []
         for b in range(B):
             row = []
