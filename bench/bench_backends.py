@@ -32,7 +32,6 @@ import copy
 import importlib.metadata
 import json
 import statistics
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,6 +50,8 @@ from objdepth_ros.runtime.parallel import Lanes, plan_lanes
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
+
+from scratch import scratch_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = ("depth", "pose", "objects", "depth+pose", "pipeline")
@@ -147,7 +148,7 @@ def bench_model(label: str, config: ModelConfig, args: argparse.Namespace, drive
     flops = {"depth": gflops(lambda: models.depth(x)), "pose": gflops(lambda: models.pose(x, x)),
              "objects": gflops(lambda: models.objects(xo))}
     flops["depth+pose"] = flops["depth"] + flops["pose"]
-    folder = Path(tempfile.mkdtemp(prefix="bench_backends_"))
+    folder = scratch_folder("bench_backends_")
     t0 = time.perf_counter()
     export_onnx(models, folder)
     print(f"{label}: exported in {time.perf_counter() - t0:.1f} s", flush=True)

@@ -24,9 +24,10 @@ import json
 import os
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+from scratch import scratch_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 NEEDED = {"torch": "torch", "numpy": "numpy", "cv2": "opencv-python-headless", "yaml": "pyyaml", "tqdm": "tqdm",
@@ -185,7 +186,7 @@ def onnxruntime_rows(models, args, drive, timed, pipeline, report) -> None:
     from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
     from objdepth_ros.runtime.perception import Perception, PerceptionConfig
 
-    folder = Path(tempfile.mkdtemp(prefix="bench_gpu_onnx_"))
+    folder = scratch_folder("bench_gpu_onnx_")
     export_onnx(models, folder)
     t0 = time.perf_counter()
     try:

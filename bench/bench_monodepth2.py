@@ -22,7 +22,6 @@ import argparse
 import json
 import statistics
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,6 +35,8 @@ from objdepth_ros.runtime.backends import OnnxEngine, available, cpu_model
 from objdepth_ros.runtime.onnx_export import export_onnx, read_manifest
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
+
+from scratch import scratch_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,7 +78,7 @@ def ours_calls(size: tuple[int, int], threads: int, int8: bool) -> dict[str, Cal
     calls = {"ours, PyTorch fp32": torch_fp32}
     backends = [b for b in ("onnxruntime", "openvino") if available(b)]
     if backends:
-        folder = Path(tempfile.mkdtemp(prefix="bench_md2_"))
+        folder = scratch_folder("bench_md2_")
         export_onnx(models, folder)
         manifests = {"fp32": read_manifest(folder)}
         if int8 and available("onnxruntime"):  # the node's int8 files: static QDQ, calibrated on synthetic frames

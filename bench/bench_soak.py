@@ -30,7 +30,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -46,6 +45,8 @@ from objdepth_ros.ros.factory import message_class, rclpy_builder
 from objdepth_ros.ros.session import RosSession
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
+
+from scratch import scratch_folder
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -100,7 +101,7 @@ def main() -> int:
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
-    tmp = Path(tempfile.mkdtemp(prefix="soak-"))
+    tmp = scratch_folder("soak-")
     frames = list(generate_drive(config_from_dict({"frames": 20, "camera": {"width": 640, "height": 192}}), 5))
     checkpoint = args.checkpoint or make_checkpoint(tmp, frames)
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain), OMP_NUM_THREADS=str(args.threads))
