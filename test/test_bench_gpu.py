@@ -19,8 +19,9 @@ SCRIPT = ROOT / "bench" / "bench_gpu.py"
 
 
 def bench(*args: str, prelude: str = "pass") -> subprocess.CompletedProcess:
-    code = f"import runpy, sys\n{prelude}\nsys.argv = {[str(SCRIPT), *args]!r}\nrunpy.run_path(sys.argv[0], " \
-           "run_name='__main__')"
+    # As `python bench/bench_gpu.py` would: the script's folder first on sys.path (for bench/scratch.py).
+    code = f"import runpy, sys\n{prelude}\nsys.argv = {[str(SCRIPT), *args]!r}\n" \
+           f"sys.path.insert(0, {str(SCRIPT.parent)!r})\nrunpy.run_path(sys.argv[0], run_name='__main__')"
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
 
