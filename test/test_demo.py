@@ -9,7 +9,7 @@ import cv2
 import pytest
 
 from objdepth_ros.cli import main
-from objdepth_ros.demo.pipeline import QUICK
+from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan
 
 
 @pytest.fixture(scope="module")
@@ -99,3 +99,15 @@ def test_compare_recordings_pairs_by_stamp_and_reports_the_largest_depth_differe
     live = bag(tmp_path / "live", {20: 6.25, 30: 7.0, 40: 1.0})  # 40 was never inferred offline
     got = compare_recordings(live, offline)
     assert got == {"live_frames": 3, "offline_frames": 3, "common_frames": 2, "max_abs_depth_difference_m": 0.25}
+
+
+def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_out(tmp_path):
+    lay = Layout(tmp_path, QUICK)
+    steps = {st.name: st.argv for st in plan(lay, QUICK, domain_id=0)}
+    extra = str(lay.objects_only[0])
+    assert extra in steps["ObjectNet pretraining (supervised, ground-truth boxes)"]
+    assert f"synthetic ObjectNet-only drive, seed {QUICK.object_seeds[0]}" in steps
+    depth = [argv for name, argv in steps.items() if name.startswith(("depth + pose", "mode full"))]
+    assert len(depth) == 2 and all(extra not in argv and str(lay.train[0]) in argv for argv in depth)
+    with pytest.raises(ValueError, match=r"test seeds \[15\] are also training seeds"):
+        DemoSettings(test_seeds=(15, 101))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -32,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="steps of the full model, the baseline fine-tuned with objects (default 500)")
     p.add_argument("--train-frames", type=int, metavar="N",
                    help="frames per training drive (default 100; 200: a better ObjectNet, docs/demo.md)")
+    p.add_argument("--object-drives", type=int, metavar="N",
+                   help="more training drives for ObjectNet alone, seeds after the training ones (default 4: "
+                   "15-18; 0: ObjectNet pretrains on the depth's drives only; docs/demo.md)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
@@ -63,6 +67,12 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
             return 2
         if value is not None:
             settings = replace(settings, **{name: value})
+    if args.object_drives is not None:
+        if args.object_drives < 0:
+            print(f"objdepth demo: --object-drives must be 0 or more, got {args.object_drives}", file=sys.stderr)
+            return 2
+        free = (k for k in itertools.count(max(settings.train_seeds) + 1) if k not in settings.test_seeds)
+        settings = replace(settings, object_seeds=tuple(itertools.islice(free, args.object_drives)))
     if args.device:
         settings = replace(settings, device=args.device)
     try:

@@ -49,6 +49,9 @@ class DemoSettings:
     train_seeds: tuple[int, ...] = (11, 12, 13, 14)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
     train_frames: int = 100  # per training drive; 200: a better ObjectNet, worse depth (docs/demo.md)
+    # drives ObjectNet alone pretrains on, besides the training drives: a detector that saw twice the cars
+    # localises them twice as well in 3D, while the depth is better on fewer drives at its budget (docs/demo.md)
+    object_seeds: tuple[int, ...] = (15, 16, 17, 18)
     test_frames: int = 50
     objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
     depth_steps: int = 1100  # the baseline (Monodepth2), from scratch
@@ -59,8 +62,14 @@ class DemoSettings:
     # the shipped config/train_synth_cpu.yaml; "" (quick mode): a tiny-model config written into the run
     train_config: str = field(default_factory=lambda: str(config_file(TRAIN_CONFIG)))
 
+    def __post_init__(self) -> None:
+        seen = set(self.test_seeds) & (set(self.train_seeds) | set(self.object_seeds))
+        if seen:
+            raise ValueError(f"test seeds {sorted(seen)} are also training seeds: the test drives must be held out")
 
-QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), test_seeds=(2, 3), train_frames=6, test_frames=5,
+
+QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), object_seeds=(4,), test_seeds=(2, 3), train_frames=6,
+                     test_frames=5,
                      objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0, train_config="")
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
@@ -102,6 +111,7 @@ class Layout:
         self.data = out / "data"
         w, h = s.size
         self.train = [self.data / f"train_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.train_seeds]
+        self.objects_only = [self.data / f"objects_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.object_seeds]
         self.test = [self.data / f"test_s{seed}_{w}x{h}_f{s.test_frames}" for seed in s.test_seeds]
         self.objnet = out / "objnet"
         self.report = out / "report"
@@ -150,6 +160,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     w, h = s.size
     steps: list[Step] = []
     for kind, bags, seeds, frames in (("train", lay.train, s.train_seeds, s.train_frames),
+                                      ("ObjectNet-only", lay.objects_only, s.object_seeds, s.train_frames),
                                       ("test", lay.test, s.test_seeds, s.test_frames)):
         for k, (bag, seed) in enumerate(zip(bags, seeds)):
             argv = ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed), "--size", f"{w}x{h}"]
@@ -160,9 +171,11 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     node_params = config_file(NODE_PARAMS)
     data = [str(b) for b in lay.train]
     common = ["--config", cfg, "--data", *data, "--device", s.device]
+    object_bags = [*lay.train, *lay.objects_only]
     steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
-                      ["train-objects", *common, "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
-                      [lay.checkpoint(lay.objnet)], list(lay.train)))
+                      ["train-objects", "--config", cfg, "--data", *map(str, object_bags), "--device", s.device,
+                       "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
+                      [lay.checkpoint(lay.objnet)], object_bags))
     objnet = lay.checkpoint(lay.objnet)
     baseline = lay.checkpoint(lay.run("baseline"))
     for model in MODELS:  # the baseline first: full starts from it
