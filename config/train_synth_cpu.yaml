@@ -81,8 +81,9 @@ objects:
   scale: 0.02                  # the paper's object scaling (Sec. IV-C), in the object modes only
 
 pretrain:                      # from scratch on a CPU: AdamW converges in far fewer steps than SGD
-  steps: 5000                  # Car BEV / 3D AP|R40 moderate at IoU 0.7: 12.2 / 9.0 at step 1500, 27.5 / 21.3 at
-                               # 5000 (docs/models.md); about 45 min on 2 idle AVX2 cores (0.52 s a step)
+  steps: 5000                  # Car BEV / 3D AP|R40 moderate at IoU 0.7 on held-out drives: 50.9 / 46.6 on 20
+                               # drives of 200 frames, 27.5 / 21.3 on 5 (it over-fits them; docs/models.md);
+                               # about 45 min on 2 idle AVX2 cores (0.52 s a step)
   batch_size: 4
   optimizer: adamw
   lr: 0.003
