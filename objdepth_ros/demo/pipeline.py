@@ -69,8 +69,8 @@ class DemoSettings:
 
 
 QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), object_seeds=(4,), test_seeds=(2, 3), train_frames=6,
-                     test_frames=5,
-                     objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0, train_config="")
+                     test_frames=5, objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0,
+                     train_config="")
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
 QUICK_MODEL = {
@@ -169,18 +169,20 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
             steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
     cfg = s.train_config
     node_params = config_file(NODE_PARAMS)
-    data = [str(b) for b in lay.train]
-    common = ["--config", cfg, "--data", *data, "--device", s.device]
+
+    def common(bags: list[Path]) -> list[str]:
+        return ["--config", cfg, "--data", *map(str, bags), "--device", s.device]
+
     object_bags = [*lay.train, *lay.objects_only]
     steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
-                      ["train-objects", "--config", cfg, "--data", *map(str, object_bags), "--device", s.device,
-                       "--out", str(lay.objnet), "--steps", str(s.objects_steps)],
+                      ["train-objects", *common(object_bags), "--out", str(lay.objnet),
+                       "--steps", str(s.objects_steps)],
                       [lay.checkpoint(lay.objnet)], object_bags))
     objnet = lay.checkpoint(lay.objnet)
     baseline = lay.checkpoint(lay.run("baseline"))
     for model in MODELS:  # the baseline first: full starts from it
         steps_n = s.depth_steps if model == "baseline" else s.finetune_steps
-        argv = ["train", *common, "--out", str(lay.run(model)), "--steps", str(steps_n), "--mode", model]
+        argv = ["train", *common(lay.train), "--out", str(lay.run(model)), "--steps", str(steps_n), "--mode", model]
         inputs = list(lay.train)
         name = f"depth + pose training, mode {model}"
         if model != "baseline":

@@ -177,6 +177,10 @@ def _objects_table(doc: Doc, result: dict) -> None:
     doc.table(["class", "metric", "IoU", "AP|R40 easy", "moderate", "hard"], rows)
 
 
+def _seeds(seeds: tuple[int, ...]) -> str:
+    return ", ".join(map(str, seeds))
+
+
 def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     """Write report.md, report.html, demo.json and the scale figure into `lay.report`; returns report.md."""
     from ..evaluation import report as tables
@@ -192,10 +196,10 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
           f"(load average {summary['load_average']['min']:.1f} to {summary['load_average']['max']:.1f} during the run; "
           "the machine may have been shared, so times are indicative). "
           f"Synthetic drives at {w}x{h}: {len(settings.train_seeds)} for training (seeds "
-          f"{', '.join(map(str, settings.train_seeds))}, {settings.train_frames} frames each)"
+          f"{_seeds(settings.train_seeds)}, {settings.train_frames} frames each)"
           + (f" and {len(settings.object_seeds)} more for ObjectNet alone (seeds "
-             f"{', '.join(map(str, settings.object_seeds))})" if settings.object_seeds else "") + ", "
-          f"{len(settings.test_seeds)} held out for testing (seeds {', '.join(map(str, settings.test_seeds))}, "
+             f"{_seeds(settings.object_seeds)})" if settings.object_seeds else "") + ", "
+          f"{len(settings.test_seeds)} held out for testing (seeds {_seeds(settings.test_seeds)}, "
           f"{settings.test_frames} frames each). ObjectNet pretrained {settings.objects_steps} steps; the baseline "
           f"trained {settings.depth_steps} steps, then fine-tuned with objects for {settings.finetune_steps} steps "
           f"into the full model, both with {Path(settings.train_config).name}. Short schedules: "
