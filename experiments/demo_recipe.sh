@@ -5,7 +5,8 @@
 # and scored on the demo's test drives with `objdepth eval depth`.
 #   bash experiments/demo_recipe.sh DEMO_DIR OUT BASE FT [TRAIN_BAG ...]
 # DEMO_DIR is a finished `objdepth demo --out DEMO_DIR` (its data/ and objnet/); the training drives default
-# to its data/train_*, the ObjectNet to its objnet/ (OBJNET=CHECKPOINT for another). Writes OUT/{baseline,full}/ runs, OUT/pred/, OUT/{baseline,full}_depth.json and
+# to its data/train_*, the ObjectNet to its objnet/ (OBJNET=CHECKPOINT for another), the config to
+# config/train_synth_cpu.yaml (CONFIG=YAML for another). Writes OUT/{baseline,full}/ runs, OUT/pred/, OUT/{baseline,full}_depth.json and
 # prints the two models' abs rel (metric and median-scaled) and med(D*)/med(D). Reuses finished runs.
 set -euo pipefail
 if [ $# -lt 4 ]; then echo "usage: $0 DEMO_DIR OUT BASE FT [TRAIN_BAG ...]" >&2; exit 2; fi
@@ -13,7 +14,7 @@ demo=$1; out=$2; base=$3; ft=$4; shift 4
 train=("$@"); [ ${#train[@]} -gt 0 ] || train=("$demo"/data/train_*)
 tests=("$demo"/data/test_*)
 py=${PYTHON:-.venv/bin/python}
-cfg=config/train_synth_cpu.yaml
+cfg=${CONFIG:-config/train_synth_cpu.yaml}
 objnet=${OBJNET:-$demo/objnet/checkpoints/last.pt}
 mkdir -p "$out"
 run() { OMP_NUM_THREADS=1 $py -m objdepth_ros.cli "$@" --threads 1 --no-progress; }
