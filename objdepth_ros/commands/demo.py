@@ -34,8 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--train-frames", type=int, metavar="N",
                    help="frames per training drive (default 100; 200: a better ObjectNet, docs/demo.md)")
     p.add_argument("--object-drives", type=int, metavar="N",
-                   help="more training drives for ObjectNet alone, seeds after the training ones (default 4: "
-                   "15-18; 0: ObjectNet pretrains on the depth's drives only; docs/demo.md)")
+                   help="more training drives for ObjectNet alone, seeds after the training ones (default 8: "
+                   "15-22; 0: ObjectNet pretrains on the depth's drives only; docs/demo.md)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))

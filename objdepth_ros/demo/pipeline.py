@@ -49,9 +49,9 @@ class DemoSettings:
     train_seeds: tuple[int, ...] = (11, 12, 13, 14)
     test_seeds: tuple[int, ...] = (101, 102)  # held out: never seen in training
     train_frames: int = 100  # per training drive; 200: a better ObjectNet, worse depth (docs/demo.md)
-    # drives ObjectNet alone pretrains on, besides the training drives: a detector that saw twice the cars
-    # localises them twice as well in 3D, while the depth is better on fewer drives at its budget (docs/demo.md)
-    object_seeds: tuple[int, ...] = (15, 16, 17, 18)
+    # drives ObjectNet alone pretrains on, besides the training drives: at its 400 steps a detector that saw
+    # three times the cars localises them better in 3D, while the depth is better on fewer drives (docs/demo.md)
+    object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
     objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
     depth_steps: int = 1100  # the baseline (Monodepth2), from scratch
