@@ -4,12 +4,14 @@ records what offline inference computes, and --reuse keeps finished steps."""
 from __future__ import annotations
 
 import json
+import sys
 
 import cv2
+import numpy as np
 import pytest
 
 from objdepth_ros.cli import main
-from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan
+from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan, resident_mb
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +69,17 @@ def test_live_replay_records_every_frame_as_offline_inference_computes_it(demo):
     assert replay["played_images"] == replay["recorded"] == replay["common_frames"] == QUICK.test_frames
     assert replay["max_abs_depth_difference_m"] == 0.0
     assert all(step["status"] == "ran" for step in summary["steps"])
+    if sys.platform == "linux":  # each step records the process's memory after it
+        assert all(step["rss_mb"] > 50 for step in summary["steps"])
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc")
+def test_resident_memory_grows_with_a_touched_allocation():
+    before = resident_mb()
+    block = np.ones(200 * 2**20, np.uint8)  # 200 MB, every page written
+    grown = resident_mb() - before
+    del block
+    assert 180 < grown < 260
 
 
 def test_reuse_keeps_finished_steps_and_a_second_plain_run_is_refused(demo, capsys):

@@ -94,6 +94,7 @@ class Step:
     always: bool = False  # cheap steps (evaluation, replay, viz) run on every call, --reuse or not
     status: str = "pending"  # ran | reused
     seconds: float = 0.0
+    rss_mb: float | None = None  # the demo process's resident memory after the step (Linux)
     note: str = ""
 
     def commands(self) -> list[str]:
@@ -286,6 +287,15 @@ def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+def resident_mb() -> float | None:
+    """This process's resident memory now (MB), from /proc; None where there is no /proc."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
 def _domain_id() -> int:
     env = os.environ.get("ROS_DOMAIN_ID", "")
     return int(env) if env.isdigit() else 100 + os.getpid() % 100  # away from the default domain 0
@@ -328,6 +338,7 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
                 replay.update(compare_recordings(lay.replay, lay.pred("full", lay.test[0])))
             step.note = f"{replay['recorded']} of {replay['played_images']} frames recorded"
         step.seconds = time.perf_counter() - t0
+        step.rss_mb = resident_mb()
         step.status = "ran"
         fresh.update(step.outputs)
         load.append(os.getloadavg()[0])
@@ -336,7 +347,7 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
     summary = {"quick": quick, "reuse": reuse, "settings": asdict(s), "wall_s": wall, "cpu_count": os.cpu_count(),
                "load_average": {"min": min(load), "max": max(load)}, "replay": replay, "ros_domain_id": domain,
                "steps": [{"name": st.name, "commands": st.commands(), "status": st.status, "seconds": st.seconds,
-                          "note": st.note} for st in steps]}
+                          "rss_mb": st.rss_mb, "note": st.note} for st in steps]}
     report = write_report(lay, s, steps, summary)
     _say(f"[demo] finished in {wall / 60:.1f} min: {report} (and report.html)")
     return report

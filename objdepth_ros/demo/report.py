@@ -252,9 +252,9 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     doc.h(2, "Commands run")
     doc.p("Each step is the objdepth command shown, run in-process in this order; 'reused' steps kept the outputs "
           "of an earlier run (objdepth demo --reuse).")
-    doc.table(["#", "step", "status", "seconds"],
-              [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1)]
-               for k, st in enumerate(steps, 1)])
+    doc.table(["#", "step", "status", "seconds", "memory after (MB)"],
+              [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1),
+                _num(st.rss_mb, 0)] for k, st in enumerate(steps, 1)])
     doc.code("\n".join(c for st in steps for c in st.commands()))
     write_text(root / "report.md", doc.markdown())
     write_text(root / "report.html", doc.html("objdepth demo report"))
