@@ -43,22 +43,13 @@ from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.ros.factory import message_class, rclpy_builder
 from objdepth_ros.ros.session import RosSession
+from objdepth_ros.runtime.backends import resident_mb
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
 
 from scratch import scratch_folder
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def rss_mb(pid: int) -> float | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def percentiles(values: list[float]) -> dict:
@@ -160,7 +151,7 @@ def main() -> int:
                 if now - t0 >= duration:
                     break
                 if now >= next_rss:
-                    mb = rss_mb(node.pid)
+                    mb = resident_mb(node.pid)
                     if mb is not None:
                         rss.append((now - t0, mb))
                     next_rss += args.rss_every

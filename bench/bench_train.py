@@ -28,6 +28,7 @@ import torch
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
+from objdepth_ros.runtime.backends import resident_mb
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.trainer import Trainer
 from objdepth_ros.train.windows import collate_windows
@@ -35,13 +36,6 @@ from objdepth_ros.train.windows import collate_windows
 from timing import interleaved
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _rss_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def make_trainer(model: str, mode: str, precision: str, batch: int, bag: str, tmp: Path, seed: int) -> Trainer:
@@ -102,7 +96,7 @@ def memory_child(args, tmp: Path) -> dict:
     model, mode, precision = args.memory_child
     tr = make_trainer(model, mode, precision, args.batch, args.bag, tmp, 0)
     batch = collate_windows([tr.dataset[k] for k in range(args.batch)])
-    setup = _rss_mb()
+    setup = resident_mb()
     for _ in range(max(1, args.steps)):
         tr.train_step(batch)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

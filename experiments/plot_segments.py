@@ -46,8 +46,9 @@ def main() -> int:
     ap.add_argument("--title", default="")
     args = ap.parse_args()
     fig, (ax_rel, ax_std) = plt.subplots(1, 2, figsize=(11, 3.6))
+    series = parse_series(args.runs)
     restarts: set[int] = set()
-    for k, (label, runs) in enumerate(parse_series(args.runs)):
+    for k, (label, runs) in enumerate(series):
         offset = 0
         steps, scaled, unscaled, spread = [], [], [], []
         for run in runs:
@@ -71,7 +72,7 @@ def main() -> int:
     ax_rel.set(xlabel="step", ylabel="val abs rel", title=args.title or "validation")
     ax_std.set(xlabel="step", ylabel="std of log depth (prediction)")
     ax_rel.legend(fontsize=8)
-    if any(label for label, _ in parse_series(args.runs)):
+    if any(label for label, _ in series):
         ax_std.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out, dpi=110)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from objdepth_ros.cli import main
-from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan, resident_mb
+from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan
+from objdepth_ros.runtime.backends import resident_mb
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,7 @@ import yaml
 
 from ..atomic import write_text
 from ..resources import config_file
+from ..runtime.backends import resident_mb
 from .replay import compare_recordings, replay_through_node
 from .report import write_report
 
@@ -285,15 +286,6 @@ def _run_step(step: Step, run: Runner) -> None:
 
 def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
-
-
-def resident_mb() -> float | None:
-    """This process's resident memory now (MB), from /proc; None where there is no /proc."""
-    try:
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-    except (OSError, IndexError, ValueError):
-        return None
-    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
 def _domain_id() -> int:

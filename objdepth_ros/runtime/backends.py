@@ -72,6 +72,15 @@ def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
     return platform.processor() or "unknown CPU"
 
 
+def resident_mb(pid: int | str = "self") -> float | None:
+    """Resident memory (VmRSS, MB) of process `pid` now, from /proc; None where it cannot be read."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return None
+
+
 def ort_providers(device: str, have: Sequence[str], cache: Path) -> list[str | tuple[str, dict[str, Any]]]:
     """ONNX Runtime's execution providers for `device` (cpu | cuda), best first, the CPU last: on cuda TensorRT
     (its engines cached under `cache`: building them takes minutes) and CUDA, where this onnxruntime has them
