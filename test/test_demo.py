@@ -4,7 +4,10 @@ records what offline inference computes, and --reuse keeps finished steps."""
 from __future__ import annotations
 
 import json
+import os
+import re
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,6 +15,8 @@ import pytest
 
 from objdepth_ros.cli import main
 from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan
+from objdepth_ros.demo.report import portable_command, write_report
+from objdepth_ros.resources import share_dir
 from objdepth_ros.runtime.backends import resident_mb
 
 
@@ -60,6 +65,7 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
                     "--mode baseline", "objdepth infer", "objdepth eval depth", "objdepth eval odom",
                     "objdepth eval objects", "objdepth viz", "objdepth_node --ros-args", "objdepth play"):
         assert command in report, command
+    _assert_no_machine_path(report_dir, [demo, share_dir()])
     video = cv2.VideoCapture(str(report_dir / "viz" / "full" / "video.mp4"))
     assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == len(range(0, QUICK.test_frames, QUICK.viz_every))
 
@@ -125,3 +131,49 @@ def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_
     assert len(depth) == 2 and all(extra not in argv and str(lay.train[0]) in argv for argv in depth)
     with pytest.raises(ValueError, match=r"test seeds \[15\] are also training seeds"):
         DemoSettings(test_seeds=(15, 101))
+
+
+def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:
+    """report.md, report.html and demo.json name none of `roots` and no absolute path whose first folder exists
+    here (ROS topic names such as /camera/image_raw have none)."""
+    for name in ("report.md", "report.html", "demo.json"):
+        text = (report_dir / name).read_text()
+        for root in roots:
+            assert str(root) not in text, (name, str(root))
+        for token in re.findall(r"(?<![^\s='\"(])/[^\s'\"<>)`]+", text):
+            parts = Path(token).parts
+            assert len(parts) < 2 or not Path(parts[0], parts[1]).exists(), (name, token)
+
+
+def test_portable_command_names_shipped_configs_by_share_and_the_rest_relative_to_the_run_folder(tmp_path):
+    share, cwd = tmp_path / "venv" / "share" / "objdepth_ros", tmp_path / "work"
+    command = (f"objdepth train --config {share}/config/train_synth_cpu.yaml --data {cwd}/runs/d/data/a "
+               f"--out {tmp_path}/elsewhere/full -p checkpoint:={cwd}/runs/d/last.pt '{cwd}/with space/x' "
+               "-r image:=/camera/image_raw --topics /camera/camera_info")
+    got = portable_command(command, cwd, share)
+    assert got == ("objdepth train --config $(objdepth share config/train_synth_cpu.yaml) --data runs/d/data/a "
+                   "--out ../elsewhere/full -p checkpoint:=runs/d/last.pt 'with space/x' "
+                   "-r image:=/camera/image_raw --topics /camera/camera_info")
+    assert portable_command(command, cwd, None).startswith("objdepth train --config ../venv/share/objdepth_ros/")
+
+
+def test_the_report_commands_carry_no_absolute_machine_path(tmp_path, monkeypatch):
+    """A demo run into an absolute --out from another folder: every command of report.md, report.html and
+    demo.json is relative to that folder or names the shipped config through `objdepth share`."""
+    ran_in = tmp_path / "here"
+    ran_in.mkdir()
+    monkeypatch.chdir(ran_in)
+    s = DemoSettings()
+    lay = Layout(tmp_path / "runs" / "demo", s)  # absolute, as `objdepth demo --out /abs/path` gives it
+    steps = plan(lay, s, domain_id=7)
+    summary = {"quick": False, "reuse": False, "settings": {"train_config": s.train_config}, "wall_s": 60.0,
+               "cpu_count": os.cpu_count(), "load_average": {"min": 0.5, "max": 1.5}, "replay": {},
+               "steps": [{"name": st.name, "commands": st.commands(), "status": "ran"} for st in steps]}
+    assert any(str(share_dir()) in c for st in steps for c in st.commands())  # what the demo used to print
+    report = write_report(lay, s, steps, summary).read_text()
+    _assert_no_machine_path(lay.report, [tmp_path, share_dir()])
+    assert ("objdepth train-objects --config $(objdepth share config/train_synth_cpu.yaml) "
+            "--data ../runs/demo/data/train_s11_640x192_f100") in report
+    assert "--params-file $(objdepth share config/objdepth_node.yaml) -p checkpoint:=../runs/demo/full/" in report
+    summary = json.loads((lay.report / "demo.json").read_text())
+    assert summary["settings"]["train_config"] == "$(objdepth share config/train_synth_cpu.yaml)"

@@ -10,12 +10,15 @@ import html
 import json
 import math
 import os
+import re
+import shlex
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..atomic import atomic_path, write_text
+from ..resources import ResourceError, share_dir
 
 DEPTH_COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 LABELS = {"baseline": "baseline (Monodepth2)", "full": "full (objects + scale loss + joint)"}
@@ -25,6 +28,52 @@ def _num(v: Any, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     return f"{v:.{digits}f}"
+
+
+# an absolute path in a command line: a quoted token, or one that starts the line, follows a blank or an '='
+# (`-p checkpoint:=/x`); ROS topic names (`/camera/image_raw`) look alike and are told apart in portable_command
+_ABSOLUTE = re.compile(r"'(/[^']*)'|(?<![^\s=])(/[^\s'\"]*)")
+
+
+def _within(path: Path, root: Path | None) -> str | None:
+    """`path` relative to `root` as a POSIX string, or None when it is not inside it."""
+    if root is None:
+        return None
+    try:
+        return Path(os.path.normpath(path)).relative_to(root).as_posix()
+    except ValueError:
+        return None
+
+
+def portable_command(command: str, cwd: Path, share: Path | None) -> str:
+    """`command` with no absolute path of this machine, so that it can be pasted on another one.
+
+    Files of the installed share folder become `$(objdepth share config/...)` (wherever the package is
+    installed there); other paths of this machine become relative to `cwd`, the folder the demo ran in. A
+    path counts as this machine's when it lies under `cwd` or `share` or its first folder exists here: ROS
+    topic names (`/camera/image_raw`) keep their leading slash.
+    """
+    cwd, share = Path(os.path.normpath(cwd)), (Path(os.path.normpath(share)) if share else None)
+
+    def rewrite(match: re.Match) -> str:
+        text = match.group(1) if match.group(1) is not None else match.group(2)
+        path = Path(text)
+        shared = _within(path, share)
+        if shared:
+            return f"$(objdepth share {shlex.quote(shared)})"
+        inside = _within(path, cwd)
+        if inside is None and not (len(path.parts) > 1 and Path(path.parts[0], path.parts[1]).exists()):
+            return match.group(0)  # not a path of this machine: a ROS name
+        return shlex.quote(inside if inside is not None else os.path.relpath(path, cwd))
+
+    return _ABSOLUTE.sub(rewrite, command)
+
+
+def _share_or_none() -> Path | None:
+    try:
+        return share_dir()
+    except ResourceError:
+        return None
 
 
 def _load(path: Path) -> dict | None:
@@ -251,15 +300,23 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
         doc.code(tables.detection_table(objects))
     doc.h(2, "Commands run")
     doc.p("Each step is the objdepth command shown, run in-process in this order; 'reused' steps kept the outputs "
-          "of an earlier run (objdepth demo --reuse).")
+          "of an earlier run (objdepth demo --reuse). Paths are relative to the folder the demo ran in, shipped "
+          "configs are named through `objdepth share`, so the commands run as they are from that folder on any "
+          "machine with the package installed.")
     doc.table(["#", "step", "status", "seconds", "memory after (MB)"],
               [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1),
                 _num(st.rss_mb, 0)] for k, st in enumerate(steps, 1)])
-    doc.code("\n".join(c for st in steps for c in st.commands()))
+    cwd, share = Path.cwd(), _share_or_none()
+    doc.code("\n".join(portable_command(c, cwd, share) for st in steps for c in st.commands()))
     write_text(root / "report.md", doc.markdown())
     write_text(root / "report.html", doc.html("objdepth demo report"))
     summary = {**summary, "scale_last": last,
                "metrics": {"depth": depth, "odom": odom, "objects": objects}}
+    summary["steps"] = [{**st, "commands": [portable_command(c, cwd, share) for c in st["commands"]]}
+                        for st in summary.get("steps", [])]
+    if "settings" in summary and summary["settings"].get("train_config"):
+        summary["settings"] = {**summary["settings"],
+                               "train_config": portable_command(str(summary["settings"]["train_config"]), cwd, share)}
     write_text(root / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
     return root / "report.md"
 
