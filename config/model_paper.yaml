@@ -3,9 +3,13 @@
 
 input_size: [640, 192]      # (width, height) of DepthNet/PoseNet input; multiples of 32
 min_depth: 0.1              # metres: depth at disparity 1 (depth = 1 / (a * disp + b))
-max_depth: 100.0            # metres: depth at disparity 0 (Monodepth2; evaluation caps at 80)
+max_depth: 100.0            # metres: depth at disparity 0. Deviation from the paper's [0.1, 80] (Sec. IV-A):
+                            # Monodepth2's code, on which it builds, uses 100, and evaluation caps predictions
+                            # at 80 either way; 80.0 is the paper's value
 precision: fp32             # inference arithmetic: fp32 | bf16 (autocast)
 channels_last: false        # channels-last (NHWC) memory format for the convolutions
+imagenet_weights: []        # torchvision ImageNet files for the encoders (training: --imagenet-weights)
+require_imagenet: false     # training refuses to start the encoders from scratch (config/train_kitti.yaml: true)
 
 depth:                      # DepthNet (Monodepth2)
   encoder: resnet18         # resnet18 | resnet34; loads torchvision ImageNet weights at width 1.0
@@ -18,7 +22,8 @@ pose:                       # PoseNet (Monodepth2 separate ResNet on 2 stacked f
   decoder_channels: 256     # squeeze and 3x3 convolution channels
   rotation_scale: 0.01      # the axis-angle output is multiplied by this (Monodepth2)
   translation_scale: 0.01   # the translation output is multiplied by this (Monodepth2)
-  forward_init: 0.05        # start moving forward, 1/20 of the initial depth per frame (Monodepth2: 0; docs/training.md)
+  forward_init: 0.05        # deviation: start moving forward, 1/20 of the initial depth per frame (Monodepth2 and
+                            # the paper: 0, which from scratch locked onto a sideways motion; docs/training.md)
 
 objects:                    # ObjectNet (M3D-RPN)
   input_size: null          # (width, height) of its input, multiples of 32; null = input_size
@@ -44,3 +49,4 @@ objects:                    # ObjectNet (M3D-RPN)
   nms_iou: 0.4              # decoding: 2D NMS IoU
   max_dets: 40              # decoding: detections per image
   pre_nms: 3000             # decoding: best anchors entering NMS
+  rotation_refine: true     # decoding: hill-climb rotation_y to fit the 2D box (M3D-RPN's post-optimisation)

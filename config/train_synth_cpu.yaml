@@ -54,24 +54,40 @@ run:
   val_every: 250
   val_batches: 8
 
-loss:
+loss:                          # the CPU recipe's measured choices; config/train_kitti.yaml holds the paper's
   photometric:
     ssim_weight: 0.85
     smoothness_weight: 1.0e-3
     automask: true
+    identity_noise: 1.0e-5
+    use_objects: true
     camera_candidates: false   # true: camera-only reprojections also compete in the per-pixel minimum: with
                                # detections 0.177 vs 0.195 abs rel after 1000 fine-tuning steps, no gain in the
                                # demo's 300 and 1.5x its step time (docs/training.md)
+    mask_out_of_view: true     # reprojections outside the source image never win the minimum (Monodepth2: false)
+    padding_mode: border
   static_test:
     ratio: 1.25
     margin: 0.01
+    two_sided: false           # one-sided: the two-sided test passed 14 of 93 detections, 11 of them movers
+    max_object_error: null
+    max_background_ratio: 3.0  # keeps every parked car, rejects half of the passing movers (docs/training.md
+                               # "The static test and the scale target on ObjectNet's detections")
     min_pixels: 20
+    ssim_weight: null          # follows loss.photometric.ssim_weight
   scale_weight: 2.5            # beta in the paper's units: 50x its 0.05 (= 0.05 per metre), so that the metric
                                # scale converges within 2000 steps (val scale 1.06 vs 1.23 at step 500)
   scale_target: depth          # the scale from the detected boxes' depth against the predicted depth on their
                                # pixels, not from their frame-to-frame motion, which ObjectNet compresses to
                                # 0.46x (docs/training.md: abs rel 0.254 vs 0.353 with detections)
-  object_warp: moving          # only the objects the static test finds moving take their own warp
+  scale_push: depth            # the depth scale loss moves the depth (both: the translation too)
+  scale_reduce: median         # scale_target centre | pose only (unused with depth)
+  scale_pooling: pair          # scale_target centre | pose only (depth pools one factor per batch)
+  scale_detach_objects: true   # scale_target centre | pose only (depth always uses the boxes as constants)
+  object_warp: moving          # only the objects the static test finds moving take their own warp: warping every
+                               # detection (all, the paper's) gave median-scaled 0.338 vs 0.288 (full) and, with
+                               # camera candidates, 0.195 vs 0.177 abs rel (docs/training.md "Detections: what
+                               # hurt the depth" and "Camera candidates")
 
 objects:
   source: objectnet
@@ -79,6 +95,8 @@ objects:
   min_mask_fraction: 0.2
   max_objects: 16
   scale: 0.02                  # the paper's object scaling (Sec. IV-C), in the object modes only
+  association: one_to_one      # greedy one-to-one (the paper: best, each target its best-scoring source)
+  association_min_score: 1.75  # pairs below stay unassociated (the paper: 0)
 
 pretrain:                      # from scratch on a CPU: AdamW converges in far fewer steps than SGD
   steps: 5000                  # Car BEV / 3D AP|R40 moderate at IoU 0.7 on held-out drives: 50.9 / 46.6 on 20

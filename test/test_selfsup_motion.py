@@ -151,7 +151,7 @@ def test_the_centre_scale_target_ignores_a_detections_orientation_error():
     L_s = T[:, None] @ L_t @ yaw  # the right centre, the box turned about it by 0.05 rad
     static = torch.ones(1, 1, dtype=torch.bool)
     assert scale_loss(T, L_t, L_s, static).item() == pytest.approx(0.0, abs=1e-12)
-    paper = scale_loss(T, L_t, L_s, static, target="pose", robust=False).item() / SCALE_LOSS_WEIGHT
+    paper = scale_loss(T, L_t, L_s, static, target="pose", reduce="mean").item() / SCALE_LOSS_WEIGHT
     assert 0.8 < paper < 1.2  # |(I - R_y(0.05)) c_t|_1 ~ 0.05 x (20 + 3)
     assert scale_loss(T, L_t, T[:, None] @ L_t, static, target="pose").item() == pytest.approx(0.0, abs=1e-12)
 
@@ -165,7 +165,7 @@ def test_scale_target_is_the_median_of_the_static_objects_robust_to_a_slow_mover
     L_s[:, 3] = _translation(0.3) @ L_s[:, 3]  # the slow mover
     static = torch.ones(2, 4, dtype=torch.bool)
     assert scale_loss(T, L_t, L_s, static).item() == pytest.approx(0.0, abs=1e-12)
-    assert scale_loss(T, L_t, L_s, static, robust=False).item() == pytest.approx(SCALE_LOSS_WEIGHT * 0.3 / 4,
+    assert scale_loss(T, L_t, L_s, static, reduce="mean").item() == pytest.approx(SCALE_LOSS_WEIGHT * 0.3 / 4,
                                                                                    rel=1e-9)
 
 

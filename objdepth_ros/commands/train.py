@@ -19,8 +19,10 @@ if TYPE_CHECKING:  # the commands parse arguments without importing torch (objde
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="training config YAML (config/train_*.yaml); optional with --resume")
-    p.add_argument("--data", nargs="+", required=True, metavar="BAG", help="training bags (rosbag2 folder or .mcap)")
-    p.add_argument("--out", required=True, metavar="RUN_DIR", help="run folder (checkpoints/last.pt, best.pt, tb/)")
+    p.add_argument("--data", nargs="+", metavar="BAG", help="training bags (rosbag2 folder or .mcap); required "
+                   "except with --print-config")
+    p.add_argument("--out", metavar="RUN_DIR", help="run folder (checkpoints/last.pt, best.pt, tb/); required "
+                   "except with --print-config")
     p.add_argument("--val", nargs="+", metavar="BAG", help="validation bags: learning curve and best.pt (train: their"
                    " loss; train-objects: BEV AP|R40 moderate at IoU 0.5)")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR exactly from checkpoints/last.pt")
@@ -30,6 +32,10 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="override run.precision (auto: bf16 only where the hardware computes it natively, faster)")
     p.add_argument("--imagenet-weights", nargs="+", metavar="PTH",
                    help="torchvision ImageNet files (resnet18/34, densenet121) to initialise the encoders")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="train encoders from scratch although the config requires ImageNet (model.require_imagenet)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the fully resolved configuration (model config included) as YAML and exit")
     p.add_argument("--workers", type=int, help="override run.num_workers (DataLoader processes)")
     p.add_argument("--threads", type=int, help="override run.threads (torch intra-op threads)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
@@ -67,8 +73,12 @@ def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
     if getattr(args, "objects_source", None):
         cfg = replace(cfg, objects=replace(cfg.objects, source=args.objects_source))
     if getattr(args, "imagenet_weights", None):
+        if getattr(args, "from_scratch", False):
+            raise ValueError("--from-scratch and --imagenet-weights contradict each other; give one of them")
         paths = [str(Path(w).resolve()) for w in args.imagenet_weights]
         cfg = replace(cfg, model_overrides={**cfg.model_overrides, "imagenet_weights": paths})
+    if getattr(args, "from_scratch", False):
+        cfg = replace(cfg, model_overrides={**cfg.model_overrides, "imagenet_weights": [], "require_imagenet": False})
     return cfg
 
 
@@ -76,8 +86,8 @@ def _config(args: argparse.Namespace) -> TrainConfig:
     """The run's config: from --config (new run) or RUN_DIR/config.yaml (--resume), then the overrides."""
     from ..train.config import TrainConfig
 
-    saved = Path(args.out) / "config.yaml"
-    if args.resume and saved.is_file():
+    saved = Path(args.out or ".") / "config.yaml"
+    if args.resume and args.out and saved.is_file():
         cfg = TrainConfig.from_yaml(saved)
         if args.config:
             _check_same(_overrides(TrainConfig.from_yaml(args.config), args), cfg, saved)
@@ -117,12 +127,33 @@ def _check_same(given: TrainConfig, saved: TrainConfig, path: Path) -> None:
         )
 
 
+def print_config(cfg: TrainConfig) -> str:
+    """The resolved configuration as YAML: every training key, the model config inlined (as RUN_DIR/config.yaml
+    stores it, loadable with --config), and as comments what the object modes' scaling makes of the networks'
+    depth range and translation scale."""
+    import yaml
+
+    text = yaml.safe_dump(cfg.resolved_dict(), sort_keys=False)
+    base, run = cfg.base_model_config(), cfg.model_config()
+    if run != base:
+        text += (f"# mode {cfg.mode}: objects.scale {cfg.objects.scale} runs the networks at min_depth "
+                 f"{run.min_depth:g}, max_depth {run.max_depth:g}, pose.translation_scale "
+                 f"{run.pose.translation_scale:g} (metric; TrainConfig.model_config)\n")
+    return text
+
+
 def _run(args: argparse.Namespace, fn) -> int:
     from ..model.backbones import PretrainedLoadError
     from ..model.checkpoint import CheckpointError
 
     try:
         cfg = _config(args)
+        if args.print_config:
+            sys.stdout.write(print_config(cfg))
+            return 0
+        missing = [name for name, value in (("--data", args.data), ("--out", args.out)) if not value]
+        if missing:
+            raise ValueError(f"the following arguments are required: {', '.join(missing)}")
         kwargs = {"val_bags": args.val, "resume": args.resume, "steps": args.steps, "device": args.device,
                   "show_progress": not args.no_progress}
         return fn(cfg, args.data, args.out, **kwargs)

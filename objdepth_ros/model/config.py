@@ -86,6 +86,8 @@ class ModelConfig:
     channels_last: bool = False  # run convolutions in channels-last (NHWC) memory format
     imagenet_weights: tuple[str, ...] = ()  # torchvision ImageNet files loaded into the encoders before training
     # (resnet18/34 -> DepthNet and PoseNet, densenet121 -> ObjectNet; routed by their keys; width 1.0 only)
+    require_imagenet: bool = False  # training refuses to start a network from scratch that these files should
+    # initialise (the paper starts from ImageNet; `--from-scratch` turns it off); inference ignores it
     depth: DepthConfig = field(default_factory=DepthConfig)
     pose: PoseConfig = field(default_factory=PoseConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)

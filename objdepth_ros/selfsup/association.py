@@ -10,6 +10,13 @@ of descending score, each accepted pair removing its target and its source. A pa
 
 `min_score` default 1.75: the shape term alone reaches 1.5 for any two cars of similar size, so a match
 must also show some 2D overlap or centre proximity (IoU + exp(-dist) >= 0.25 with identical sizes).
+
+Both are deviations from the paper, which associates "each object that appeared in the target view ...
+with the object with the highest score in the source view": `best_match` is that rule (per target the
+argmax, two targets may share a source; `min_score` 0 accepts every pair, as the paper), selected in
+training with `objects.association: best` and `objects.association_min_score: 0`. Without the threshold
+a car that just entered the view takes the nearest other car of similar size as its partner and is
+warped with that car's pose change; one-to-one keeps two detections of one car from both claiming it.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ Array = np.ndarray | torch.Tensor
 
 MIN_SCORE = 1.75
 SHAPE_WEIGHT = 0.5  # alpha of the paper's score
+ASSOCIATIONS = ("one_to_one", "best")  # greedy one-to-one by descending score | per-target best (the paper)
 
 
 def association_scores(
@@ -77,6 +85,30 @@ def greedy_match(scores: Array, min_score: float = MIN_SCORE) -> np.ndarray:
         if used_t.all() or used_s.all():
             break
     return match
+
+
+def best_match(scores: Array, min_score: float = MIN_SCORE) -> np.ndarray:
+    """For each target row, the index of its best-scoring source column (the paper's rule), or -1 when that
+    score is below `min_score`; several targets may take one source. Ties go to the lower source index."""
+    s = scores.detach().cpu().numpy() if isinstance(scores, torch.Tensor) else np.asarray(scores)
+    if s.ndim != 2:
+        raise ValueError(f"scores must be (N, M), got shape {s.shape}")
+    N, M = s.shape
+    if N == 0 or M == 0:
+        return np.full(N, -1, dtype=np.int64)
+    filled = np.where(np.isfinite(s), s, -np.inf)
+    best = filled.argmax(1).astype(np.int64)
+    ok = filled[np.arange(N), best] >= min_score
+    return np.where(ok, best, -1)
+
+
+def match(scores: Array, association: str = "one_to_one", min_score: float = MIN_SCORE) -> np.ndarray:
+    """`greedy_match` (association "one_to_one") or `best_match` ("best", the paper's rule)."""
+    if association == "one_to_one":
+        return greedy_match(scores, min_score)
+    if association == "best":
+        return best_match(scores, min_score)
+    raise ValueError(f"association must be one of {ASSOCIATIONS}, got {association!r}")
 
 
 def _stack(objects: Sequence[ObjectBox]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -18,14 +18,18 @@ e_obj is large (median 0.16 against e_cam 0.03) and the two-sided test rejects n
 while passing movers (14 passed, 11 of them moving, of 93 pairs); the background rule keeps all 59
 parked cars and lets 17 of 34 movers through (with 2.0: 57 and 14; parked cars on exact data reach 2.5).
 Objects with fewer than `min_pixels` valid pixels are left undecided (not static). Movers that pass are the
-reason the scale target is a median over the static objects, not their mean.
+reason for the median option of the scale target (`reduce="median"`) next to the paper's mean.
 
-Scale loss: |tran(T_t->s) - median over static i of t_i|_1 (sum over x, y, z; the median per axis, the
-paper's mean with `robust=False`), t_i the camera translation object i implies (`scale_loss`: the
-paper's tran(L_s L_t^-1), or the centre form c_s - R_cam c_t, the default), averaged over the
-(sample, source) pairs that have a static object, times beta = 0.05; exactly 0 without one.
-The object translations are detached by default, so the metric scale flows from the detector into the
-camera motion and never the other way round.
+Scale loss (`scale_loss`): beta * |tran(T_t->s) - reduce_i t_i|_1 (sum over x, y, z) over the static
+objects of each (sample, source) pair, averaged over the pairs that have one; exactly 0 without one.
+t_i is the camera translation object i implies: the paper's tran(L_s L_t^-1) (`target="pose"`) or the
+centre form c_s - R_cam c_t (`target="centre"`, the function's default, not the paper's). `reduce`
+"mean" is the paper's (1/N) sum_i; "median" (the function's default) takes the per-axis median, which
+a slow mover that passed the static test cannot pull. Training picks all three with `loss.scale_target`,
+`loss.scale_reduce` and `loss.scale_pooling` (train.config). The object translations are detached by
+default (`detach_objects`), so the metric scale flows from the detector into the camera motion and never
+the other way round; `loss.scale_detach_objects: false` lets the scale loss reach ObjectNet's head too in
+`full`'s joint stage, as the paper's L_final = L_photo + beta L_scale does when differentiated as written.
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ from .warp import relative_object_transforms, synthesize_view
 SCALE_PUSHES = ("depth", "both")  # what the object-depth scale loss moves: the depth, or depth and translation
 
 SCALE_LOSS_WEIGHT = 0.05  # beta (paper Sec. III-D)
+SCALE_REDUCES = ("mean", "median")  # how the static objects' implied translations are pooled: the paper's mean
+SCALE_TARGETS = ("centre", "pose")  # the implied translation: c_s - R_cam c_t, or the paper's tran(L_s L_t^-1)
 
 
 def object_motion(T: torch.Tensor, L_s: torch.Tensor, L_t: torch.Tensor) -> torch.Tensor:
@@ -65,7 +71,13 @@ class StaticTestConfig:
     max_object_error: float | None = None  # static needs e_obj <= this (None: no cap)
     max_background_ratio: float | None = 3.0  # static needs e_cam <= this x the background's camera-warp error
     min_pixels: int = 20
-    ssim_weight: float = 0.85
+    ssim_weight: float | None = None  # alpha of the errors' pe; None: the photometric loss's (training passes
+    # loss.photometric.ssim_weight), 0.85 when the test is called on its own
+
+    @property
+    def alpha(self) -> float:
+        """The pe weight the test uses: `ssim_weight`, or the paper's 0.85 when it follows the loss (None)."""
+        return 0.85 if self.ssim_weight is None else self.ssim_weight
 
 
 @dataclass
@@ -132,7 +144,7 @@ def static_test(
     cfg = config or StaticTestConfig()
     with torch.no_grad():
         e_cam, e_obj, pixels, e_background = object_errors(
-            target, source, depth, K, T, L_t, L_s, object_valid, slot_map, cfg.ssim_weight
+            target, source, depth, K, T, L_t, L_s, object_valid, slot_map, cfg.alpha
         )
     static = object_valid.bool() & (pixels >= cfg.min_pixels) & static_rule(e_cam, e_obj, e_background, cfg)
     return StaticTestResult(static=static, error_camera=e_cam, error_object=e_obj, pixels=pixels,
@@ -159,11 +171,11 @@ def scale_loss(
     static: torch.Tensor,
     weight: float = SCALE_LOSS_WEIGHT,
     detach_objects: bool = True,
-    robust: bool = True,
+    reduce: str = "median",
     target: str = "centre",
     pooling: str = "pair",
 ) -> torch.Tensor:
-    """beta * |tran(T_t->s) - med_i t_i|_1 over static objects (scalar; 0 without any), t_i per object:
+    """beta * |tran(T_t->s) - reduce_i t_i|_1 over static objects (scalar; 0 without any), t_i per object:
 
     - `target` "pose" (the paper): t_i = tran(L_s^i L_t^i^-1) = c_s - R_s R_t^T c_t;
     - "centre" (default): t_i = c_s - R_cam c_t with R_cam the rotation of T (detached): where the object's
@@ -172,11 +184,16 @@ def scale_loss(
       relative yaw at 20 m adds 1 m to the paper's form), which on ObjectNet's detections halves the
       target's error (docs/training.md, "The static test and the scale target on detections").
 
-    `robust`: the per-axis median over the static objects (an even count takes the mean of the middle
-    two); False: their mean, as the paper writes it.
+    `reduce` "mean": (1/N) sum_i t_i, as the paper writes it; "median" (default): the per-axis median over
+    the static objects (an even count takes the mean of the middle two), which one slow mover that passed
+    the static test cannot pull.
+
+    `detach_objects` (default True): no gradient reaches the object poses, so the metric scale flows from the
+    detector into the camera motion only; False is the paper's loss differentiated as written (in the joint
+    stage it also moves ObjectNet's head toward the predicted camera motion).
 
     `pooling` "pair" (the paper): one target per (sample, source) pair, the translation the pair's static
-    objects imply. "batch": one metric scale factor for the whole batch, s = the median over every static
+    objects imply. "batch": one metric scale factor for the whole batch, s = the `reduce` over every static
     object of the batch of its implied translation projected on the predicted one, (t_i . t) / |t|^2, and
     the loss |t - s t.detach()|_1 over every pair: it corrects the translations' common scale and nothing
     else, so a detection's noise (its implied translation is off by about as much as the camera moves in a
@@ -185,8 +202,10 @@ def scale_loss(
     T (..., 4, 4), L_t and L_s (..., N, 4, 4), static (..., N) bool, with the same leading dimensions,
     e.g. (B, S) for S sources (L_t then expanded over S).
     """
-    if target not in ("centre", "pose"):
-        raise ValueError(f"scale_loss target must be 'centre' or 'pose', got {target!r}")
+    if target not in SCALE_TARGETS:
+        raise ValueError(f"scale_loss target must be one of {SCALE_TARGETS}, got {target!r}")
+    if reduce not in SCALE_REDUCES:
+        raise ValueError(f"scale_loss reduce must be one of {SCALE_REDUCES}, got {reduce!r}")
     if pooling not in ("pair", "batch"):
         raise ValueError(f"scale_loss pooling must be 'pair' or 'batch', got {pooling!r}")
     if static.shape != L_s.shape[:-2] or L_t.shape != L_s.shape or T.shape[:-2] != L_s.shape[:-3]:
@@ -201,12 +220,13 @@ def scale_loss(
         t_obj = L_s[..., :3, 3] - (R @ L_t[..., :3, 3:])[..., 0]
     if detach_objects:
         t_obj = t_obj.detach()
+    robust = reduce == "median"
     if pooling == "batch":
         return weight * batch_scale_error(T[..., :3, 3], t_obj, static, robust)
     w = static.to(t_obj.dtype)
     count = w.sum(-1)
-    target = masked_median(t_obj, static) if robust else (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
-    err = (T[..., :3, 3] - target).abs().sum(-1)
+    pooled = masked_median(t_obj, static) if robust else (t_obj * w[..., None]).sum(-2) / count.clamp(min=1)[..., None]
+    err = (T[..., :3, 3] - pooled).abs().sum(-1)
     has = (count > 0).to(err.dtype)
     return weight * (err * has).sum() / has.sum().clamp(min=1)
 

@@ -1,8 +1,13 @@
 """Training configuration: the one place where every training key is defined, with its default and meaning.
 
 A YAML file (config/train_kitti.yaml, config/train_synth_cpu.yaml) overrides any subset; unknown keys are
-errors. The defaults are the paper's (Sec. IV-A): 20 epochs, lr 1e-4 dropping to 1e-5 for the last 5,
-ObjectNet frozen for the first 15 and its head fine-tuned jointly in the last 5, batch 12 (Monodepth2).
+errors. The defaults follow the paper's schedule (Sec. IV-A: 20 epochs, lr 1e-4 dropping to 1e-5 for the
+last 5, ObjectNet frozen for the first 15 and its head fine-tuned jointly in the last 5), but several are
+not the paper's: batch 12 (Monodepth2; the paper 6), `loss.object_warp: moving`, `loss.scale_target:
+centre`, `loss.scale_reduce: median` and the detached scale targets, which were measured better on the
+CPU recipe's noisy detections (docs/training.md). config/train_kitti.yaml writes every key out with the
+paper's values, and a comment with the reason wherever it keeps a deviation;
+test/test_train_paper_config.py checks it against a table written from the paper.
 
 Modes (the rows of the paper's Table II):
 
@@ -24,8 +29,9 @@ from ..config_io import dataclass_from_dict, read_yaml_mapping, to_plain
 from ..evaluation.detection import DIFFICULTIES
 from ..model.config import PRECISION_CHOICES, ModelConfig
 from ..resources import ResourceError, config_file
+from ..selfsup.association import ASSOCIATIONS, MIN_SCORE
 from ..selfsup.losses import PhotometricConfig
-from ..selfsup.motion import SCALE_LOSS_WEIGHT, SCALE_PUSHES, StaticTestConfig
+from ..selfsup.motion import SCALE_LOSS_WEIGHT, SCALE_PUSHES, SCALE_REDUCES, SCALE_TARGETS, StaticTestConfig
 from .augment import AugmentConfig
 from .modes import MODES, OBJECT_SOURCES
 from .windows import WindowConfig
@@ -71,15 +77,23 @@ class RunConfig:
 class LossConfig:
     photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
     static_test: StaticTestConfig = field(default_factory=StaticTestConfig)
-    scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss (paper 0.05)
-    scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch
+    scale_weight: float = SCALE_LOSS_WEIGHT  # beta of the scale loss in the paper's units (paper 0.05)
+    scale_pooling: str = "pair"  # pair: a target per (sample, source), the paper; batch: one scale per batch.
+    # scale_target centre | pose only: depth has its own pooling (one factor per batch), so batch is refused there
     scale_target: str = "centre"  # what the static objects say the camera did: centre (c_s - R c_t), pose (the
     # paper's tran(L_s L_t^-1)); or depth: one factor k per batch from the boxes' depth against the predicted
-    # depth on their pixels, every object, and the loss beta |log D - log(k D.detach())| on the depth (docs/training.md)
+    # depth on their pixels, every object, and the loss beta |log D - log(k D.detach())| on the log depth
+    # (docs/training.md); scale_reduce, scale_pooling and scale_detach_objects then do not apply
+    scale_reduce: str = "median"  # centre | pose: how the static objects' implied translations are pooled:
+    # mean (the paper's (1/N) sum) or median (per axis: robust to a slow mover that passed the static test)
+    scale_detach_objects: bool = True  # centre | pose: the scale target carries no gradient (the metric scale
+    # flows detector -> camera only); false: the paper's L_final as written, so in `full`'s joint stage the
+    # scale loss also reaches the ObjectNet head
     scale_push: str = "depth"  # scale_target depth only: depth (the loss moves the depth) or both (depth and
     # PoseNet's translation together, the direction the photometric loss is blind to; selfsup.motion.depth_scale_loss)
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
-    # all: every associated object (exact for exact boxes; noisy detections then corrupt the parked cars)
+    # all: every associated object (the paper's Eq. 7 "applied to all the associated objects"; exact for exact
+    # boxes, and the path by which the joint stage reaches the head through parked cars too)
 
 
 @dataclass
@@ -91,6 +105,9 @@ class ObjectsTrainConfig:
     min_mask_fraction: float = 0.2  # a detection owns the instance covering >= this share of its 2D box
     max_objects: int = 16  # object slots per frame (highest scores first)
     scale: float = 0.02  # the paper's object scaling (Sec. IV-C), object modes only; see TrainConfig.model_config
+    association: str = "one_to_one"  # one_to_one: greedy by descending score (selfsup.association); best: each
+    # target takes its best-scoring source object, as the paper writes it (two targets may share one)
+    association_min_score: float = MIN_SCORE  # pairs scoring below this stay unassociated (the paper: none, 0)
 
 
 @dataclass
@@ -178,6 +195,20 @@ class TrainConfig:
         except ValueError as exc:
             raise ValueError(f"model config '{self.model}' (with model_overrides): {exc}") from exc
 
+    def static_test_config(self) -> StaticTestConfig:
+        """`loss.static_test` with its pe weight resolved: `ssim_weight: null` follows the photometric loss's
+        alpha, so that the test compares the errors the loss minimises."""
+        st = self.loss.static_test
+        return st if st.ssim_weight is not None else replace(st, ssim_weight=self.loss.photometric.ssim_weight)
+
+    def resolved_dict(self) -> dict[str, Any]:
+        """Every training key with the model config inlined (before the object scaling, which `model_config`
+        applies): what RUN_DIR/config.yaml stores and `objdepth train --print-config` prints; loads back with
+        `from_dict`."""
+        out = {**self.to_dict(), "model": self.base_model_config().to_dict()}
+        out.pop("base_dir", None)
+        return out
+
     def validate(self) -> TrainConfig:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got '{self.mode}'")
@@ -195,12 +226,19 @@ class TrainConfig:
             raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
         if self.loss.object_warp not in ("moving", "all"):
             raise ValueError(f"loss.object_warp must be moving or all, got '{self.loss.object_warp}'")
-        if self.loss.scale_target not in ("centre", "pose", "depth"):
+        if self.loss.scale_target not in (*SCALE_TARGETS, "depth"):
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
+        if self.loss.scale_reduce not in SCALE_REDUCES:
+            raise ValueError(f"loss.scale_reduce must be one of {SCALE_REDUCES}, got '{self.loss.scale_reduce}'")
         if self.loss.scale_push not in SCALE_PUSHES:
             raise ValueError(f"loss.scale_push must be one of {SCALE_PUSHES}, got '{self.loss.scale_push}'")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
+        if self.loss.scale_pooling == "batch" and self.loss.scale_target == "depth":
+            raise ValueError("loss.scale_pooling: batch applies to scale_target centre or pose; scale_target depth "
+                             "always pools one factor per batch (set scale_pooling: pair)")
+        if self.objects.association not in ASSOCIATIONS:
+            raise ValueError(f"objects.association must be one of {ASSOCIATIONS}, got '{self.objects.association}'")
         if self.mode == "baseline":
             _check_baseline_overrides(self.model_overrides)
         if self.objects.source not in OBJECT_SOURCES:

@@ -29,6 +29,14 @@ from .windows import StepSampler
 
 INTERRUPTED = 130
 
+# The networks each command starts from their initialisation (ImageNet or random), not from a checkpoint,
+# and the torchvision ImageNet file each needs.
+FRESH_NETWORKS = {"train": ("depth", "pose"), "train-objects": ("objects",)}
+NETWORK_NAMES = {"depth": "DepthNet", "pose": "PoseNet", "objects": "ObjectNet"}
+# What starting from scratch costs (/work/shared/reference: Monodepth2's README, monocular 640x192, KITTI
+# Eigen split): abs rel 0.115 from ImageNet, 0.132 without it (trained 30 epochs instead of 20).
+SCRATCH_COST = "Monodepth2 reports abs rel 0.132 on KITTI from scratch against 0.115 from ImageNet (+0.017)"
+
 
 class TrainingLoop(ABC):
     """Base of `Trainer` and `ObjectPretrainer` (see the module docstring)."""
@@ -60,6 +68,7 @@ class TrainingLoop(ABC):
         self.model_cfg = config.model_config()
         self.log_every, self.image_every, self.num_workers = run.log_every, run.image_every, run.num_workers
         self.checkpoint_every, self.val_every = run.checkpoint_every, run.val_every
+        self.check_imagenet_given()
 
     # -- to implement -----------------------------------------------------------------------------------
 
@@ -81,7 +90,7 @@ class TrainingLoop(ABC):
 
     def config_dict(self) -> dict[str, Any]:
         """The configuration written to RUN_DIR/config.yaml (with the model config before object scaling)."""
-        return {**self.cfg.to_dict(), "model": self.cfg.base_model_config().to_dict()}
+        return self.cfg.resolved_dict()
 
     @abstractmethod
     def before_step(self) -> None:
@@ -104,13 +113,49 @@ class TrainingLoop(ABC):
         if self.dist.is_main:
             tqdm.write(f"objdepth {self.name}: {message}")
 
-    def load_imagenet(self, models: Models, paths: tuple[str, ...]) -> None:
-        """Initialise the encoders from torchvision ImageNet files (`model.imagenet_weights`), new runs only;
-        prints what each network took."""
-        if not paths or self.resume:
+    def fresh_networks(self) -> tuple[str, ...]:
+        """The networks this run starts from their initialisation rather than from a checkpoint (none when
+        resuming): the ones ImageNet weights are for."""
+        return () if self.resume else FRESH_NETWORKS.get(self.name, ())
+
+    def _imagenet_file(self, net: str) -> str:
+        """The torchvision architecture whose ImageNet state dict initialises `net`'s encoder."""
+        if net == "objects":
+            return "densenet121"
+        return getattr(self.model_cfg, net).encoder
+
+    def _require_imagenet(self, missing: tuple[str, ...]) -> None:
+        """Refuse (one line) to start `missing` networks from scratch when `model.require_imagenet` is set."""
+        if not missing or not self.model_cfg.require_imagenet:
             return
-        for net, report in models.load_imagenet_files(paths).items():
-            self.warn(f"ImageNet weights -> {net}: " + report.summary().replace("\n", "; "))
+        files = sorted({self._imagenet_file(n) for n in missing})
+        nets = " and ".join(NETWORK_NAMES[n] for n in missing)
+        raise ValueError(
+            f"this config starts {nets} from ImageNet, as the paper (model.require_imagenet): give "
+            f"--imagenet-weights with the torchvision-format {' and '.join(files)} state dict"
+            f"{'s' if len(files) > 1 else ''} (e.g. torchvision's {files[0]}-*.pth); {SCRATCH_COST}; "
+            "--from-scratch trains without them"
+        )
+
+    def check_imagenet_given(self) -> None:
+        """Before any data is read: refuse a run that requires ImageNet weights and names no file."""
+        if not self.model_cfg.imagenet_weights:
+            self._require_imagenet(self.fresh_networks())
+
+    def load_imagenet(self, models: Models, paths: tuple[str, ...]) -> None:
+        """Initialise the encoders of the fresh networks from torchvision ImageNet files
+        (`model.imagenet_weights`); refuses when `model.require_imagenet` and a fresh network got none; logs,
+        for every fresh network, whether its encoder starts from ImageNet or from scratch."""
+        fresh = self.fresh_networks()
+        reports = models.load_imagenet_files(paths) if paths and fresh else {}
+        self._require_imagenet(tuple(n for n in fresh if n not in reports))
+        for net in fresh:
+            if net in reports:
+                summary = reports[net].summary().replace("\n", "; ")
+                self.warn(f"{NETWORK_NAMES[net]} encoder ({self._imagenet_file(net)}) starts from ImageNet: {summary}")
+            else:
+                why = f"no {self._imagenet_file(net)} file in --imagenet-weights" if paths else "no --imagenet-weights"
+                self.warn(f"{NETWORK_NAMES[net]} encoder starts from scratch ({why}; {SCRATCH_COST})")
 
     def build_networks(self) -> Models:
         """The three networks of `model_cfg`, ImageNet-initialised where configured (new runs), on the device."""

@@ -8,7 +8,8 @@ target object the instance mask decides which target pixels it owns (paper Sec. 
   least `min_mask_fraction`; when two detections claim one instance, the higher score keeps it.
 
 Target objects are then associated with each source frame's objects by the paper's score
-(`selfsup.association`), and everything is padded into L_t (B, N, 4, 4), L_s (B, S, N, 4, 4),
+(`selfsup.association`: greedy one-to-one above a minimum score by default, or the paper's per-target best
+with `association="best"` and `min_score=0`), and everything is padded into L_t (B, N, 4, 4), L_s (B, S, N, 4, 4),
 object_valid (B, S, N) and the target slot map (B, H, W) that `selfsup.losses.photometric_loss` takes.
 Poses keep their autograd graph, so joint fine-tuning reaches the ObjectNet head through them.
 """
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 
 from ..records import ObjectBox
-from ..selfsup.association import association_scores, greedy_match
+from ..selfsup.association import MIN_SCORE, association_scores, match
 from ..selfsup.warp import slot_map_from_instances
 
 
@@ -118,9 +119,12 @@ def build_object_inputs(
     max_objects: int = 16,
     min_mask_fraction: float = 0.2,
     target_index: int = 1,
+    association: str = "one_to_one",
+    min_score: float = MIN_SCORE,
 ) -> ObjectInputs:
     """frames[b][f]: objects of frame f of window b (frame `target_index` is the target); instances
-    (B, F, H, W). Sources are the other frames in order."""
+    (B, F, H, W). Sources are the other frames in order. `association` and `min_score`: how targets meet
+    source objects (`selfsup.association.match`; config `objects.association`, `objects.association_min_score`)."""
     B, F, H, W = instances.shape
     sources = [f for f in range(F) if f != target_index]
     S = len(sources)
@@ -145,9 +149,9 @@ def build_object_inputs(
                     tgt.box2d[keep].detach(), tgt.pose[keep, :3, 3].detach(), tgt.size[keep].detach(),
                     src.box2d.detach(), src.pose[:, :3, 3].detach(), src.size.detach(),
                 )
-                match = torch.as_tensor(greedy_match(scores))
-                ok = match >= 0
-                pose = torch.where(ok.to(device)[:, None, None], src.pose[match.clamp(min=0)], pose)
+                partner = torch.as_tensor(match(scores, association, min_score))
+                ok = partner >= 0
+                pose = torch.where(ok.to(device)[:, None, None], src.pose[partner.clamp(min=0)], pose)
                 n_assoc += int(ok.sum())
             poses_s.append(pose)
             valid_s.append(ok)

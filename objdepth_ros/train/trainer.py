@@ -7,14 +7,20 @@ One step on a batch of windows (t-1, t, t+1):
    unflipped K and mirrored to the flipped view where the window was flipped (or ground-truth boxes,
    `objects.source: gt`);
    association, instance masks and padding in `train.objects`.
-3. The static test per source (current depth and camera motion, no gradient); `photometric_loss` on the
-   un-augmented frames, where the objects the test finds moving take their own warp and every other
-   pixel the camera's (`loss.object_warp: moving`, the paper's "moving-object pixels"; `all` warps every
-   associated object with its detected pose change); in scale-loss modes `scale_loss` over the static
-   objects (beta 0.05 in the paper's units, i.e. times `objects.scale` in metres); total = photometric +
-   scale.
+3. The static test per source (current depth and camera motion, no gradient; its pe weight follows
+   `loss.photometric.ssim_weight` unless `loss.static_test.ssim_weight` is set); `photometric_loss` on the
+   un-augmented frames, where the associated objects take their own warp L_s L_t^-1 and every other pixel
+   the camera's: with `loss.object_warp: all` (the paper's Eq. 7, config/train_kitti.yaml) every associated
+   object, with `moving` (the CPU recipe) only those the test finds moving. In scale-loss modes the scale
+   loss: `scale_loss` over the static objects (`loss.scale_target` centre | pose, `loss.scale_reduce` mean |
+   median, `loss.scale_pooling`) or `depth_scale_loss` (`scale_target: depth`), beta in the paper's units,
+   i.e. times `objects.scale` in metres; total = photometric + scale.
 4. Adam step; lr from the schedule (1e-4, then 1e-5). In mode `full` the ObjectNet head joins the
-   optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode).
+   optimiser at `schedule.joint_start` (its feature extractor stays frozen and in eval mode); its outputs
+   are then decoded every step with their autograd graph, so the photometric loss reaches the head through
+   the pose L of every object that takes its own warp (with `object_warp: all`: every associated object,
+   parked ones included; with `moving`: movers only), and the scale loss too when
+   `loss.scale_detach_objects` is false.
 
 Logged per step: the losses, lr, objects per frame, the scale med(D*)/med(D) over the batch (paper
 Fig. 5) when the bags have depth ground truth, and the prediction's spread (`depth/log_std`, the std of
@@ -259,6 +265,11 @@ class Trainer(TrainingLoop):
 
     # -- setup ------------------------------------------------------------------------------------------
 
+    def fresh_networks(self) -> tuple[str, ...]:
+        """DepthNet and PoseNet, unless `init` starts them from another run (ObjectNet always comes from its
+        pretraining checkpoint, or is not used)."""
+        return () if self.cfg.init else super().fresh_networks()
+
     def _load_init(self, path: str) -> None:
         """DepthNet and PoseNet weights from another run's checkpoint (`init`); their outputs take this run's
         depth range and translation scale (in the object modes 1 / objects.scale times the baseline's)."""
@@ -276,6 +287,7 @@ class Trainer(TrainingLoop):
         payload = read_checkpoint(path)
         load_weights(self.models, payload, ("objects",))
         self.models.objects.anchors.require_fitted()
+        self.warn(f"ObjectNet starts from {path}")
 
     def _trainable(self, joint: bool) -> list[list[nn.Parameter]]:
         m = self.models
@@ -404,14 +416,16 @@ class Trainer(TrainingLoop):
             else:
                 frames = [[FrameObjects.from_boxes(fr) for fr in win] for win in batch["boxes"]]
             objs = build_object_inputs(frames, batch["instances"], cfg.objects.max_objects,
-                                       cfg.objects.min_mask_fraction)
+                                       cfg.objects.min_mask_fraction, association=cfg.objects.association,
+                                       min_score=cfg.objects.association_min_score)
             logs.update({f"objects/{k}": v for k, v in objs.counts.items()})
         pcfg = cfg.loss.photometric if train else replace(cfg.loss.photometric, identity_noise=0.0)
         static = None
         if objs is not None and (cfg.uses_scale_loss or cfg.loss.object_warp == "moving"):
+            st = cfg.static_test_config()
             static = torch.stack([
                 static_test(target, sources[:, j], depths[0].detach(), K, T[:, j].detach(), objs.L_t.detach(),
-                            objs.L_s[:, j].detach(), objs.valid[:, j], objs.slot_map, cfg.loss.static_test).static
+                            objs.L_s[:, j].detach(), objs.valid[:, j], objs.slot_map, st).static
                 for j in range(2)
             ], 1)
         if objs is None:
@@ -437,7 +451,8 @@ class Trainer(TrainingLoop):
             else:
                 L_t = objs.L_t[:, None].expand_as(objs.L_s)
                 sl = scale_loss(T, L_t, objs.L_s, static, weight=weight, pooling=cfg.loss.scale_pooling,
-                                target=cfg.loss.scale_target)
+                                target=cfg.loss.scale_target, reduce=cfg.loss.scale_reduce,
+                                detach_objects=cfg.loss.scale_detach_objects)
             total = total + sl
             logs["loss/scale"] = float(sl.detach())
         if static is not None:
