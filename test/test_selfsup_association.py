@@ -46,3 +46,16 @@ def test_associate_objects_picks_the_nearby_car_not_the_lookalike():
     np.testing.assert_array_equal(associate(target, source[2:]), [-1, -1])
     assert associate([], source).shape == (0,) and (associate(target, []) == -1).all()
     assert 1.5 < MIN_SCORE < 3.5
+
+
+def test_the_papers_rule_gives_each_target_its_best_source_shared_and_unthresholded():
+    from objdepth_ros.selfsup.association import best_match, match
+
+    scores = np.array([[3.0, 1.0], [2.9, 0.5], [0.2, 0.1]])
+    assert best_match(scores, min_score=0.0).tolist() == [0, 0, 0]  # two targets share source 0
+    assert best_match(scores).tolist() == [0, 0, -1]  # the default threshold 1.75
+    assert match(scores, "one_to_one").tolist() == [0, -1, -1]  # greedy: target 1 loses source 0
+    assert match(scores, "one_to_one", 0.0).tolist() == [0, 1, -1]
+    assert best_match(np.zeros((2, 0))).tolist() == [-1, -1]
+    with pytest.raises(ValueError, match="association must be one of"):
+        match(scores, "hungarian")

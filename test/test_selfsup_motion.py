@@ -229,3 +229,46 @@ def test_depth_scale_loss_moves_log_depth_and_translation_alike_by_the_hand_comp
         assert float(perpendicular.abs().max()) < 1e-15  # the direction of t is left alone
     with pytest.raises(ValueError, match="loss.scale_push"):
         depth_scale_loss(depth, t, k, weight=0.1, push="translation")
+
+
+def test_the_papers_mean_scale_loss_and_its_exact_gradient_into_undetached_object_poses():
+    """Two static objects (identity rotations, so tran(L_s L_t^-1) = c_s - c_t) imply (1.2, 0, 0.1) and
+    (0.6, 0.2, -0.1); the camera moved (1, 0, 0). The paper's mean target is (0.9, 0.1, 0): the loss is
+    beta * (|1 - 0.9| + |0 - 0.1| + |0 - 0|) = beta * 0.2, the median variant's the same here (two objects);
+    d loss / d t_i = -beta * sign(t - target) / N per axis (sign(0) = 0), into the source pose's centre and
+    (through R_s c_t) its rotation; nothing when detached."""
+    T = torch.eye(4, dtype=DT).expand(1, 4, 4).clone()
+    T[0, 0, 3] = 1.0
+    L_t = torch.eye(4, dtype=DT).repeat(1, 2, 1, 1)
+    L_t[0, :, :3, 3] = torch.tensor([[2.0, 1.0, 10.0], [-3.0, 1.0, 15.0]], dtype=DT)
+    L_s = L_t.clone()
+    L_s[0, :, :3, 3] += torch.tensor([[1.2, 0.0, 0.1], [0.6, 0.2, -0.1]], dtype=DT)
+    L_s.requires_grad_()
+    static = torch.ones(1, 2, dtype=torch.bool)
+    beta = 0.05
+    loss = scale_loss(T, L_t, L_s, static, weight=beta, target="pose", reduce="mean", detach_objects=False)
+    assert loss.item() == pytest.approx(beta * 0.2, rel=1e-12)
+    (grad,) = torch.autograd.grad(loss, L_s)
+    g = torch.tensor([-beta * 1.0 / 2, -beta * -1.0 / 2, 0.0], dtype=DT)  # t_x = 1 > 0.9, t_y = 0 < 0.1
+    expected = torch.zeros(1, 2, 4, 4, dtype=DT)
+    expected[0, :, :3, 3] = g  # t_i = c_s - R_s R_t^T c_t: d/dc_s = I ...
+    expected[0, :, :3, :3] = -g[:, None] * L_t[0, :, None, :3, 3]  # ... and d/dR_s[a, b] = -c_t[b] (R_t = I)
+    torch.testing.assert_close(grad, expected, rtol=0, atol=1e-15)
+    detached = scale_loss(T, L_t, L_s, static, weight=beta, target="pose", reduce="mean")
+    assert not detached.requires_grad  # the default: the objects are constants
+    # a third static object at (3, 0, 0): the mean moves to (1.6, 0.067, 0), the median to (1.2, 0, 0)
+    L_t3 = torch.cat([L_t, L_t[:, :1]], 1)
+    L_s3 = torch.cat([L_s.detach(), L_t[:, :1].clone()], 1)
+    L_s3[0, 2, 0, 3] += 3.0
+    static3 = torch.ones(1, 3, dtype=torch.bool)
+    mean = scale_loss(T, L_t3, L_s3, static3, weight=1.0, target="pose", reduce="mean").item()
+    median = scale_loss(T, L_t3, L_s3, static3, weight=1.0, target="pose", reduce="median").item()
+    assert mean == pytest.approx(0.6 + 0.2 / 3 + 0.0, rel=1e-12)
+    assert median == pytest.approx(0.2 + 0.0 + 0.0, rel=1e-12)
+    with pytest.raises(ValueError, match="reduce must be one of"):
+        scale_loss(T, L_t, L_s, static, reduce="trimmed")
+
+
+def test_static_test_pe_weight_defaults_to_the_papers_alpha():
+    assert StaticTestConfig().ssim_weight is None and StaticTestConfig().alpha == 0.85
+    assert StaticTestConfig(ssim_weight=0.5).alpha == 0.5

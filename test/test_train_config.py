@@ -142,3 +142,20 @@ def test_object_scaling_on_the_networks_equals_the_papers_scaled_objects():
     paper_loss = scale_loss(camera(paper), scaled(L_t, s), scaled(L_s, s), static, weight=0.05)
     our_loss = scale_loss(camera(ours), L_t, L_s, static, weight=0.05 * cfg.objects.scale)
     torch.testing.assert_close(our_loss, paper_loss)
+
+
+def test_the_static_test_follows_the_photometric_alpha_unless_set():
+    cfg = TrainConfig.from_dict({"loss": {"photometric": {"ssim_weight": 0.6}}})
+    assert cfg.loss.static_test.ssim_weight is None and cfg.static_test_config().ssim_weight == 0.6
+    own = TrainConfig.from_dict({"loss": {"photometric": {"ssim_weight": 0.6}, "static_test": {"ssim_weight": 0.8}}})
+    assert own.static_test_config().ssim_weight == 0.8
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"loss": {"scale_reduce": "trimmed"}}, "loss.scale_reduce must be one of"),
+    ({"loss": {"scale_target": "depth", "scale_pooling": "batch"}}, "scale_target depth always pools"),
+    ({"objects": {"association": "hungarian"}}, "objects.association must be one of"),
+])
+def test_new_scale_and_association_keys_are_checked(data, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig.from_dict(data)
