@@ -40,7 +40,10 @@ def test_the_paper_config_refuses_to_start_without_imagenet_weights(command, nee
     line = _error_line(capsys)
     assert rc == 1 and not out.exists()  # refused before any bag is read or folder written
     assert f"torchvision-format {needs} state dict" in line and "--imagenet-weights" in line
-    assert "0.132" in line and "0.115" in line  # what training from scratch costs (Monodepth2 on KITTI)
+    if command == "train":  # what training from scratch costs (Monodepth2 on KITTI)
+        assert "abs rel 0.132 on KITTI from scratch against 0.115 from ImageNet" in line
+    else:
+        assert "M3D-RPN starts DenseNet121 from ImageNet" in line
     assert "--from-scratch" in line
 
 

@@ -35,7 +35,11 @@ FRESH_NETWORKS = {"train": ("depth", "pose"), "train-objects": ("objects",)}
 NETWORK_NAMES = {"depth": "DepthNet", "pose": "PoseNet", "objects": "ObjectNet"}
 # What starting from scratch costs (/work/shared/reference: Monodepth2's README, monocular 640x192, KITTI
 # Eigen split): abs rel 0.115 from ImageNet, 0.132 without it (trained 30 epochs instead of 20).
-SCRATCH_COST = "Monodepth2 reports abs rel 0.132 on KITTI from scratch against 0.115 from ImageNet (+0.017)"
+SCRATCH_COST = {
+    "depth": "Monodepth2 reports abs rel 0.132 on KITTI from scratch against 0.115 from ImageNet (+0.017)",
+    "objects": "M3D-RPN starts DenseNet121 from ImageNet; its cost from scratch is not reported (the CPU "
+               "recipe's ObjectNet trains from scratch, docs/models.md)",
+}
 
 
 class TrainingLoop(ABC):
@@ -124,6 +128,11 @@ class TrainingLoop(ABC):
             return "densenet121"
         return getattr(self.model_cfg, net).encoder
 
+    @staticmethod
+    def _cost(net: str) -> str:
+        """What starting `net`'s encoder from scratch costs, as reported."""
+        return SCRATCH_COST["objects" if net == "objects" else "depth"]
+
     def _require_imagenet(self, missing: tuple[str, ...]) -> None:
         """Refuse (one line) to start `missing` networks from scratch when `model.require_imagenet` is set."""
         if not missing or not self.model_cfg.require_imagenet:
@@ -133,7 +142,7 @@ class TrainingLoop(ABC):
         raise ValueError(
             f"this config starts {nets} from ImageNet, as the paper (model.require_imagenet): give "
             f"--imagenet-weights with the torchvision-format {' and '.join(files)} state dict"
-            f"{'s' if len(files) > 1 else ''} (e.g. torchvision's {files[0]}-*.pth); {SCRATCH_COST}; "
+            f"{'s' if len(files) > 1 else ''} (e.g. torchvision's {files[0]}-*.pth); {self._cost(missing[0])}; "
             "--from-scratch trains without them"
         )
 
@@ -155,7 +164,7 @@ class TrainingLoop(ABC):
                 self.warn(f"{NETWORK_NAMES[net]} encoder ({self._imagenet_file(net)}) starts from ImageNet: {summary}")
             else:
                 why = f"no {self._imagenet_file(net)} file in --imagenet-weights" if paths else "no --imagenet-weights"
-                self.warn(f"{NETWORK_NAMES[net]} encoder starts from scratch ({why}; {SCRATCH_COST})")
+                self.warn(f"{NETWORK_NAMES[net]} encoder starts from scratch ({why}; {self._cost(net)})")
 
     def build_networks(self) -> Models:
         """The three networks of `model_cfg`, ImageNet-initialised where configured (new runs), on the device."""
