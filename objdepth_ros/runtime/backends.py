@@ -17,6 +17,7 @@ import contextlib
 import importlib.util
 import json
 import statistics
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -81,6 +82,29 @@ def resident_mb(pid: int | str = "self") -> float | None:
     return None
 
 
+_OPENVINO_CORE: Any = None
+_OPENVINO_CORE_LOCK = threading.Lock()
+
+
+def openvino_core() -> Any:
+    """The process's one `openvino.Core`, created on first use and never released.
+
+    Why one: each Core loads its own CPU plugin, and the plugin's constructor replaces the calling thread's
+    alternate signal stack with a fresh mmap'ed one (OpenVINO's SigAltStackSetup, room for AMX state) and
+    its destructor puts back the stack it replaced, which another plugin may already have unmapped. Plugins
+    released oldest first (a Core per network, engines replaced by `auto` or by weight swaps) so left the
+    thread's alternate stack on freed memory, and the next signal handled there (CPython's SIGINT handler:
+    Ctrl-C, a trainer's stop) died with SIGSEGV: bench/openvino_sigaltstack.py reproduces it, docs/node.md.
+    One plugin for the process installs one stack and never restores a stale one."""
+    global _OPENVINO_CORE
+    with _OPENVINO_CORE_LOCK:
+        if _OPENVINO_CORE is None:
+            import openvino as ov
+
+            _OPENVINO_CORE = ov.Core()
+        return _OPENVINO_CORE
+
+
 def ort_providers(device: str, have: Sequence[str], cache: Path) -> list[str | tuple[str, dict[str, Any]]]:
     """ONNX Runtime's execution providers for `device` (cpu | cuda), best first, the CPU last: on cuda TensorRT
     (its engines cached under `cache`: building them takes minutes) and CUDA, where this onnxruntime has them
@@ -141,9 +165,7 @@ class OnnxEngine:
                 return session.run(None, dict(zip(inputs, arrays)))
 
             return run
-        import openvino as ov
-
-        core = ov.Core()
+        core = openvino_core()
         config = {"INFERENCE_NUM_THREADS": threads, "PERFORMANCE_HINT": "LATENCY",
                   "INFERENCE_PRECISION_HINT": "f32"}
         if self.network_threads:  # side by side: OpenVINO would pin every one-thread network to the same core 0
