@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import torch
 
+from objdepth_ros.evaluation.odometry import evaluate_odometry
 from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
-from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+from objdepth_ros.runtime.perception import Perception, PerceptionConfig, image_to_tensor, translation_consistency
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
 from objdepth_ros.viz.colormaps import colorize_depth
@@ -66,8 +67,11 @@ class Oracle(Perception):
         return [dataclasses.replace(o, track_id=-1, moving=None) for o in visible(self.cur.objects)]
 
 
-def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(models, drive):
-    p = Oracle(models, PerceptionConfig(scale_source="motion"))
+@pytest.mark.parametrize("consistent", [False, True])
+def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(models, drive, consistent):
+    """Exact depth, PoseNet's translation at half scale: the parked cars' motion corrects the translation
+    (scale 2); with the translation first fitted to the depth (factor 2), the depth needs no correction (1)."""
+    p = Oracle(models, PerceptionConfig(scale_source="motion", consistent_translation=consistent))
     assert sum(o.moving for o in visible(drive[0].objects)) >= 2  # the drive has moving and parked cars
     assert sum(not o.moving for o in visible(drive[0].objects)) >= 2
     track_map: dict[int, int] = {}
@@ -79,8 +83,9 @@ def test_oracle_scale_correction_recovers_metric_odometry_and_labels_movers(mode
         if k == 0:
             assert r.T_t_to_s is None and np.array_equal(pred.T_odom_camera, np.eye(4))
             continue
-        # half-scale PoseNet translation corrected from the parked cars, from the first motion on
-        assert r.scale == pytest.approx(2.0, rel=0.01)
+        # half-scale PoseNet translation corrected from the parked cars (or the depth), from the first motion on
+        assert r.scale == pytest.approx(1.0 if consistent else 2.0, rel=0.02)
+        assert r.translation_factor == (pytest.approx(2.0, rel=0.02) if consistent else 1.0)
         np.testing.assert_allclose(pred.T_odom_camera[:3, 3], T_gt[:3, 3], atol=0.02 * k)
         gt = {o.track_id: o for o in visible(frame.objects)}
         prev_ids = {o.track_id for o in visible(drive[k - 1].objects)}
@@ -119,6 +124,63 @@ def test_scale_from_box_depth_is_right_from_the_first_frame_and_makes_depth_and_
     assert p.feed(drive[0]).scale == 1.0 and p.counters["scale_updates"] == 0
     with pytest.raises(ValueError, match="perception.scale_source"):
         PerceptionConfig(scale_source="lidar").validate()
+
+
+class InconsistentOracle(ShrunkOracle):
+    """The scale-free pair of ShrunkOracle, with PoseNet's translation 15 % short of its own DepthNet's scale:
+    what the demo's trained pair did on its held-out drives (odometry scale 0.83 against depth 1.02)."""
+
+    pose_scale = 0.6 * 0.85
+
+    def _depth(self, x):
+        return Oracle._depth(self, x) * np.float32(0.6)
+
+
+def _odometry_and_depth_scale(p, drive):
+    """(published odometry scale: predicted / true distance, published depth scale: median of the per-frame
+    median of predicted / true depth) over a drive, as `objdepth eval odom` and `eval depth` report them."""
+    poses, ratios = [], []
+    for frame in drive:
+        r = p.feed(frame)
+        poses.append(r.prediction.T_odom_camera)
+        truth = cv2.resize(np.nan_to_num(frame.depth, nan=80.0), p.input_size, interpolation=cv2.INTER_NEAREST)
+        ratios.append(np.median(r.prediction.depth / truth))
+    odom = evaluate_odometry([(np.stack([f.T_odom_camera for f in drive]), np.stack(poses))])
+    return odom["scale_ratio"], float(np.median(ratios))
+
+
+def test_published_odometry_and_depth_share_one_scale_on_a_drive_with_known_motion(models, drive):
+    """Depth and odometry both within 5 % of metric and of each other, though PoseNet's translation disagrees
+    with DepthNet's depth by 15 %: the translation is fitted to the depth, then the one scale applies."""
+    p = InconsistentOracle(models, PerceptionConfig(scale_source="depth"))
+    odom, depth = _odometry_and_depth_scale(p, drive)
+    assert abs(depth - 1) <= 0.05 and abs(odom - 1) <= 0.05, (odom, depth)
+    assert abs(odom / depth - 1) <= 0.05, (odom, depth)
+    assert p.translation_factor == pytest.approx(1 / 0.85, rel=0.03)
+    assert p.counters["translation_updates"] == len(drive) - 1
+    # the same drive without the fit: one factor on both leaves the odometry 15 % short, and the check sees it
+    p = InconsistentOracle(models, PerceptionConfig(scale_source="depth", consistent_translation=False))
+    odom, depth = _odometry_and_depth_scale(p, drive)
+    assert abs(depth - 1) <= 0.05 and odom / depth == pytest.approx(0.85, rel=0.01)
+
+
+def test_translation_consistency_finds_the_factor_that_synthesises_the_frame(drive):
+    prev, cur = drive[4], drive[5]
+    size = (160, 64)
+    K = scale_intrinsics(cur.K, size[0] / cur.size[0], size[1] / cur.size[1])
+    depth = cv2.resize(np.nan_to_num(cur.depth, nan=80.0), size, interpolation=cv2.INTER_NEAREST)
+    T = np.linalg.inv(prev.T_odom_camera) @ cur.T_odom_camera
+    T[:3, 3] *= 0.7  # PoseNet 30 % short
+    x_t, x_s = (image_to_tensor(f.image, size, torch.device("cpu")) for f in (cur, prev))
+    mask = np.ones(depth.shape, bool)
+    for o in cur.objects:  # the cars, some of them moving, are left out as the runtime leaves them out
+        x0, y0, x1, y1 = (np.asarray(o.box2d) * (size[0] / cur.size[0])).astype(int)
+        mask[max(y0, 0):max(y1 + 1, 0), max(x0, 0):max(x1 + 1, 0)] = False
+    assert translation_consistency(x_t, x_s, depth, K, T, mask) == pytest.approx(1 / 0.7, rel=0.02)
+    # the search is centred on the filtered factor and reaches max_step either side
+    assert translation_consistency(x_t, x_s, depth, K, T, mask, around=1.2, max_step=1.5) == \
+        pytest.approx(1 / 0.7, rel=0.02)
+    assert translation_consistency(x_t, x_s, depth, K, T, np.zeros_like(mask)) is None
 
 
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):

@@ -42,9 +42,10 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from torch.nn import functional
 
 from ..config_io import dataclass_from_dict
-from ..geometry.camera import scale_intrinsics
+from ..geometry.camera import backproject, in_view, project, sample, scale_intrinsics
 from ..geometry.se3 import invert_transform, matrix_to_axis_angle, transform_from_parameters
 from ..model.anchors import STRIDE
 from ..model.checkpoint import load_checkpoint
@@ -81,6 +82,9 @@ class PerceptionConfig:
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
+    # fit PoseNet's translation to DepthNet's depth of this frame and the previous one before the scale applies,
+    # so that the one scale makes depth and odometry metric together (step 5 of the module docstring)
+    consistent_translation: bool = True
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
     backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
@@ -150,6 +154,7 @@ class PerceptionResult:
     T_t_to_s: np.ndarray | None = None  # scale-corrected motion to the previous frame (None: first frame)
     dt: float = 0.0  # seconds since the previous frame
     scale: float = 1.0  # the scale correction applied to this frame's depth and PoseNet's translation
+    translation_factor: float = 1.0  # PoseNet's translation x this = the one consistent with DepthNet's depth
     reset: str | None = None  # why the window was reset before this frame, if it was
     timings: dict[str, float] = field(default_factory=dict)  # stage -> milliseconds (networks in lanes overlap)
 
@@ -190,6 +195,90 @@ def check_input(image: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
     return image, K
 
 
+MIN_CONSISTENCY_PIXELS = 200  # pixels that must land in the previous frame for a translation fit to count
+COARSE, FINE = 11, 7  # candidates of the translation fit's two log grids (the fine one spans two coarse steps)
+
+
+def _photometric_against(target: torch.Tensor, ssim_weight: float = 0.85) -> Any:
+    """pe(x) = ssim_weight * SSIM dissimilarity + (1 - ssim_weight) * L1 of images x (C, 1, H, W) against one
+    grey `target` (1, 1, H, W): training's photometric error (selfsup.losses.photometric_error) on one channel,
+    with the target's padded moments computed once, so that a candidate costs three 3x3 means, not five."""
+    from ..selfsup.losses import box_mean3
+
+    c1, c2 = 0.01**2, 0.03**2
+    y = functional.pad(target, (1, 1, 1, 1), mode="reflect")
+    mu_y = box_mean3(y)
+    sigma_y = box_mean3(y * y) - mu_y**2
+
+    def pe(x: torch.Tensor) -> torch.Tensor:
+        xp = functional.pad(x, (1, 1, 1, 1), mode="reflect")
+        mu_x = box_mean3(xp)
+        sigma_x = box_mean3(xp * xp) - mu_x**2
+        sigma_xy = box_mean3(xp * y) - mu_x * mu_y
+        ssim = ((2 * mu_x * mu_y + c1) * (2 * sigma_xy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sigma_x + sigma_y + c2))
+        return (ssim_weight * torch.clamp((1 - ssim) / 2, 0, 1) + (1 - ssim_weight) * (x - target).abs())[:, 0]
+
+    return pe
+
+
+def translation_consistency(image_t: torch.Tensor, image_s: torch.Tensor, depth_t: np.ndarray, K: np.ndarray,
+                            T: np.ndarray, mask: np.ndarray, around: float = 1.0,
+                            max_step: float = 2.0) -> float | None:
+    """The factor f on T's translation with which DepthNet's depth of the target frame best synthesises it
+    from the source frame: training's photometric error (SSIM + L1, on the grey images) over `mask`,
+    minimised over f.
+
+    View synthesis sees only depth times translation, and the trained pair is consistent only on the frames it
+    was fitted to: on other drives PoseNet's translation can be off against its own DepthNet (docs/node.md,
+    "One scale"). f is searched in [around / max_step, around * max_step] (a log grid, then a finer one around
+    the best, then a parabola through the three best), over the `mask` pixels that land in the source image for
+    every candidate and whose error at the coarse optimum beats the unwarped source's (Monodepth2's automask:
+    sky, and whatever moves with the camera). image_t, image_s (1, 3, H, W) in [0, 1]; depth_t (H, W); K (3, 3)
+    of that size; T (4, 4) = T_t->s. None when fewer than MIN_CONSISTENCY_PIXELS pixels take part.
+    """
+    _, _, h, w = image_t.shape
+    target = image_t.float().cpu().mean(1, keepdim=True)
+    source = image_s.float().cpu().mean(1, keepdim=True)
+    keep = torch.from_numpy(np.ascontiguousarray(mask, dtype=bool))
+    if int(keep.sum()) < MIN_CONSISTENCY_PIXELS:
+        return None
+    d_t = torch.from_numpy(np.ascontiguousarray(depth_t, dtype=np.float32))[None, None]
+    rotated = torch.from_numpy(T[:3, :3]).float() @ backproject(d_t, torch.from_numpy(np.linalg.inv(K)).float())[0]
+    t = torch.from_numpy(T[:3, 3]).float()
+    Kt = torch.from_numpy(K).float()[None]
+    pe = _photometric_against(target)
+    identity = pe(source)[0]
+
+    def errors(factors: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        f = torch.from_numpy(factors).float()
+        uv, z = project(rotated[None] + f[:, None, None] * t[None, :, None], Kt.expand(len(f), 3, 3))
+        return pe(sample(source.expand(len(f), 1, h, w), uv)), in_view(uv, z, h, w).reshape(len(f), h, w).all(0)
+
+    def search(factors: np.ndarray, use: torch.Tensor) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        err, valid = errors(factors)
+        use = use & valid
+        if int(use.sum()) < MIN_CONSISTENCY_PIXELS:
+            return np.full(len(factors), np.inf), err, use
+        return err[:, use].mean(1).double().numpy(), err, use
+
+    coarse = around * np.exp(np.linspace(-math.log(max_step), math.log(max_step), COARSE))
+    cost, err, use = search(coarse, keep)
+    if not np.isfinite(cost).any():
+        return None
+    k = int(np.argmin(cost))
+    use = use & (err[k] < identity)  # automask at the coarse optimum
+    step = 2 * math.log(max_step) / (COARSE - 1)  # one coarse step either side, in FINE candidates
+    fine = coarse[k] * np.exp(np.linspace(-step, step, FINE))
+    cost, _, _ = search(fine, use)
+    if not np.isfinite(cost).any():
+        return None
+    i = int(np.clip(np.argmin(cost), 1, FINE - 2))
+    x, y = np.log(fine[i - 1:i + 2]), cost[i - 1:i + 2]
+    curvature = y[0] - 2 * y[1] + y[2]
+    offset = float(np.clip(0.5 * (y[0] - y[2]) / curvature, -1.0, 1.0)) if curvature > 0 else 0.0
+    return float(math.exp(x[1] + offset * (x[1] - x[0])))
+
+
 class Perception:
     """The pipeline (module docstring). Not thread-safe: one caller at a time (the node's worker).
 
@@ -221,8 +310,9 @@ class Perception:
             prepare_module(net, self.channels_last, bf16_weights=bf16)
         self.window: deque[WindowFrame] = deque(maxlen=self.config.window)
         self.counters = {"frames": 0, "resets_time": 0, "resets_gap": 0, "size_changes": 0, "scale_updates": 0,
-                         "objects_invalid": 0}
+                         "translation_updates": 0, "objects_invalid": 0}
         self.scale = 1.0
+        self.translation_factor = 1.0  # filtered consistency factor of PoseNet's translation (module docstring)
         self._next_track = 1
         self._speeds: dict[int, float] = {}
         self._T_odom = np.eye(4)
@@ -410,7 +500,8 @@ class Perception:
         if previous is not None:
             matches = associate(objects, previous.objects, self.config.min_association_score)
             pairs = [(objects[i], previous.objects[j]) for i, j in enumerate(matches) if j >= 0]
-            T = self._correct_scale(T_raw, pairs, dt)
+            T = self._correct_scale(self._consistent_translation(T_raw, x, depth, previous, objects, K_net, size),
+                                    pairs, dt)
             self._label_motion(T, pairs, dt)
             self._T_odom = self._T_odom @ T
             U, _, Vt = np.linalg.svd(self._T_odom[:3, :3])  # keep a proper rotation over long drives
@@ -432,12 +523,19 @@ class Perception:
         self._last_stamp = stamp_ns
         prediction = Prediction(stamp_ns, str(frame_id), depth, K_net, objects, self._T_odom.copy())
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return PerceptionResult(prediction, dict(self._speeds), T, dt, scale, reset, timings)
+        return PerceptionResult(prediction, dict(self._speeds), T, dt, scale, self.applied_translation_factor,
+                                reset, timings)
 
     @property
     def applied_scale(self) -> float:
         """The factor on depth and translation: the filtered estimate, or 1 with scale correction off."""
         return self.scale if self.config.scale_correction else 1.0
+
+    @property
+    def applied_translation_factor(self) -> float:
+        """The factor that makes PoseNet's translation agree with DepthNet's depth (1 with either switch off)."""
+        return self.translation_factor if self.config.scale_correction and self.config.consistent_translation \
+            else 1.0
 
     def _check_time(self, stamp_ns: int) -> str | None:
         if self._last_stamp is None:
@@ -481,6 +579,37 @@ class Perception:
                 self._update_scale((implied[inl] @ t_T).mean() / norm2)
         T = T_raw.copy()
         T[:3, 3] *= self.applied_scale
+        return T
+
+    def _consistent_translation(self, T_raw: np.ndarray, x: torch.Tensor, depth: np.ndarray, previous: WindowFrame,
+                                objects: list[ObjectBox], K_net: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """PoseNet's motion with its translation times the filtered consistency factor (module docstring, step 5).
+
+        This frame's factor is `translation_consistency` of DepthNet's depth of this frame and the previous one,
+        on the nearer half of the pixels outside every cuboid's 2D box (moving cars follow their own motion;
+        far pixels barely change depth with the translation). It enters a log-space filter like the scale's."""
+        cfg = self.config
+        if cfg.scale_correction and cfg.consistent_translation:
+            t_norm = float(np.linalg.norm(T_raw[:3, 3])) * self.applied_scale * self.translation_factor
+            if t_norm >= cfg.min_translation:
+                h, w = depth.shape
+                mask = np.ones((h, w), bool)
+                sx, sy = w / size[0], h / size[1]
+                for o in objects:
+                    x0, y0, x1, y1 = o.box2d
+                    mask[max(0, int(y0 * sy)):max(0, int(math.ceil(y1 * sy))),
+                         max(0, int(x0 * sx)):max(0, int(math.ceil(x1 * sx)))] = False
+                K_d = scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1])
+                f = translation_consistency(x, previous.image, depth, K_d, T_raw, mask, self.translation_factor,
+                                            cfg.max_scale_step)
+                if f is not None:
+                    n = self.counters["translation_updates"]
+                    wgt = max(cfg.scale_filter, 1.0 / (n + 1))
+                    self.translation_factor = float(math.exp((1 - wgt) * math.log(self.translation_factor)
+                                                             + wgt * math.log(f)))
+                    self.counters["translation_updates"] += 1
+        T = T_raw.copy()
+        T[:3, 3] *= self.applied_translation_factor
         return T
 
     def _scale_from_depth(self, depth: np.ndarray, K_net: np.ndarray, objects: list[ObjectBox]) -> None:
