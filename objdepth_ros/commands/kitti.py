@@ -25,7 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "calib_*.txt) into one bag per colour camera, OUT/<drive> (camera 2) and OUT/<drive>_image_03 "
         "(camera 3): rectified images, CameraInfo, lidar ground-truth depth (Monodepth2's Eigen protocol), "
         "tracklet boxes in the camera frame, OXTS "
-        "camera odometry, and instance masks when the drive has instances_0N/. Finished bags are skipped, so "
+        "camera odometry, and instance masks when the drive has instances_0N/. A fragment without oxts/ and/or "
+        "image_0N/timestamps.txt converts with a warning: a depth-only bag (no /gt/odom), stamped at the "
+        "nominal 10 Hz where it has no stamps. Finished bags are skipped, so "
         "an interrupted run resumes; a drive with missing or malformed files is reported and skipped. "
         "Exit status 1 when any drive failed.",
     )
@@ -91,6 +93,8 @@ def _run(args: argparse.Namespace) -> int:
         what = f"{o.drive} camera {o.camera}"
         if o.status == "written":
             print(f"written  {what}: {o.frames} frames -> {o.path}")
+            if o.warning:
+                print(f"warning  {what}: {o.warning}", file=sys.stderr)
         elif o.status == "skipped":
             print(f"skipped  {what}: {o.path} exists (converted before; --overwrite converts again)")
         else:

@@ -9,10 +9,22 @@ from `tracklet_labels.xml` in the camera frame (when the drive has tracklets), t
 the side folder `instances_0N/data/%010d.png` (16-bit track ids; KITTI has none, the synthetic writer
 makes one), instance masks. Every file a drive needs is checked before its bag is opened, and the bag is
 written atomically, so a broken drive is reported by name and never leaves a partial bag.
+
+Fragments. The public copies of KITTI that people have are often a drive's images, velodyne scans and the
+day's calibration without `oxts/` and/or without `image_0N/timestamps.txt`. Such a drive still converts
+(`RawDrive.missing` says what it lacks, `DriveOutcome.warning` what that costs): without `oxts/` the bag
+has no `/gt/odom` (no odometry ground truth; training windows are then chosen by image change instead of
+`data.min_translation`) and tracklets get no moving flag; without the stamps, frames are stamped at
+KITTI's nominal 10 Hz from the day's midnight UTC (frame i at i x 0.1 s, so sub-ranges of one drive
+share stamps). The frames then are those the image and velodyne files number (lowest to highest), so a
+missing scan or image inside that range is still named. An `oxts/` folder
+that exists but holds no packets, or stamps that do not match the frames, are broken drives, not
+fragments, and fail as before.
 """
 
 from __future__ import annotations
 
+import calendar
 import re
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -35,6 +47,8 @@ from .tracklets import Tracklet, read_tracklets, tracklet_boxes, tracklet_speeds
 COLOUR_CAMERAS = (2, 3)
 CAMERA_FRAME_IDS = {2: "camera_color_left", 3: "camera_color_right"}  # kitti2bag / kitti2mcap names
 _DATE = re.compile(r"^\d{4}_\d{2}_\d{2}$")
+_NUMBERED = re.compile(r"^(\d{10})\.(png|bin)$")
+NOMINAL_PERIOD_NS = 100_000_000  # KITTI's camera and lidar run at 10 Hz: the stamps of a drive without them
 
 
 @dataclass(frozen=True, order=True)
@@ -102,13 +116,16 @@ class RawDrive:
     ref: DriveRef
     path: Path
     calib: RawCalibration
-    stamps: dict[int, np.ndarray]  # camera -> (N,) int64 ns
-    T_w_imu: np.ndarray  # (N, 4, 4), ENU with the origin at frame 0
+    stamps: dict[int, np.ndarray]  # camera -> (N,) int64 ns (nominal 10 Hz where the drive has none)
+    T_w_imu: np.ndarray | None  # (N, 4, 4), ENU with the origin at frame 0; None: the drive has no oxts/
     tracklets: list[Tracklet] | None  # None: the drive has no tracklet_labels.xml
+    num_frames: int = 0  # frames are numbered first_frame..num_frames - 1
+    first_frame: int = 0  # 0, or a fragment's lowest file number (a sub-range keeps the drive's numbers)
+    missing: tuple[str, ...] = ()  # drive-relative paths a fragment lacks: "oxts/", "image_02/timestamps.txt"
 
     @property
-    def num_frames(self) -> int:
-        return len(self.T_w_imu)
+    def has_odometry(self) -> bool:
+        return self.T_w_imu is not None
 
     def image_path(self, camera: int, frame: int) -> Path:
         return self.path / f"image_0{camera}" / "data" / f"{frame:010d}.png"
@@ -123,9 +140,39 @@ class RawDrive:
         return (self.path / f"instances_0{camera}" / "data").is_dir()
 
 
+def _frame_numbers(folder: Path) -> list[int]:
+    """The `%010d.png|bin` numbers in `folder`; other names are not frames and are ignored."""
+    return [int(m.group(1)) for f in folder.iterdir() if (m := _NUMBERED.match(f.name))] if folder.is_dir() else []
+
+
+def _nominal_stamps(date: str, n: int) -> np.ndarray:
+    """Stamps of a drive without timestamps.txt: 10 Hz from the recording day's midnight UTC (int64 ns).
+
+    The day keeps bags of different days apart in time, and a stamp of 0 reads as "unset" to ROS tools."""
+    year, month, day = (int(x) for x in date.split("_"))
+    start = calendar.timegm((year, month, day, 0, 0, 0)) * 1_000_000_000
+    return start + np.arange(n, dtype=np.int64) * NOMINAL_PERIOD_NS
+
+
+def fragment_warning(drive: RawDrive) -> str:
+    """One line: what a fragment lacks and what that costs ("" for a complete drive)."""
+    if not drive.missing:
+        return ""
+    costs = []
+    if not drive.has_odometry:
+        costs.append("no odometry ground truth (no /gt/odom: eval odom cannot score it) and no min_translation "
+                     "filter for training windows (chosen by image change, data.min_image_change)")
+        if drive.tracklets is not None:
+            costs.append("tracklets without moving flags")
+    if any(m.endswith("timestamps.txt") for m in drive.missing):
+        costs.append("frames stamped at the nominal 10 Hz (dropped frames cannot be seen)")
+    return f"no {' and no '.join(drive.missing)}: a depth-only fragment; " + "; ".join(costs)
+
+
 def open_drive(root: Path | str, ref: DriveRef, cameras: Sequence[int]) -> RawDrive:
     """Read and check a drive's calibration, stamps, OXTS poses and tracklets for `cameras`.
 
+    A drive without `oxts/` or without `image_0N/timestamps.txt` opens as a fragment (module docstring).
     Raises `KittiFormatError` naming the first missing or malformed file; `check_frames` checks the
     per-frame files.
     """
@@ -137,38 +184,55 @@ def open_drive(root: Path | str, ref: DriveRef, cameras: Sequence[int]) -> RawDr
     if not path.is_dir():
         raise KittiFormatError(path, "drive folder is missing")
     calib = read_raw_calibration(date_dir)
-    oxts_dir = path / "oxts" / "data"
-    oxts_files = sorted(oxts_dir.glob("*.txt"))
-    if not oxts_files:
-        raise KittiFormatError(oxts_dir, "no OXTS packets (*.txt)")
-    n = len(oxts_files)
-    for i, f in enumerate(oxts_files):
-        if f.name != f"{i:010d}.txt":
-            raise KittiFormatError(f, f"expected {i:010d}.txt here: OXTS packets must be numbered 0..{n - 1}")
-    T_w_imu = oxts_poses(np.stack([read_oxts(f) for f in oxts_files]))
-    stamps = {}
     for camera in cameras:
         if camera not in calib.P_rect:
             raise KittiFormatError(date_dir / "calib_cam_to_cam.txt", f"missing key 'P_rect_0{camera}'")
+    missing: list[str] = []
+    T_w_imu, first = None, 0
+    if (path / "oxts").exists():
+        oxts_dir = path / "oxts" / "data"
+        oxts_files = sorted(oxts_dir.glob("*.txt"))
+        if not oxts_files:
+            raise KittiFormatError(oxts_dir, "no OXTS packets (*.txt) (a fragment without odometry has no oxts/)")
+        n = len(oxts_files)
+        for i, f in enumerate(oxts_files):
+            if f.name != f"{i:010d}.txt":
+                raise KittiFormatError(f, f"expected {i:010d}.txt here: OXTS packets must be numbered 0..{n - 1}")
+        T_w_imu = oxts_poses(np.stack([read_oxts(f) for f in oxts_files]))
+        count_of = f"oxts/data has {n} packets"
+    else:
+        missing.append("oxts/")
+        folders = [path / f"image_0{c}" / "data" for c in cameras] + [path / "velodyne_points" / "data"]
+        numbers = [i for f in folders for i in _frame_numbers(f)]
+        if not numbers:
+            raise KittiFormatError(folders[0], "no frames (0000000000.png ...) and no oxts/ to count them by")
+        first, n = min(numbers), max(numbers) + 1
+        count_of = f"the drive's images and scans are numbered 0..{n - 1}"
+    stamps = {}
+    for camera in cameras:
         stamp_path = path / f"image_0{camera}" / "timestamps.txt"
+        if not stamp_path.exists():
+            missing.append(f"image_0{camera}/timestamps.txt")
+            stamps[camera] = _nominal_stamps(ref.date, n)
+            continue
         stamps[camera] = read_timestamps(stamp_path)
         if len(stamps[camera]) != n:
-            raise KittiFormatError(stamp_path, f"has {len(stamps[camera])} stamps, oxts/data has {n} packets")
+            raise KittiFormatError(stamp_path, f"has {len(stamps[camera])} stamps, {count_of}")
     tracklet_path = path / "tracklet_labels.xml"
     tracklets = read_tracklets(tracklet_path) if tracklet_path.exists() else None
     for i, tr in enumerate(tracklets or []):
         if tr.poses.size and tr.frames[-1] >= n:
             raise KittiFormatError(tracklet_path, f"tracklet {i} ({tr.object_type}) reaches frame "
                                          f"{tr.frames[-1]}, the drive has frames 0..{n - 1}")
-    return RawDrive(ref, path, calib, stamps, T_w_imu, tracklets)
+    return RawDrive(ref, path, calib, stamps, T_w_imu, tracklets, n, first, tuple(missing))
 
 
 def check_frames(drive: RawDrive, cameras: Sequence[int], frames: Sequence[int]) -> None:
     """Raise `KittiFormatError` for the first frame index out of range or per-frame file missing."""
     for frame in frames:
-        if not 0 <= frame < drive.num_frames:
+        if not drive.first_frame <= frame < drive.num_frames:
             raise KittiFormatError(drive.path, f"frame {frame} is selected, the drive has frames "
-                                         f"0..{drive.num_frames - 1}")
+                                         f"{drive.first_frame}..{drive.num_frames - 1}")
         files = [drive.velodyne_path(frame)] + [drive.image_path(c, frame) for c in cameras]
         files += [drive.instances_path(c, frame) for c in cameras if drive.has_instances(c)]
         for f in files:
@@ -176,11 +240,11 @@ def check_frames(drive: RawDrive, cameras: Sequence[int], frames: Sequence[int])
                 raise KittiFormatError(f, "file is missing")
 
 
-def expand_frames(frames: Iterable[int], neighbors: int, num_frames: int) -> list[int]:
+def expand_frames(frames: Iterable[int], neighbors: int, num_frames: int, first_frame: int = 0) -> list[int]:
     """The frames plus those within +-neighbors of each (neighbours outside the drive are dropped)."""
     frames = set(frames)
     around = {f + d for f in frames for d in range(-neighbors, neighbors + 1)}
-    return sorted(frames | {f for f in around if 0 <= f < num_frames})
+    return sorted(frames | {f for f in around if first_frame <= f < num_frames})
 
 
 def _read_png(path: Path, colour: bool, size: tuple[int, int]) -> np.ndarray:
@@ -209,12 +273,14 @@ def drive_frames(drive: RawDrive, camera: int, frames: Iterable[int] | None = No
     size = calib.S_rect[camera]
     P = calib.P_velo_to_image(camera)
     T_cam_velo = calib.T_cam_velo(camera)
-    odom = camera_odometry(drive.T_w_imu, calib.T_cam_imu(camera))
+    odom = camera_odometry(drive.T_w_imu, calib.T_cam_imu(camera)) if drive.has_odometry else None
     instances = drive.has_instances(camera)
     frame_id = frame_id or CAMERA_FRAME_IDS[camera]
     tracklets = drive.tracklets
-    speeds = None if tracklets is None else tracklet_speeds(tracklets, odom @ T_cam_velo, drive.stamps[camera])
-    for i in range(drive.num_frames) if frames is None else sorted(set(frames)):
+    speeds = None  # moving flags need the tracklets' motion in odom
+    if tracklets is not None and odom is not None:
+        speeds = tracklet_speeds(tracklets, odom @ T_cam_velo, drive.stamps[camera])
+    for i in range(drive.first_frame, drive.num_frames) if frames is None else sorted(set(frames)):
         scan = read_velodyne(drive.velodyne_path(i))
         yield Frame(
             stamp_ns=int(drive.stamps[camera][i]),
@@ -224,7 +290,7 @@ def drive_frames(drive: RawDrive, camera: int, frames: Iterable[int] | None = No
             depth=lidar_depth_map(scan, P, size, velodyne_depth, eigen_pixel_shift),
             instances=_read_png(drive.instances_path(camera, i), False, size) if instances else None,
             objects=None if tracklets is None else tracklet_boxes(tracklets, i, T_cam_velo, K, size, speeds),
-            T_odom_camera=odom[i].copy(),
+            T_odom_camera=None if odom is None else odom[i].copy(),
         )
 
 
@@ -238,6 +304,7 @@ class DriveOutcome:
     path: Path
     frames: int = 0
     message: str = ""
+    warning: str = ""  # written, but a fragment: what it lacks and what that costs (`fragment_warning`)
 
 
 @dataclass
@@ -264,10 +331,11 @@ def convert_drive(root: Path | str, ref: DriveRef, camera: int, out_dir: Path | 
     try:
         drive = open_drive(root, ref, (camera,))
         if frames is None:
-            selected = list(range(drive.num_frames))
+            selected = list(range(drive.first_frame, drive.num_frames))
         else:
-            selected = expand_frames(frames, options.neighbors, drive.num_frames)
+            selected = expand_frames(frames, options.neighbors, drive.num_frames, drive.first_frame)
         check_frames(drive, (camera,), selected)
+        warning = fragment_warning(drive)
         stream = drive_frames(drive, camera, selected, velodyne_depth=options.velodyne_depth,
                               eigen_pixel_shift=options.eigen_pixel_shift, frame_id=options.frame_id)
         count = 0
@@ -278,7 +346,7 @@ def convert_drive(root: Path | str, ref: DriveRef, camera: int, out_dir: Path | 
                 count += 1
     except (KittiFormatError, ValueError, OSError) as exc:
         return DriveOutcome(ref.key, camera, "failed", out, message=str(exc))
-    return DriveOutcome(ref.key, camera, "written", out, count)
+    return DriveOutcome(ref.key, camera, "written", out, count, warning=warning)
 
 
 def convert_raw(root: Path | str, out_dir: Path | str, drives: Sequence[str] | None = None,

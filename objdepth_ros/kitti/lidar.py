@@ -18,10 +18,10 @@ def read_velodyne(path: Path | str) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise KittiFormatError(path, "file is missing")
-    raw = np.fromfile(path, dtype=np.float32)
-    if raw.size % 4:
-        raise KittiFormatError(path, f"size {raw.size * 4} bytes is not a whole number of 16-byte points")
-    return raw.reshape(-1, 4)
+    size = path.stat().st_size  # before reading: np.fromfile drops a trailing partial float silently
+    if size % 16:
+        raise KittiFormatError(path, f"size {size} bytes is not a whole number of 16-byte points")
+    return np.fromfile(path, dtype=np.float32).reshape(-1, 4)
 
 
 def lidar_depth_map(
