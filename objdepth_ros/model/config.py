@@ -2,8 +2,10 @@
 
 A YAML file (config/model_paper.yaml, config/model_lite.yaml) overrides any subset of the keys; unknown
 keys are errors, so a typo never silently falls back to a default. The defaults are the paper's
-architectures (ResNet18 DepthNet/PoseNet at 640x192, DenseNet121 M3D-RPN ObjectNet). The config is
-stored in every checkpoint, which is how a checkpoint rebuilds its networks.
+architectures (ResNet18 DepthNet/PoseNet at 640x192, DenseNet121 M3D-RPN ObjectNet), with two deviations
+that config/model_paper.yaml comments: `max_depth` 100 (Monodepth2's code; the paper writes [0.1, 80]) and
+`pose.forward_init` 0.05 (the paper and Monodepth2 start PoseNet at ~0). The config is stored in every
+checkpoint, which is how a checkpoint rebuilds its networks.
 """
 
 from __future__ import annotations
@@ -81,7 +83,7 @@ class ModelConfig:
 
     input_size: tuple[int, int] = (640, 192)  # (width, height) of DepthNet/PoseNet input, multiples of 32
     min_depth: float = 0.1  # metres: depth at disparity 1
-    max_depth: float = 100.0  # metres: depth at disparity 0 (Monodepth2; evaluation caps at 80)
+    max_depth: float = 100.0  # metres: depth at disparity 0 (Monodepth2's code; the paper 80; evaluation caps at 80)
     precision: str = "fp32"  # inference arithmetic: auto | fp32 | bf16 (autocast; auto: bf16 where native and faster)
     channels_last: bool = False  # run convolutions in channels-last (NHWC) memory format
     imagenet_weights: tuple[str, ...] = ()  # torchvision ImageNet files loaded into the encoders before training
