@@ -134,16 +134,16 @@ def _points_in_camera(frame: int) -> np.ndarray:
     return X[X[:, 2] > 1.0]
 
 
-def _perturbed(K: np.ndarray, pixels: float) -> list[np.ndarray]:
+def _perturbed(K: np.ndarray, pixels: float) -> dict[str, np.ndarray]:
     """K with its principal point moved by +-`pixels` along u and v, and its focal length 4 % off."""
-    out = []
-    for i, d in ((0, pixels), (0, -pixels), (1, pixels), (1, -pixels)):
+    out = {}
+    for name, i, d in (("cx+", 0, pixels), ("cx-", 0, -pixels), ("cy+", 1, pixels), ("cy-", 1, -pixels)):
         Kp = K.copy()
         Kp[i, 2] += d
-        out.append(Kp)
+        out[name] = Kp
     for f in (0.96, 1.04):  # zoom about the principal point
-        out.append(np.diag([f, f, 1.0]) @ K + np.array([[0, 0, (1 - f) * K[0, 2]], [0, 0, (1 - f) * K[1, 2]],
-                                                         [0, 0, 0]]))
+        out[f"f x{f}"] = np.diag([f, f, 1.0]) @ K + np.array([[0, 0, (1 - f) * K[0, 2]], [0, 0, (1 - f) * K[1, 2]],
+                                                               [0, 0, 0]])
     return out
 
 
@@ -154,8 +154,8 @@ def test_the_bag_K_puts_the_lidar_edges_on_the_image_edges(path):
     score = lambda K: sum(lidar_edge_score(f.image, p, K) for f, p in zip(frames, points))  # noqa: E731
     true = score(frames[0].K)
     assert true > 2.0 * len(FRAMES)  # lidar depth edges sit on image edges well above the image's mean
-    for K in _perturbed(frames[0].K, 6.0):
-        assert true > score(K) * 1.05, K
+    for name, K in _perturbed(frames[0].K, 6.0).items():
+        assert true > score(K) * 1.05, name
 
 
 def _camera_infos(bag: Path) -> list:
@@ -186,11 +186,14 @@ def test_infer_on_native_frames_scales_K_with_the_resize_and_the_lidar_agrees(pa
     points = [_points_in_camera(i) for i in FRAMES]
     score = lambda K: sum(lidar_edge_score(im, p, K) for im, p in zip(small, points))  # noqa: E731
     true = score(K_expected)
-    # a K scaled with a 6 % error on either axis, or moved by 2 output pixels, fits worse (the fixture is fixed
-    # data: these margins, 4 % and more, do not vary between runs)
-    wrong = [scale_intrinsics(gt[0].K, sx, sy * 1.06), scale_intrinsics(gt[0].K, sx * 1.06, sy)]
-    for K in wrong + _perturbed(K_expected, 2.0):
-        assert true > score(K) * 1.02, K
+    # a K scaled with a 6 % error on either axis, moved by 2 output pixels or zoomed 4 % fits worse (fixed data:
+    # the margins, 4 % and more, do not vary between runs). Not cy - 2: over the whole 78-frame fragment the
+    # alignment peaks about 1 px (full size) above cy, and 2 output pixels up ties with K (docs/kitti.md)
+    wrong = {"fy 6 % off": scale_intrinsics(gt[0].K, sx, sy * 1.06),
+             "fx 6 % off": scale_intrinsics(gt[0].K, sx * 1.06, sy)}
+    wrong.update({k: v for k, v in _perturbed(K_expected, 2.0).items() if k != "cy-"})
+    for name, K in wrong.items():
+        assert true > score(K) * 1.02, name
 
 
 def test_eval_depth_uses_the_garg_crop_at_kitti_size(path):
