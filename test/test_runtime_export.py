@@ -88,8 +88,10 @@ def differences(models, drive, backend: str, out) -> dict:
     return compare_with_torch(models, engine, frames, frames[:2])
 
 
-# OpenVINO's own thread pool, loaded into a process that later trains with torch, crashed a later training
-# test (segfault in test_train_modes): its comparison runs in a child process.
+# OpenVINO beside torch once crashed a later training test (test_train_modes): a Core per network left the
+# thread's alternate signal stack on unmapped memory, fixed by one Core per process (runtime.backends.openvino_core,
+# test_runtime_online_backends). The comparison still runs in a child, so no third-party runtime fault can end
+# the suite.
 OPENVINO_CHILD = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
@@ -202,6 +204,26 @@ def test_weight_swap_reexports_the_onnx_networks(models, drive):
         f.stamp_ns, f.image, f.K, f.frame_id)
     assert (np.abs(after - before) / before).max() > 0.1  # the swap changed the ONNX outputs
     assert (np.abs(after - ref.prediction.depth) / ref.prediction.depth).max() < TOL
+
+
+def test_swaps_faster_than_reexports_keep_only_the_newest_waiting(models, drive):
+    p = Perception(copy.deepcopy(models), PerceptionConfig(backend="onnxruntime", precision="fp32",
+                                                           scale_correction=False))
+    f = drive[0]
+    weights = []
+    for bias in (0.2, 0.4, 0.6, 0.8):
+        new = copy.deepcopy(models)
+        with torch.no_grad():
+            new.depth.decoder.disp[0].conv.bias += bias
+        weights.append(new)
+        p.load_weights({"depth": new.depth.state_dict()})
+        assert len(p._swaps) <= 2  # the one exporting, and the newest waiting: older waiting ones are dropped
+    p.finish_swaps()
+    assert not p._swaps and 1 <= p.swaps <= 2
+    got = p.process(f.stamp_ns, f.image, f.K, f.frame_id).prediction.depth
+    ref = Perception(weights[-1], PerceptionConfig(precision="fp32", scale_correction=False)).process(
+        f.stamp_ns, f.image, f.K, f.frame_id)
+    assert (np.abs(got - ref.prediction.depth) / ref.prediction.depth).max() < TOL  # the last weights run
 
 
 def test_export_command_refuses_bad_input(exported, tmp_path, capsys):

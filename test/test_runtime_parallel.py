@@ -117,7 +117,8 @@ def test_depth_and_pose_alone_run_in_one_lane_each(models, drive):
             np.testing.assert_allclose(x.T_t_to_s, y.T_t_to_s, rtol=0, atol=1e-6)
 
 
-# OpenVINO beside torch in one process once crashed a later training test (test_runtime_export): a child runs it.
+# OpenVINO beside torch once crashed a later training test (a stale alternate signal stack, fixed: see
+# test_runtime_export); a child still runs it, so no third-party runtime fault can end the suite.
 OPENVINO_CHILD = """
 import json, sys
 sys.path.insert(0, sys.argv[1])

@@ -163,8 +163,14 @@ def select_backend(p: Perception, log: Callable[[str], Any] | None = None
 def start_reexport(p: Perception) -> Future:
     """Export `p`'s current weights and load them on its backend in a background thread (online fine-tuning
     swaps), so that no frame waits: the future gives (engine, seconds). The weights are copied now, in the
-    caller's thread; the files go to a temporary folder, removed once the runtime holds the model in memory."""
+    caller's thread; the files go to a temporary folder, removed once the runtime holds the model in memory.
+
+    Re-exports not yet started are dropped from `p._swaps`: only the newest weights matter, and online
+    fine-tuning hands weights over faster than a re-export finishes (lite networks: a step per frame, an
+    export in about a second), so without this the queue, and a copy of the networks per entry, grew
+    without bound (240 frames queued 240 exports: minutes, GBs)."""
     assert p.engine is not None
+    p._swaps[:] = [f for f in p._swaps if not f.cancel()]  # cancel() succeeds only for those not yet running
     models = copy.deepcopy(p.export_models)
     e = p.engine
     backend, threads, lanes, device = e.backend, e.threads, e.network_threads, e.device
