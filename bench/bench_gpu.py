@@ -61,6 +61,9 @@ def main() -> int:
     ap.add_argument("--precisions", nargs="+", default=["fp32", "fp16", "bf16"], choices=("fp32", "fp16", "bf16"))
     ap.add_argument("--no-onnxruntime", dest="onnxruntime", action="store_false",
                     help="leave out ONNX Runtime's GPU providers")
+    ap.add_argument("--batch", type=int, default=4, help="training batch (windows of 3 frames; default 4)")
+    ap.add_argument("--no-training", dest="training", action="store_false",
+                    help="leave out the training steps of each stage")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args()
 
@@ -111,15 +114,26 @@ def main() -> int:
             times.append((time.perf_counter() - t) * 1e3)
         return statistics.median(times)
 
+    stages: dict[int, list[dict[str, float]]] = {}  # id(step) -> the pipeline's own stage timings per call
+
     def pipeline(perception: Perception):
         state = {"i": 0}
+        seen: list[dict[str, float]] = []
 
         def step() -> None:
             f = drive[state["i"] % len(drive)]
-            perception.process(f.stamp_ns + (state["i"] // len(drive)) * len(drive) * 10**8, f.image, f.K, f.frame_id)
+            r = perception.process(f.stamp_ns + (state["i"] // len(drive)) * len(drive) * 10**8, f.image, f.K,
+                                   f.frame_id)
+            seen.append(r.timings)
             state["i"] += 1
 
+        stages[id(step)] = seen
         return step
+
+    def stage_ms(step) -> dict[str, float]:
+        """Median milliseconds of each pipeline stage over the timed calls of `step` (warm-up calls left out)."""
+        seen = stages[id(step)][-args.repeats:]
+        return {k: statistics.median(t.get(k, 0.0) for t in seen) for k in seen[0]} if seen else {}
 
     rows = []
 
@@ -143,16 +157,71 @@ def main() -> int:
             depth_pose = depth_pose_call(models, precision, channels_last, x, y)
             p = Perception(copy.deepcopy(models), PerceptionConfig(device=args.device, precision=precision,
                                                                    channels_last=channels_last, score_threshold=0.5))
+            run = pipeline(p)
             report({"backend": "torch", "precision": precision,
                     "memory_format": "channels_last" if channels_last else "nchw",
-                    "depth+pose_ms": timed(depth_pose), "pipeline_ms": timed(pipeline(p))})
-            del depth_pose, p
+                    "depth+pose_ms": timed(depth_pose), "pipeline_ms": timed(run), "pipeline_stages_ms": stage_ms(run)})
+            del depth_pose, p, run
     if args.onnxruntime and device.type == "cuda":
-        onnxruntime_rows(models, args, drive, timed, pipeline, report)
+        onnxruntime_rows(models, args, drive, timed, pipeline, report, stage_ms)
+    training = training_rows(args, config, drive, timed) if args.training else []
     if args.json:
         args.json.write_text(json.dumps({"device": what, "size": list(args.size), "model": args.model,
-                                         "repeats": args.repeats, "rows": rows}, indent=1))
+                                         "repeats": args.repeats, "warmup": args.warmup, "rows": rows,
+                                         "training": training}, indent=1))
     return 0
+
+
+def training_rows(args, config, drive, timed) -> list[dict]:
+    """Milliseconds of one optimisation step of each training stage, on `args.device`, batch `args.batch`:
+    ObjectNet's supervised pretraining (`objdepth train-objects`), depth + pose alone (mode baseline) and the
+    object-aware joint stage (mode full from its first step: detections, the object warp, the scale loss and
+    the ObjectNet head's gradients), each in every precision of `args.precisions` the device trains in
+    (`run.precision`; fp16 is inference-only here). The steps repeat one batch of windows of the synthetic
+    drive: the frozen backbone's features are cached per frame after the first step, as in real training."""
+    import torch
+
+    from objdepth_ros.bag.writer import BagWriter
+    from objdepth_ros.model.checkpoint import save_checkpoint
+    from objdepth_ros.train.config import TrainConfig
+    from objdepth_ros.train.pretrain import ObjectPretrainer
+    from objdepth_ros.train.trainer import Trainer
+
+    tmp = scratch_folder("bench_gpu_train_")
+    bag = tmp / "drive"
+    with BagWriter(bag) as writer:
+        for f in drive:
+            writer.write_frame(f)
+    sync = torch.cuda.synchronize if args.device == "cuda" else (lambda: None)
+    out = []
+    print("\n| training stage | precision | batch | step ms |")
+    print("| --- | --- | --- | --- |")
+    for precision in [p for p in args.precisions if p != "fp16"]:
+        if precision == "bf16" and args.device == "cuda" and not torch.cuda.is_bf16_supported():
+            continue
+        base = {"model": config.to_dict(), "optim": {"batch_size": args.batch},
+                "pretrain": {"steps": 10**6, "batch_size": args.batch, "flip_p": 0.0},
+                "schedule": {"unit": "step", "length": 10**6, "lr_drop": 10**6, "joint_start": 0},
+                "run": {"precision": precision, "num_workers": 0, "seed": 0, "threads": 0},
+                "objects": {"min_mask_fraction": 0.01}}
+        pre = ObjectPretrainer(TrainConfig.from_dict(base), [str(bag)], tmp / f"objects_{precision}",
+                               device=args.device, show_progress=False)
+        ckpt = save_checkpoint(tmp / f"objects_{precision}.pt", pre.models)
+        stages = {"objects (train-objects)": pre}
+        for mode in ("baseline", "full"):
+            cfg = TrainConfig.from_dict({**base, "mode": mode, "objects": {**base["objects"], "pretrained": str(ckpt)
+                                                                           if mode == "full" else None}})
+            stages[f"depth + pose ({mode})" if mode == "baseline" else "joint (full)"] = Trainer(
+                cfg, [str(bag)], tmp / f"{mode}_{precision}", device=args.device, show_progress=False)
+        for name, loop in stages.items():
+            loop.before_step()
+            items = [loop.dataset[i % len(loop.dataset)] for i in range(args.batch)]
+            batch = loop.to_device(loop.collate(items))
+            ms = timed(lambda loop=loop, batch=batch: (loop.train_step(batch), sync()))
+            row = {"stage": name, "precision": loop.precision, "batch": args.batch, "step_ms": ms}
+            print(f"| {name} | {row['precision']} | {args.batch} | {ms:.1f} |", flush=True)
+            out.append(row)
+    return out
 
 
 def depth_pose_call(models, precision: str, channels_last: bool, x, y):
@@ -172,7 +241,7 @@ def depth_pose_call(models, precision: str, channels_last: bool, x, y):
     return step
 
 
-def onnxruntime_rows(models, args, drive, timed, pipeline, report) -> None:
+def onnxruntime_rows(models, args, drive, timed, pipeline, report, stage_ms) -> None:
     """fp32 rows on ONNX Runtime's GPU providers, where onnxruntime-gpu (and onnx, for the export) is here."""
     try:
         import onnx  # noqa: F401
@@ -200,9 +269,10 @@ def onnxruntime_rows(models, args, drive, timed, pipeline, report) -> None:
     x, y = (np.random.rand(1, 3, h, w).astype(np.float32) for _ in range(2))
     p = Perception(copy.deepcopy(models), PerceptionConfig(device="cuda", backend="onnxruntime", precision="fp32",
                                                            onnx_dir=str(folder), score_threshold=0.5))
+    run = pipeline(p)
     report({"backend": f"onnxruntime {engine.providers[0]}", "precision": "fp32", "memory_format": "nchw",
             "depth+pose_ms": timed(lambda: (engine.depth_disp(x), engine.pose(y, x))),
-            "pipeline_ms": timed(pipeline(p))})
+            "pipeline_ms": timed(run), "pipeline_stages_ms": stage_ms(run)})
 
 
 if __name__ == "__main__":

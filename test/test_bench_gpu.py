@@ -28,14 +28,22 @@ def bench(*args: str, prelude: str = "pass") -> subprocess.CompletedProcess:
 
 def test_rows_on_the_cpu(tmp_path):
     out = tmp_path / "rows.json"
-    r = bench("--device", "cpu", "--model", "lite", "--size", "128x64", "--frames", "2", "--repeats", "1",
-              "--warmup", "0", "--precisions", "fp32", "fp16", "--json", str(out))
+    r = bench("--device", "cpu", "--model", "lite", "--size", "128x64", "--frames", "4", "--repeats", "2",
+              "--warmup", "0", "--precisions", "fp32", "fp16", "--batch", "1", "--json", str(out))
     assert r.returncode == 0, r.stderr[-3000:]
-    rows = json.loads(out.read_text())["rows"]
+    result = json.loads(out.read_text())
+    rows = result["rows"]
     assert [(x["precision"], x["memory_format"]) for x in rows] == [
         ("fp32", "nchw"), ("fp32", "channels_last"), ("fp16", "nchw"), ("fp16", "channels_last")]
     assert all(x["depth+pose_ms"] > 0 and x["pipeline_ms"] > 0 for x in rows)
+    # the pipeline's own stages, over the timed calls (the second call has a previous frame: PoseNet ran)
+    assert all(set(x["pipeline_stages_ms"]) == {"prepare", "depth", "pose", "objects", "tracking", "total"}
+               and x["pipeline_stages_ms"]["pose"] > 0 for x in rows)
     assert "| torch | fp16 | channels_last |" in r.stdout
+    # one step of each training stage, in the precisions that train (fp16 is inference only)
+    assert [(t["stage"], t["precision"]) for t in result["training"]] == [
+        ("objects (train-objects)", "fp32"), ("depth + pose (baseline)", "fp32"), ("joint (full)", "fp32")]
+    assert all(t["step_ms"] > 0 and t["batch"] == 1 for t in result["training"])
 
 
 def test_missing_cuda_or_module_is_said_with_a_non_zero_exit():
