@@ -134,14 +134,14 @@ def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_
 
 
 def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:
-    """report.md, report.html and demo.json name none of `roots` and no absolute path whose first folder exists
-    here (ROS topic names such as /camera/image_raw have none)."""
+    """report.md, report.html and demo.json hold no absolute path: none under `roots`, none whose first folder
+    exists here (ROS topic names such as /camera/image_raw have none). Relative paths may climb out of the
+    folder the demo ran in (../../tmp/...): they hold a root's text but are not absolute."""
     for name in ("report.md", "report.html", "demo.json"):
         text = (report_dir / name).read_text()
-        for root in roots:
-            assert str(root) not in text, (name, str(root))
-        for token in re.findall(r"(?<![^\s='\"(])/[^\s'\"<>)`]+", text):
+        for token in re.findall(r"(?<![^\s='\"(\[])/[^\s'\"<>)`,\]]+", text):
             parts = Path(token).parts
+            assert not any(token.startswith(str(root)) for root in roots), (name, token)
             assert len(parts) < 2 or not Path(parts[0], parts[1]).exists(), (name, token)
 
 

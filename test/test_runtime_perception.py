@@ -28,6 +28,16 @@ from objdepth_ros.viz.colormaps import colorize_depth
 LITE = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """The pipeline on one thread, whatever an earlier test left: with more, `parallel_networks: auto` times the
+    networks at construction, before an oracle has a frame to answer with."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def drive():
     cfg = config_from_dict({"frames": 16, "camera": {"width": 320, "height": 96}})

@@ -312,13 +312,21 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     write_text(root / "report.html", doc.html("objdepth demo report"))
     summary = {**summary, "scale_last": last,
                "metrics": {"depth": depth, "odom": odom, "objects": objects}}
-    summary["steps"] = [{**st, "commands": [portable_command(c, cwd, share) for c in st["commands"]]}
-                        for st in summary.get("steps", [])]
-    if "settings" in summary and summary["settings"].get("train_config"):
-        summary["settings"] = {**summary["settings"],
-                               "train_config": portable_command(str(summary["settings"]["train_config"]), cwd, share)}
-    write_text(root / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    portable = _portable(json.loads(json.dumps(summary, default=_json_default)), cwd, share)
+    write_text(root / "demo.json", json.dumps(portable, indent=2) + "\n")
     return root / "report.md"
+
+
+def _portable(value: Any, cwd: Path, share: Path | None) -> Any:
+    """`value` (plain JSON data) with every string passed through `portable_command`: demo.json carries the
+    commands, the settings' config and the evaluations' input bags, none of them as a path of this machine."""
+    if isinstance(value, str):
+        return portable_command(value, cwd, share)
+    if isinstance(value, list):
+        return [_portable(v, cwd, share) for v in value]
+    if isinstance(value, dict):
+        return {k: _portable(v, cwd, share) for k, v in value.items()}
+    return value
 
 
 def _json_default(v: Any):

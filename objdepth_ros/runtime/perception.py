@@ -8,22 +8,30 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
    threads: `parallel_networks`, runtime.parallel);
 3. cuboids are associated with the previous frame's (paper score, `selfsup.association`) and keep their
    track ids; each associated object's motion V = L_s^-1 T_t->s L_t (Eq. 1) gives its speed;
-4. scale correction: a static object's pose change L_s L_t^-1 equals the camera motion, so each associated
-   object implies a camera translation t_i. The scale s that makes most objects agree with the PoseNet
-   translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over those inliers
-   give this frame's scale; a filter in log space smooths it over time (a running mean over the first
-   frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. With
+4. PoseNet's translation is made consistent with DepthNet's depth: view synthesis sees only depth times
+   translation, and the trained pair agrees only where it was fitted (on the demo's held-out drives PoseNet's
+   translation was 15 % short of its DepthNet's scale, docs/node.md "One scale"). This frame's factor is the
+   one on PoseNet's translation with which DepthNet's depth of this frame best synthesises it from the
+   previous frame (training's SSIM + L1 on the grey images, outside the cuboids' 2D boxes, automasked; a 1-D
+   search, `translation_consistency`), folded into a log-space filter like the scale's
+   (`consistent_translation`);
+5. scale correction: a static object's pose change L_s L_t^-1 equals the camera motion, so each
+   associated object implies a camera translation t_i. The scale s that makes most objects agree with the
+   (consistent) PoseNet translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over
+   those inliers give this frame's scale; a filter in log space smooths it over time (a running mean over
+   the first frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. With
    `scale_source: depth` the frame's estimate is instead the cuboids' depth against DepthNet's on the pixels
    each box covers (median over objects of the median ratio; every object, moving or not, from the first
    frame on), the measurement of training's `scale_target: depth`. Objects whose
    smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed` are moving;
-5. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
-6. one scale for every output: DepthNet and PoseNet learn one joint scale (view synthesis only sees depth
-   times translation), so the factor that makes PoseNet's translation agree with the objects corrects the
-   depth too. The published depth (and so any point cloud made from it) is DepthNet's times the same
-   filtered scale as the odometry, while the cuboids are ObjectNet's own metric boxes, the reference the
-   scale was fitted to: depth, points, cuboids and odometry agree. With `scale_correction` off the factor
-   is 1 for all of them (the estimate is kept, not updated, and applies again when it is turned back on).
+6. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
+7. one scale for every output: after step 4 depth and translation are one pair up to one factor, so the
+   factor that makes the depth agree with the boxes (or the translation with the static objects) corrects
+   both. The published depth (and so any point cloud made from it) is DepthNet's times the filtered scale,
+   the published translation PoseNet's times the consistency factor and the same scale, while the cuboids
+   are ObjectNet's own metric boxes, the reference the scale was fitted to: depth, points, cuboids and
+   odometry agree. With `scale_correction` off both factors are 1 (the estimates are kept, not updated, and
+   apply again when it is turned back on).
 
 Time going backwards (a bag loop, a restarted driver) resets the window, tracks and odometry; a gap longer
 than `max_gap_s` resets the window and tracks (the motion across it is unknown) but keeps the odometry.
@@ -83,7 +91,7 @@ class PerceptionConfig:
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
     # fit PoseNet's translation to DepthNet's depth of this frame and the previous one before the scale applies,
-    # so that the one scale makes depth and odometry metric together (step 5 of the module docstring)
+    # so that the one scale makes depth and odometry metric together (step 4 of the module docstring)
     consistent_translation: bool = True
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
@@ -196,6 +204,9 @@ def check_input(image: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 MIN_CONSISTENCY_PIXELS = 200  # pixels that must land in the previous frame for a translation fit to count
+# translation over median depth below which a frame carries no information on the translation's factor (0.05 m
+# at a median depth of 10 m: perception.min_translation's bound for a metric pair, for one of any scale)
+MIN_RELATIVE_TRANSLATION = 0.005
 COARSE, FINE = 11, 7  # candidates of the translation fit's two log grids (the fine one spans two coarse steps)
 
 
@@ -515,7 +526,7 @@ class Perception:
         live = {o.track_id for o in objects}
         self._speeds = {k: v for k, v in self._speeds.items() if k in live}
         scale = self.applied_scale
-        if scale != 1.0:  # one scale for depth, points, cuboids and odometry (module docstring, step 6)
+        if scale != 1.0:  # one scale for depth, points, cuboids and odometry (module docstring, step 7)
             depth = depth * np.float32(scale)
         lap("tracking", t)
 
@@ -554,7 +565,7 @@ class Perception:
     # ----------------------------------------------------------------------------------- scale, motion
 
     def _correct_scale(self, T_raw: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> np.ndarray:
-        """PoseNet's motion with its translation scaled by the filtered scale (module docstring, step 4)."""
+        """PoseNet's motion with its translation scaled by the filtered scale (module docstring, step 5)."""
         cfg = self.config
         t_T = T_raw[:3, 3]
         norm2 = float(t_T @ t_T)
@@ -583,15 +594,16 @@ class Perception:
 
     def _consistent_translation(self, T_raw: np.ndarray, x: torch.Tensor, depth: np.ndarray, previous: WindowFrame,
                                 objects: list[ObjectBox], K_net: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        """PoseNet's motion with its translation times the filtered consistency factor (module docstring, step 5).
+        """PoseNet's motion with its translation times the filtered consistency factor (module docstring, step 4).
 
         This frame's factor is `translation_consistency` of DepthNet's depth of this frame and the previous one,
         on the nearer half of the pixels outside every cuboid's 2D box (moving cars follow their own motion;
         far pixels barely change depth with the translation). It enters a log-space filter like the scale's."""
         cfg = self.config
         if cfg.scale_correction and cfg.consistent_translation:
-            t_norm = float(np.linalg.norm(T_raw[:3, 3])) * self.applied_scale * self.translation_factor
-            if t_norm >= cfg.min_translation:
+            # standing still carries no information; measured against the depth, so a scale-free pair counts too
+            moved = float(np.linalg.norm(T_raw[:3, 3])) * self.translation_factor / max(float(np.median(depth)), 1e-9)
+            if moved >= MIN_RELATIVE_TRANSLATION:
                 h, w = depth.shape
                 mask = np.ones((h, w), bool)
                 sx, sy = w / size[0], h / size[1]
