@@ -1,5 +1,11 @@
 """The paper's augmentation (Sec. IV-A): horizontal flip with intrinsics, boxes and poses mirrored to match,
 and colour jitter with the same parameters for every frame of a window (see `train.windows`).
+
+Beyond the paper, for a model trained on rendered drives that must work on a real camera (sim-to-real),
+`AugmentConfig` has camera-appearance keys, all off by default (the paper's form): gamma, white balance,
+vignetting, Gaussian blur and sensor noise. Like the jitter they change only what the networks see
+(`color_aug`); the photometric loss compares the un-augmented frames, so the geometry the networks must
+explain is the same and only the appearance is randomised.
 """
 
 from __future__ import annotations
@@ -28,6 +34,12 @@ class AugmentConfig:
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.1  # fraction of the hue circle
+    # camera appearance beyond the paper (0 = off): drawn once per window, applied after the jitter
+    gamma: float = 0.0  # log-uniform gamma in [exp(-g), exp(g)]
+    white_balance: float = 0.0  # per-channel gains in [1 - wb, 1 + wb]
+    vignetting: float = 0.0  # corner darkening up to this fraction (radial, cos^4-like)
+    blur_sigma: float = 0.0  # Gaussian blur with sigma uniform in [0, blur_sigma] pixels
+    noise_std: float = 0.0  # additive Gaussian noise with std uniform in [0, noise_std] (image in [0, 1])
 
     @classmethod
     def from_dict(cls, d: dict | None) -> AugmentConfig:
@@ -93,15 +105,32 @@ class JitterParams:
     contrast: float = 1.0
     saturation: float = 1.0
     hue: float = 0.0
+    gamma: float = 1.0
+    gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.0
+    blur_sigma: float = 0.0
+    noise_std: float = 0.0
+    noise_seed: int = 0
 
     @classmethod
     def sample(cls, rng: np.random.Generator, cfg: AugmentConfig) -> JitterParams:
         u = rng.uniform(-1.0, 1.0, size=4)
-        return cls(1 + cfg.brightness * u[0], 1 + cfg.contrast * u[1], 1 + cfg.saturation * u[2], cfg.hue * u[3])
+        p = cls(1 + cfg.brightness * u[0], 1 + cfg.contrast * u[1], 1 + cfg.saturation * u[2], cfg.hue * u[3])
+        if cfg.gamma or cfg.white_balance or cfg.vignetting or cfg.blur_sigma or cfg.noise_std:
+            # drawn only when on, so that the paper's form draws exactly the numbers it always drew
+            v = rng.uniform(-1.0, 1.0, size=4)
+            w = rng.uniform(0.0, 1.0, size=3)
+            p = replace(p, gamma=float(np.exp(cfg.gamma * v[0])),
+                        gains=tuple(float(1 + cfg.white_balance * x) for x in v[1:]),
+                        vignetting=float(cfg.vignetting * w[0]), blur_sigma=float(cfg.blur_sigma * w[1]),
+                        noise_std=float(cfg.noise_std * w[2]), noise_seed=int(rng.integers(2**31)))
+        return p
 
 
-def color_jitter(image: np.ndarray, p: JitterParams) -> np.ndarray:
-    """Jitter an (H, W, 3) float32 RGB image in [0, 1]; each step clips to [0, 1] like torchvision."""
+def color_jitter(image: np.ndarray, p: JitterParams, frame: int = 0) -> np.ndarray:
+    """Jitter an (H, W, 3) float32 RGB image in [0, 1]; each step clips to [0, 1] like torchvision.
+
+    Then the camera-appearance steps (`camera_appearance`; `frame` picks the window frame's own noise)."""
     img = np.clip(image * p.brightness, 0.0, 1.0)
     mean = float((img @ GREY).mean())
     img = np.clip(p.contrast * img + (1 - p.contrast) * mean, 0.0, 1.0)
@@ -111,4 +140,29 @@ def color_jitter(image: np.ndarray, p: JitterParams) -> np.ndarray:
         hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)  # float32: H in degrees [0, 360)
         hsv[..., 0] = (hsv[..., 0] + 360.0 * p.hue) % 360.0
         img = np.clip(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), 0.0, 1.0)
-    return img.astype(np.float32)
+    return camera_appearance(img.astype(np.float32), p, frame)
+
+
+def camera_appearance(image: np.ndarray, p: JitterParams, frame: int = 0) -> np.ndarray:
+    """Gamma, white balance, vignetting, blur and noise of `p` on an (H, W, 3) float32 image in [0, 1].
+
+    Identity (the same array) when all are off. The noise of frame `frame` of a window is its own draw.
+    """
+    if p.gamma == 1.0 and p.gains == (1.0, 1.0, 1.0) and not (p.vignetting or p.blur_sigma or p.noise_std):
+        return image
+    img = image
+    if p.gamma != 1.0:
+        img = np.power(img, np.float32(p.gamma))
+    if p.gains != (1.0, 1.0, 1.0):
+        img = img * np.asarray(p.gains, dtype=np.float32)
+    if p.vignetting:
+        h, w = img.shape[:2]
+        y, x = np.ogrid[:h, :w]
+        r2 = ((x - (w - 1) / 2) / (w / 2)) ** 2 + ((y - (h - 1) / 2) / (w / 2)) ** 2  # 1 at the side edges
+        img = img * (1.0 - p.vignetting * np.clip(r2, 0.0, 2.0) / 2.0).astype(np.float32)[..., None]
+    if p.blur_sigma >= 0.3:
+        img = cv2.GaussianBlur(img, (0, 0), p.blur_sigma)
+    if p.noise_std:
+        noise = np.random.default_rng([p.noise_seed, frame]).normal(0.0, p.noise_std, img.shape)
+        img = img + noise.astype(np.float32)
+    return np.clip(img, 0.0, 1.0).astype(np.float32)

@@ -153,7 +153,7 @@ class WindowDataset(Dataset):
         jitter = JitterParams.sample(rng, aug) if aug.enabled and rng.random() < aug.color_p else None
 
         color = np.stack([store.images[i] for i in ids]).astype(np.float32) / 255.0  # (3, H, W, 3)
-        color_aug = np.stack([color_jitter(c, jitter) for c in color]) if jitter is not None else color
+        color_aug = np.stack([color_jitter(c, jitter, i) for i, c in enumerate(color)]) if jitter is not None else color
         W = color.shape[2]
         K = np.array(store.K[t], dtype=np.float64)
         item = {
