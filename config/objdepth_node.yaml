@@ -59,7 +59,8 @@ objdepth:
       min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
       static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
       scale_correction: true                # rescale depth and PoseNet translation from the objects (live)
-      scale_source: depth                   # scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes)
+      scale_source: depth                   # scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | ground (the road ahead at camera_height)
+      camera_height: 1.65                   # scale_source ground: the camera's height above the road (m; the camera mount's z)
       min_object_pixels: 20                 # scale_source depth: depth pixels a box must cover to count
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor

@@ -70,15 +70,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--min-points", type=int, default=10, help="lidar returns inside a cuboid that count")
     parser.add_argument("--score-threshold", type=float, default=None, help="ObjectNet threshold (checkpoint's)")
     parser.add_argument("--no-sheet", action="store_true", help="skip the contact sheet")
+    parser.add_argument("--scale-source", choices=("depth", "motion", "ground"), default=None,
+                        help="runtime scale source (default: PerceptionConfig's)")
     args = parser.parse_args(argv)
 
     drive = find_drive(args.raw)
+    scale_source = {"scale_source": args.scale_source} if args.scale_source else {}
     calib = read_raw_calibration(drive.parent)
     K = calib.K(CAMERA)
     size = calib.S_rect[CAMERA]
     P = calib.P_velo_to_image(CAMERA)
     T_cam_velo = calib.T_cam_velo(CAMERA)
-    perception = Perception.from_checkpoint(args.checkpoint, PerceptionConfig(score_threshold=args.score_threshold))
+    perception = Perception.from_checkpoint(args.checkpoint, PerceptionConfig(score_threshold=args.score_threshold,
+                                                                                 **scale_source))
     perception.warm_up()
     model, const = DepthEvaluator(), DepthEvaluator()
     panels, labels, cuboids, on_cluster, per_frame = [], [], 0, 0, []

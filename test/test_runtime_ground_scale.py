@@ -47,3 +47,44 @@ def test_rendered_drive_ground_truth_is_at_the_camera_height():
     for k in range(3):
         frame = world.render(k)
         assert ground_scale(frame.depth, frame.K, cfg.camera.height_m) == pytest.approx(1.0, abs=0.03)
+
+
+def test_perception_with_the_ground_source_makes_a_shrunk_depth_and_translation_metric():
+    import dataclasses
+
+    import cv2
+    import torch
+
+    from objdepth_ros.model.config import ModelConfig
+    from objdepth_ros.model.networks import build_models
+    from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+    from objdepth_ros.synth.world import generate_drive
+
+    drive = list(generate_drive(config_from_dict({"frames": 6, "camera": {"width": 320, "height": 96}}), 3))
+    lite = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+    torch.manual_seed(0)
+    models = build_models(lite)
+    shrink = 0.6  # DepthNet and PoseNet both at 0.6 of metric: one factor, which the road must recover
+
+    class Shrunk(Perception):
+        def feed(self, frame):
+            self.prev, self.cur = getattr(self, "cur", None), frame
+            return self.process(frame.stamp_ns, frame.image, frame.K, frame.frame_id)
+
+        def _depth(self, x):
+            gt = np.nan_to_num(self.cur.depth, nan=80.0)
+            return cv2.resize(gt, self.input_size, interpolation=cv2.INTER_NEAREST) * np.float32(shrink)
+
+        def _pose(self, previous, current):
+            T = np.linalg.inv(self.prev.T_odom_camera) @ self.cur.T_odom_camera
+            T[:3, 3] *= shrink
+            return T
+
+    p = Shrunk(models, PerceptionConfig(scale_source="ground", objects=False, camera_height=1.65))
+    for k, frame in enumerate(drive):
+        r = p.feed(frame)
+        assert r.scale == pytest.approx(1 / shrink, rel=0.03), k  # from the first frame: no motion, no object
+        T_gt = np.linalg.inv(drive[0].T_odom_camera) @ frame.T_odom_camera
+        np.testing.assert_allclose(r.prediction.T_odom_camera[:3, 3], T_gt[:3, 3], atol=0.03 * max(k, 1))
+    with pytest.raises(ValueError, match="camera_height"):
+        PerceptionConfig(scale_source="ground", camera_height=0.0).validate()

@@ -118,7 +118,10 @@ PARAMS: tuple[Param, ...] = (
     Param("perception.scale_correction", _P.scale_correction,
           "rescale depth and PoseNet translation from the objects (off: the networks' own scale)", live=True),
     Param("perception.scale_source", _P.scale_source,
-          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes)"),
+          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | "
+          "ground (the road ahead at camera_height)"),
+    Param("perception.camera_height", _P.camera_height,
+          "scale_source ground: the camera's height above the road (m; the camera mount's z)"),
     Param("perception.min_object_pixels", _P.min_object_pixels,
           "scale_source depth: depth pixels a box must cover to count"),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),

@@ -56,10 +56,11 @@ from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
 from ..selfsup.motion import depth_scale_factor, motion_magnitude, object_motion, render_cuboids
 from .backends import BACKENDS, BackendChoice, OnnxEngine
+from .ground_scale import ground_scale
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
 
 DEVICES = ("cpu", "cuda", "auto")
-SCALE_SOURCES = ("motion", "depth")  # where the scale correction comes from (PerceptionConfig.scale_source)
+SCALE_SOURCES = ("motion", "depth", "ground")  # where the scale correction comes from (PerceptionConfig.scale_source)
 
 
 @dataclass
@@ -76,7 +77,9 @@ class PerceptionConfig:
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
     static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
     scale_correction: bool = True  # correct the depth and PoseNet's translation scale from the objects
-    scale_source: str = "depth"  # depth: the boxes' depth on their pixels; motion: static objects' pose changes
+    scale_source: str = "depth"  # depth: the boxes' depth on their pixels; motion: static objects' pose changes;
+    # ground: the road just ahead at camera_height below the camera (runtime.ground_scale; needs no detection)
+    camera_height: float = 1.65  # m above the road (the camera mount's height; KITTI's 1.65 m), for ground
     min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
@@ -118,7 +121,7 @@ class PerceptionConfig:
             raise ValueError(f"perception.min_object_pixels must be >= 1, got {self.min_object_pixels}")
         if self.max_scale_step <= 1:
             raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
-        for name in ("max_gap_s", "static_speed", "min_translation"):
+        for name in ("max_gap_s", "static_speed", "min_translation", "camera_height"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"perception.{name} must be positive, got {getattr(self, name)}")
         return self
@@ -404,6 +407,12 @@ class Perception:
         net_depth = depth
         if self.config.scale_source == "depth":
             self._scale_from_depth(depth, K_net, objects)
+        elif self.config.scale_source == "ground" and self.config.scale_correction:
+            h, w = depth.shape
+            s_ground = ground_scale(depth, scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1]),
+                                    self.config.camera_height)
+            if s_ground is not None:
+                self._update_scale(s_ground)
 
         dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0
         T = None
