@@ -72,6 +72,13 @@ cars:                                  # textured cuboids, KITTI sizes l, h, w
   ego_speed_probability: 0.5           # chance of a car ahead in the ego lane at exactly the ego speed
   ego_speed_distance_m: [10.0, 25.0]   # gap between the ego and that car
   lateral_jitter_m: 0.25               # per-car lateral offset of moving cars inside their lane
+  large_vehicle_probability: 0.0       # chance that a vehicle is a van or a truck (half each; classes Van, Truck)
+  van_length_m: [4.4, 5.4]
+  van_height_m: [1.9, 2.5]
+  van_width_m: [1.8, 2.1]
+  truck_length_m: [6.5, 12.0]
+  truck_height_m: [2.8, 3.6]
+  truck_width_m: [2.3, 2.55]
 
 lighting:                              # Lambertian shade = ambient + diffuse * max(0, n . sun); no shadows
   sun_azimuth_deg: 35.0                # from the road's start direction (+z) towards the right (+x)

@@ -96,6 +96,14 @@ class CarConfig:
     ego_speed_probability: float = 0.5  # chance of a car ahead in the ego lane at exactly the ego speed
     ego_speed_distance_m: list[float] = field(default_factory=lambda: [10.0, 25.0])  # its distance ahead
     lateral_jitter_m: float = 0.25  # per-car lateral offset inside its lane (moving cars)
+    # vans and trucks (KITTI classes Van, Truck) among the vehicles; 0 = cars only (the default world)
+    large_vehicle_probability: float = 0.0  # chance that a vehicle is a van or a truck (half each)
+    van_length_m: list[float] = field(default_factory=lambda: [4.4, 5.4])
+    van_height_m: list[float] = field(default_factory=lambda: [1.9, 2.5])
+    van_width_m: list[float] = field(default_factory=lambda: [1.8, 2.1])
+    truck_length_m: list[float] = field(default_factory=lambda: [6.5, 12.0])
+    truck_height_m: list[float] = field(default_factory=lambda: [2.8, 3.6])
+    truck_width_m: list[float] = field(default_factory=lambda: [2.3, 2.55])
 
 
 @dataclass

@@ -161,8 +161,24 @@ class CarTracks:
 
 
 def _car_sizes(rng: np.random.Generator, config: SynthConfig, n: int) -> np.ndarray:
+    """(n, 3) l, h, w: cars, and with `large_vehicle_probability` vans and trucks (`vehicle_class` tells)."""
     c = config.cars
-    return np.stack([_uniform(rng, c.length_m, n), _uniform(rng, c.height_m, n), _uniform(rng, c.width_m, n)], 1)
+    sizes = np.stack([_uniform(rng, c.length_m, n), _uniform(rng, c.height_m, n), _uniform(rng, c.width_m, n)], 1)
+    if c.large_vehicle_probability > 0:  # extra draws only then: the default world's bytes stay as they were
+        kind = rng.uniform(size=n)
+        for j in np.flatnonzero(kind < c.large_vehicle_probability):
+            ranges = ((c.van_length_m, c.van_height_m, c.van_width_m) if kind[j] < c.large_vehicle_probability / 2
+                      else (c.truck_length_m, c.truck_height_m, c.truck_width_m))
+            sizes[j] = [_uniform(rng, r) for r in ranges]
+    return sizes
+
+
+def vehicle_class(size: np.ndarray) -> str:
+    """KITTI class of a synthetic vehicle from its (l, h, w): Truck above 6 m, Van above 1.85 m high, else Car.
+
+    The size ranges of the three kinds do not overlap in these two measures (synth config defaults)."""
+    length, height = float(size[0]), float(size[1])
+    return "Truck" if length > 6.0 else "Van" if height > 1.85 else "Car"
 
 
 _CAR_PALETTE = np.array([

@@ -25,7 +25,7 @@ from ..records import Frame, ObjectBox
 from .config import SynthConfig, config_from_dict, load_config
 from .parallel import render_in_workers
 from .render import GROUND, SKY, cast, grid_regions, point_regions, project_boxes, shade
-from .scene import PARKED, Boxes, Scene
+from .scene import PARKED, Boxes, Scene, vehicle_class
 from .texture import NoiseTextures
 
 __all__ = ["GROUND", "KITTI_K", "SKY", "KITTI_SIZE", "FrameTruth", "SynthConfig", "SynthWorld", "config_from_dict",
@@ -184,7 +184,8 @@ class SynthWorld:
             truncation = float(np.clip(1.0 - inside / full, 0.0, 1.0)) if full > 0 else 1.0
             hidden = 1.0 - visible[j] / max(coverage[j], 1)
             occlusion = 0 if hidden < lo else (1 if hidden < hi else 2)
-            objects.append(ObjectBox(class_name="Car", track_id=int(tracks.track_id[i]), center=centre,
+            objects.append(ObjectBox(class_name=vehicle_class(tracks.size[i]), track_id=int(tracks.track_id[i]),
+                                     center=centre,
                                      size=tracks.size[i].copy(), rotation_y=ry, box2d=box2d,
                                      truncation=truncation, occlusion=occlusion,
                                      moving=bool(tracks.kind[i] != PARKED)))
