@@ -75,3 +75,8 @@ objdepth:
       checkpoint_every_s: 60.0              # write a checkpoint this often (s)
       divergence_ratio: 3.0                 # roll back when a loss exceeds this multiple of the running mean (or is NaN)
       warmup_steps: 3                       # steps before the divergence test applies
+      holdout_every: 0                      # every n-th window is held back to validate the new weights on (0: no validation)
+      holdout_windows: 8                    # held-back windows kept (the newest)
+      validate_every: 20                    # verified steps between two validations
+      holdout_tolerance: 0.0                # new weights may be worse on the held-back windows by this fraction; worse rolls back
+      min_image_change: 0.0                 # skip windows whose frames differ less (mean |difference|, 0..1): a standing camera

@@ -138,6 +138,14 @@ PARAMS: tuple[Param, ...] = (
     Param("online_finetune.divergence_ratio", _A.divergence_ratio,
           "roll back when a loss exceeds this multiple of the running mean (or is NaN)"),
     Param("online_finetune.warmup_steps", _A.warmup_steps, "steps before the divergence test applies"),
+    Param("online_finetune.holdout_every", _A.holdout_every,
+          "every n-th window is held back to validate the new weights on (0: no validation)"),
+    Param("online_finetune.holdout_windows", _A.holdout_windows, "held-back windows kept (the newest)"),
+    Param("online_finetune.validate_every", _A.validate_every, "verified steps between two validations"),
+    Param("online_finetune.holdout_tolerance", _A.holdout_tolerance,
+          "new weights may be worse on the held-back windows by this fraction; worse rolls back"),
+    Param("online_finetune.min_image_change", _A.min_image_change,
+          "skip windows whose frames differ less (mean |difference|, 0..1): a standing camera"),
 )
 
 PARAMS_BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}

@@ -13,6 +13,16 @@ verified when its loss is finite and below `divergence_ratio` times the running 
 roll back to the last verified ones and the optimizer restarts. Batch size is 1, so batch-norm layers keep
 their statistics (eval mode) while the weights train. Checkpoints of the verified weights are written
 atomically every `checkpoint_every_s`.
+
+A loss that stays finite can still make the depth worse: on a crawling ego car among moving traffic the
+photometric loss is best explained by holes and a drifting scale. So, with `holdout_every` > 0, every
+n-th offered window is held back (never trained on) into a small bank, and every `validate_every` verified
+steps the loss of the new weights on that bank is compared with the loss of the last validated weights on
+the same windows: worse by more than `holdout_tolerance` (relative) rolls back to the validated weights.
+Only validated weights then reach inference and the checkpoints, so the adapter cannot hand over weights
+that do worse than the ones it started from on frames it has not trained on. Windows whose frames barely
+change (`min_image_change`, mean absolute difference of the target to its sources, as training's windows
+filter) carry no depth signal and are skipped.
 """
 
 from __future__ import annotations
@@ -51,6 +61,11 @@ class AdapterConfig:
     checkpoint_every_s: float = 60.0
     divergence_ratio: float = 3.0  # a loss above this multiple of the running mean rolls back
     warmup_steps: int = 3  # steps before the divergence test applies (the running mean needs a few)
+    holdout_every: int = 0  # every n-th offered window is held back for validation (0: no validation)
+    holdout_windows: int = 8  # held-back windows kept (the newest)
+    validate_every: int = 20  # verified steps between two validations on the held-back windows
+    holdout_tolerance: float = 0.0  # new weights may be worse on them by at most this fraction
+    min_image_change: float = 0.0  # skip windows whose target differs from its sources less (mean |diff|, 0..1)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
@@ -59,6 +74,10 @@ class AdapterConfig:
             raise ValueError(
                 "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"
             )
+        if cfg.holdout_every < 0 or cfg.holdout_every == 1 or cfg.holdout_windows < 1 or cfg.validate_every < 1 \
+                or cfg.holdout_tolerance < 0 or cfg.min_image_change < 0:
+            raise ValueError("online_finetune needs holdout_every 0 (off) or >= 2, holdout_windows >= 1, "
+                             "validate_every >= 1, holdout_tolerance >= 0 and min_image_change >= 0")
         return cfg
 
 
@@ -134,6 +153,13 @@ class OnlineAdapter:
         self._last_checkpoint = time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._offers = 0
+        self.holdout: list[list] = []  # held-back windows, never trained on (holdout_every)
+        self._validated = self._good  # the weights that last passed validation (the start: the given model)
+        self.validations = 0
+        self.validation_rollbacks = 0
+        self.skipped_static = 0
+        self.holdout_loss: tuple[float, float] | None = None  # last validation: (validated weights, new weights)
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
         params = [p for name in TRAINED for p in getattr(self.models, name).parameters()]
@@ -162,10 +188,50 @@ class OnlineAdapter:
         total = photometric_loss(x_t, sources, depths, K, T, L_t, L_s, valid & ~static, slot, disps=disps).total
         return total + scale_loss(T, L_t[:, None].expand_as(L_s), L_s, static)
 
-    def step(self, window: list) -> StepResult:
-        """One verified-or-rolled-back training step on `window` (also callable without the thread)."""
+    @staticmethod
+    def image_change(window: list) -> float:
+        """Mean absolute difference of the target image to its two sources (images in [0, 1])."""
+        prev, target, nxt = window
+        x = target.image.float()
+        return float(0.5 * ((x - prev.image.float()).abs().mean() + (x - nxt.image.float()).abs().mean()))
+
+    def holdout_loss_of(self, state: dict[str, dict[str, torch.Tensor]]) -> float:
+        """Mean loss of the weights `state` over the held-back windows (no gradient; weights restored)."""
+        current = _state(self.models)
+        for name in TRAINED:
+            getattr(self.models, name).load_state_dict(state[name])
+        try:
+            with torch.no_grad():
+                return float(np.mean([float(self.loss(w)) for w in self.holdout]))
+        finally:
+            for name in TRAINED:
+                getattr(self.models, name).load_state_dict(current[name])
+
+    def validate(self) -> bool:
+        """Compare the current weights with the last validated ones on the held-back windows; keep the
+        better (ties keep the new). True when the new weights passed."""
+        reference = self.holdout_loss_of(self._validated)
+        new = self.holdout_loss_of(self._good)
+        self.validations += 1
+        self.holdout_loss = (reference, new)
+        if new <= reference * (1.0 + self.config.holdout_tolerance):
+            self._validated = self._good
+            with self._lock:
+                self._weights = self._validated
+            return True
+        self._good = self._validated
+        self._rollback()
+        self.validation_rollbacks += 1
+        return False
+
+    def step(self, window: list) -> StepResult | None:
+        """One verified-or-rolled-back training step on `window` (also callable without the thread); None when
+        the window was skipped (its frames barely change: `min_image_change`)."""
         if len(window) != 3:
             raise ValueError(f"a fine-tuning window has 3 frames (previous, target, next), got {len(window)}")
+        if self.config.min_image_change > 0 and self.image_change(window) < self.config.min_image_change:
+            self.skipped_static += 1
+            return None
         t0 = time.perf_counter()
         self._optimizer.zero_grad(set_to_none=True)
         loss = self.loss(window)
@@ -184,6 +250,11 @@ class OnlineAdapter:
         self._optimizer.step()
         self.steps += 1
         self.mean_loss = value if self.mean_loss is None else 0.9 * self.mean_loss + 0.1 * value
+        if cfg.holdout_every:  # only validated weights reach inference
+            if self.steps % cfg.validate_every == 0 and self.holdout:
+                self._good = _state(self.models)
+                self.validate()
+            return StepResult(value, True, time.perf_counter() - t0)
         self._since_swap += 1
         if self._since_swap >= cfg.swap_every:
             self._since_swap = 0
@@ -207,8 +278,9 @@ class OnlineAdapter:
         """Write the verified weights (with the untouched ObjectNet) as a loadable checkpoint, atomically."""
         path = Path(path or self.config.checkpoint_path)
         snapshot = copy.deepcopy(self.models)
+        weights = self._validated if self.config.holdout_every else self._good
         for name in TRAINED:
-            getattr(snapshot, name).load_state_dict(self._good[name])
+            getattr(snapshot, name).load_state_dict(weights[name])
         save_checkpoint(path, snapshot, extra={"online_finetune": {"steps": self.steps, "rollbacks": self.rollbacks,
                                                                    "loss": self.mean_loss or math.nan}})
         self.checkpoints += 1
@@ -216,7 +288,9 @@ class OnlineAdapter:
 
     def status(self) -> dict[str, Any]:
         return {"steps": self.steps, "rollbacks": self.rollbacks, "loss": self.last_loss,
-                "mean_loss": self.mean_loss, "checkpoints": self.checkpoints, "error": self.last_error}
+                "mean_loss": self.mean_loss, "checkpoints": self.checkpoints, "error": self.last_error,
+                "validations": self.validations, "validation_rollbacks": self.validation_rollbacks,
+                "holdout_loss": self.holdout_loss, "skipped_static": self.skipped_static}
 
     # ------------------------------------------------------------------------------------------ thread
 
@@ -224,7 +298,12 @@ class OnlineAdapter:
         """Hand the newest window over (never blocks; an unconsumed older offer is replaced)."""
         if len(window) < 3:
             return
+        self._offers += 1
+        every = self.config.holdout_every
         with self._lock:
+            if every and self._offers % every == 0:  # held back: validation only, never trained on
+                self.holdout = (self.holdout + [list(window)[-3:]])[-self.config.holdout_windows:]
+                return
             self._offer = list(window)[-3:]
             self._wake.notify()
 
