@@ -40,6 +40,11 @@ augment:                       # Sec. IV-A: random horizontal flips and colour j
   contrast: 0.2                # +-0.2
   saturation: 0.2              # +-0.2
   hue: 0.1                     # +-0.1 (Monodepth2's)
+  gamma: 0.0                   # the camera-appearance keys beyond the paper (sim-to-real) are off:
+  white_balance: 0.0           # real KITTI frames need no randomised camera
+  vignetting: 0.0
+  blur_sigma: 0.0
+  noise_std: 0.0
 
 schedule:                      # Sec. IV-A: 20 epochs; lr 1e-4 -> 1e-5 and joint fine-tuning for the last 5
   unit: epoch
@@ -123,5 +128,6 @@ pretrain:                      # objdepth train-objects (M3D-RPN: SGD, poly deca
   weight_decay: 5.0e-4
   flip_p: 0.5
   ignore: hard
+  appearance: false            # beyond M3D-RPN (sim-to-real): no colour jitter on the pretraining images
 
 init: null                     # the paper trains DepthNet and PoseNet from ImageNet, not from another run

@@ -52,3 +52,20 @@ def test_sampled_appearance_is_within_the_configured_ranges_and_runs_after_the_j
         assert 0 <= p.vignetting <= 0.3 and 0 <= p.blur_sigma <= 1.0 and 0 <= p.noise_std <= 0.02
     p = JitterParams(gamma=2.0)
     assert np.allclose(color_jitter(grey(0.5), p), 0.25)
+
+
+def test_objectnet_pretraining_frames_take_the_appearance_only_when_asked():
+    from objdepth_ros.synth.config import config_from_dict
+    from objdepth_ros.synth.world import generate_drive
+    from objdepth_ros.train.frame_cache import FrameStore
+    from objdepth_ros.train.windows import FrameDataset
+
+    frames = list(generate_drive(config_from_dict({"frames": 2, "camera": {"width": 128, "height": 64}}), 1))
+    store = FrameStore.from_frames(frames, (128, 64))
+    plain = FrameDataset([store], flip_p=0.0)
+    aug = FrameDataset([store], flip_p=0.0, appearance=AugmentConfig(color_p=1.0, gamma=0.5, noise_std=0.05))
+    a, b = plain[0], aug[0]
+    assert np.array_equal(a["image"].numpy(), (store.images[0].astype(np.float32) / 255.0).transpose(2, 0, 1))
+    assert not np.allclose(a["image"].numpy(), b["image"].numpy())
+    assert [o.center.tolist() for o in a["boxes"]] == [o.center.tolist() for o in b["boxes"]]  # geometry unchanged
+    assert np.array_equal(aug[0]["image"].numpy(), b["image"].numpy())  # the same draw for the same item

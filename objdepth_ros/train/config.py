@@ -121,6 +121,9 @@ class PretrainConfig:
     momentum: float = 0.9  # sgd only
     weight_decay: float = 5e-4
     flip_p: float = 0.5  # mirror augmentation (boxes mirrored with it)
+    # beyond M3D-RPN: the `augment` section's colour jitter and camera appearance on the pretraining images
+    # too (sim-to-real: a detector trained on rendered drives that must also work on a real camera)
+    appearance: bool = False
     ignore: str = "hard"  # labels failing this KITTI difficulty are ignore regions: hard | moderate | easy | none
 
 

@@ -116,7 +116,8 @@ class ObjectPretrainer(TrainingLoop):
         def stores(paths: list[str]) -> list:
             return [load_bag_store(b, size, config.data.cache_dir, config.data.max_memory_mb) for b in paths]
 
-        self.dataset = FrameDataset(stores(bags), p.flip_p, config.run.seed)
+        self.dataset = FrameDataset(stores(bags), p.flip_p, config.run.seed,
+                                    config.augment if p.appearance else None)
         if val_bags:
             self.val = FrameDataset(stores(val_bags), 0.0, config.run.seed)
         self.collate = collate_frames

@@ -193,12 +193,15 @@ class FrameDataset(Dataset):
     """Single frames with their boxes (ObjectNet pretraining); item `v` is frame `v % len(self)`.
 
     Mirrored with probability `flip_p` (M3D-RPN's augmentation), boxes and K mirrored to match; drawn from
-    `default_rng([seed, v])` like the windows. Frames without an object list are left out.
+    `default_rng([seed, v])` like the windows. With `appearance` (an `AugmentConfig`; the pretraining key
+    `pretrain.appearance`) the image also gets its colour jitter and camera appearance (sim-to-real), with
+    probability `color_p`. Frames without an object list are left out.
     """
 
     stores: list[FrameStore]
     flip_p: float = 0.5
     seed: int = 0
+    appearance: AugmentConfig | None = None
 
     def __post_init__(self) -> None:
         self.index = [(si, i) for si, s in enumerate(self.stores) if s.objects is not None for i in range(len(s))]
@@ -220,8 +223,12 @@ class FrameDataset(Dataset):
     def __getitem__(self, v: int) -> dict:
         si, i = self.index[int(v) % len(self.index)]
         s = self.stores[si]
-        flip = bool(np.random.default_rng([self.seed, int(v)]).random() < self.flip_p)
+        rng = np.random.default_rng([self.seed, int(v)])
+        flip = bool(rng.random() < self.flip_p)
         image = np.asarray(s.images[i], dtype=np.float32) / 255.0
+        aug = self.appearance
+        if aug is not None and aug.enabled and rng.random() < aug.color_p:
+            image = color_jitter(image, JitterParams.sample(rng, aug))
         K = np.array(s.K[i], dtype=np.float64)
         boxes = list(s.objects[i])
         W = image.shape[1]
