@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--min-points", type=int, default=10, help="lidar returns inside a cuboid that count")
     parser.add_argument("--score-threshold", type=float, default=None, help="ObjectNet threshold (checkpoint's)")
     parser.add_argument("--no-sheet", action="store_true", help="skip the contact sheet")
+    parser.add_argument("--no-objects", action="store_true", help="depth and ego-motion only (a baseline)")
     parser.add_argument("--scale-source", choices=("depth", "motion", "ground"), default=None,
                         help="runtime scale source (default: PerceptionConfig's)")
     args = parser.parse_args(argv)
@@ -81,8 +82,8 @@ def main(argv: list[str] | None = None) -> None:
     size = calib.S_rect[CAMERA]
     P = calib.P_velo_to_image(CAMERA)
     T_cam_velo = calib.T_cam_velo(CAMERA)
-    perception = Perception.from_checkpoint(args.checkpoint, PerceptionConfig(score_threshold=args.score_threshold,
-                                                                                 **scale_source))
+    config = PerceptionConfig(score_threshold=args.score_threshold, objects=not args.no_objects, **scale_source)
+    perception = Perception.from_checkpoint(args.checkpoint, config)
     perception.warm_up()
     model, const = DepthEvaluator(), DepthEvaluator()
     panels, labels, cuboids, on_cluster, per_frame = [], [], 0, 0, []

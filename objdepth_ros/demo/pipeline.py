@@ -32,6 +32,7 @@ from .replay import compare_recordings, replay_through_node
 from .report import write_report
 
 TRAIN_CONFIG = "train_synth_cpu.yaml"  # in the installed share/objdepth_ros/config (resources.config_file)
+WORLD_CONFIG = "synth_sim2real.yaml"  # the training drives' world (DemoSettings.world_config)
 NODE_PARAMS = "objdepth_node.yaml"
 MODELS = ("baseline", "full")
 Runner = Callable[[list[str]], int]
@@ -62,6 +63,9 @@ class DemoSettings:
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
     # the shipped config/train_synth_cpu.yaml; "" (quick mode): a tiny-model config written into the run
     train_config: str = field(default_factory=lambda: str(config_file(TRAIN_CONFIG)))
+    # scene config of the training and ObjectNet drives (sim-to-real: vans, trucks, denser traffic; the
+    # held-out test drives stay in the default world); "" = the default world for them too
+    world_config: str = field(default_factory=lambda: str(config_file(WORLD_CONFIG)))
 
     def __post_init__(self) -> None:
         seen = set(self.test_seeds) & (set(self.train_seeds) | set(self.object_seeds))
@@ -112,8 +116,10 @@ class Layout:
         self.out = out
         self.data = out / "data"
         w, h = s.size
-        self.train = [self.data / f"train_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.train_seeds]
-        self.objects_only = [self.data / f"objects_s{seed}_{w}x{h}_f{s.train_frames}" for seed in s.object_seeds]
+        world = f"_{Path(s.world_config).stem}" if s.world_config else ""  # --reuse never mixes two worlds
+        self.train = [self.data / f"train_s{seed}_{w}x{h}_f{s.train_frames}{world}" for seed in s.train_seeds]
+        self.objects_only = [self.data / f"objects_s{seed}_{w}x{h}_f{s.train_frames}{world}"
+                             for seed in s.object_seeds]
         self.test = [self.data / f"test_s{seed}_{w}x{h}_f{s.test_frames}" for seed in s.test_seeds]
         self.objnet = out / "objnet"
         self.report = out / "report"
@@ -168,6 +174,8 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
             argv = ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed), "--size", f"{w}x{h}"]
             if kind == "test":
                 argv += ["--config", str(test_drive_config(lay.out / "config" / f"synth_{bag.name}.yaml", k))]
+            elif s.world_config:
+                argv += ["--config", s.world_config]
             steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
     cfg = s.train_config
     node_params = config_file(NODE_PARAMS)
