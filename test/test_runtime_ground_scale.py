@@ -80,7 +80,10 @@ def test_perception_with_the_ground_source_makes_a_shrunk_depth_and_translation_
             T[:3, 3] *= shrink
             return T
 
-    p = Shrunk(models, PerceptionConfig(scale_source="ground", objects=False, camera_height=1.65))
+    # the translation fit (consistent_translation) is tested on its own; here depth and translation share the
+    # factor exactly, so the ground scale alone must make both metric
+    p = Shrunk(models, PerceptionConfig(scale_source="ground", objects=False, camera_height=1.65,
+                                        consistent_translation=False))
     for k, frame in enumerate(drive):
         r = p.feed(frame)
         assert r.scale == pytest.approx(1 / shrink, rel=0.03), k  # from the first frame: no motion, no object
