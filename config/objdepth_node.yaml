@@ -79,4 +79,5 @@ objdepth:
       holdout_windows: 8                    # held-back windows kept (the newest)
       validate_every: 20                    # verified steps between two validations
       holdout_tolerance: 0.0                # new weights may be worse on the held-back windows by this fraction; worse rolls back
+      min_spread_ratio: 0.0                 # roll back when the held-back depth spread falls below this fraction of the start's (collapse guard)
       min_image_change: 0.0                 # skip windows whose frames differ less (mean |difference|, 0..1): a standing camera

@@ -92,3 +92,22 @@ def test_a_window_whose_frames_do_not_change_is_skipped(windows):
     assert a.step(wins[0]).accepted
     with pytest.raises(ValueError, match="holdout_every"):
         AdapterConfig.from_dict({"holdout_every": 1})
+
+
+def test_weights_whose_depth_collapses_roll_back_even_when_their_loss_is_lower(windows):
+    models, wins = windows
+    a = OnlineAdapter(models, AdapterConfig(holdout_every=5, validate_every=1, holdout_tolerance=100.0,
+                                            min_spread_ratio=0.8))
+    a.holdout = [wins[1]]
+    flat = {name: {k: v.clone() for k, v in sd.items()} for name, sd in a._good.items()}
+    for k, v in flat["depth"].items():
+        if k.startswith("decoder.disp.0.conv.weight"):
+            v.zero_()  # the full-resolution disparity no longer depends on the image: a constant depth
+    a._good = flat
+    assert not a.validate()
+    start_spread, new_spread = a.holdout_spread
+    assert new_spread < 1e-6 < start_spread
+    assert a.validation_rollbacks == 1 and a.take_weights() is None
+    assert _equal(a.models.depth.state_dict(), a._start["depth"])
+    with pytest.raises(ValueError, match="min_spread_ratio"):
+        AdapterConfig.from_dict({"min_spread_ratio": 1.5})

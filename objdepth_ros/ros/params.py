@@ -144,6 +144,8 @@ PARAMS: tuple[Param, ...] = (
     Param("online_finetune.validate_every", _A.validate_every, "verified steps between two validations"),
     Param("online_finetune.holdout_tolerance", _A.holdout_tolerance,
           "new weights may be worse on the held-back windows by this fraction; worse rolls back"),
+    Param("online_finetune.min_spread_ratio", _A.min_spread_ratio,
+          "roll back when the held-back depth spread falls below this fraction of the start's (collapse guard)"),
     Param("online_finetune.min_image_change", _A.min_image_change,
           "skip windows whose frames differ less (mean |difference|, 0..1): a standing camera"),
 )

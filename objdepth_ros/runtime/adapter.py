@@ -20,7 +20,11 @@ n-th offered window is held back (never trained on) into a small bank, and every
 steps the loss of the new weights on that bank is compared with the loss of the last validated weights on
 the same windows: worse by more than `holdout_tolerance` (relative) rolls back to the validated weights.
 Only validated weights then reach inference and the checkpoints, so the adapter cannot hand over weights
-that do worse than the ones it started from on frames it has not trained on. Windows whose frames barely
+that do worse than the ones it started from on frames it has not trained on. A lower loss is not always a
+better depth: on a crawling camera a flatter depth explains the frames well (measured on real KITTI frames:
+docs/real-frames.md), so `min_spread_ratio` also rolls back weights whose depth on the held-back frames
+varies less (std of log depth) than this fraction of the starting model's: a collapse guard that needs no
+ground truth. Windows whose frames barely
 change (`min_image_change`, mean absolute difference of the target to its sources, as training's windows
 filter) carry no depth signal and are skipped.
 """
@@ -66,6 +70,7 @@ class AdapterConfig:
     validate_every: int = 20  # verified steps between two validations on the held-back windows
     holdout_tolerance: float = 0.0  # new weights may be worse on them by at most this fraction
     min_image_change: float = 0.0  # skip windows whose target differs from its sources less (mean |diff|, 0..1)
+    min_spread_ratio: float = 0.0  # roll back when the held-back depth spread falls below this x the start's
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
@@ -75,9 +80,10 @@ class AdapterConfig:
                 "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"
             )
         if cfg.holdout_every < 0 or cfg.holdout_every == 1 or cfg.holdout_windows < 1 or cfg.validate_every < 1 \
-                or cfg.holdout_tolerance < 0 or cfg.min_image_change < 0:
+                or cfg.holdout_tolerance < 0 or cfg.min_image_change < 0 or not 0 <= cfg.min_spread_ratio <= 1:
             raise ValueError("online_finetune needs holdout_every 0 (off) or >= 2, holdout_windows >= 1, "
-                             "validate_every >= 1, holdout_tolerance >= 0 and min_image_change >= 0")
+                             "validate_every >= 1, holdout_tolerance >= 0, min_image_change >= 0 and "
+                             "min_spread_ratio in [0, 1]")
         return cfg
 
 
@@ -156,6 +162,8 @@ class OnlineAdapter:
         self._offers = 0
         self.holdout: list[list] = []  # held-back windows, never trained on (holdout_every)
         self._validated = self._good  # the weights that last passed validation (the start: the given model)
+        self._start = self._good  # the given model: the depth spread the collapse guard compares with
+        self.holdout_spread: tuple[float, float] | None = None  # last validation: (start, new) std of log depth
         self.validations = 0
         self.validation_rollbacks = 0
         self.skipped_static = 0
@@ -195,26 +203,39 @@ class OnlineAdapter:
         x = target.image.float()
         return float(0.5 * ((x - prev.image.float()).abs().mean() + (x - nxt.image.float()).abs().mean()))
 
-    def holdout_loss_of(self, state: dict[str, dict[str, torch.Tensor]]) -> float:
-        """Mean loss of the weights `state` over the held-back windows (no gradient; weights restored)."""
+    def holdout_stats_of(self, state: dict[str, dict[str, torch.Tensor]]) -> tuple[float, float]:
+        """(mean loss, mean std of log depth of the target frames) of the weights `state` over the held-back
+        windows (no gradient; the current weights are restored)."""
         current = _state(self.models)
         for name in TRAINED:
             getattr(self.models, name).load_state_dict(state[name])
         try:
             with torch.no_grad():
-                return float(np.mean([float(self.loss(w)) for w in self.holdout]))
+                loss = float(np.mean([float(self.loss(w)) for w in self.holdout]))
+                spread = float(np.mean([float(torch.log(self.models.depth.depth(w[1].image.float())).std())
+                                        for w in self.holdout]))
+            return loss, spread
         finally:
             for name in TRAINED:
                 getattr(self.models, name).load_state_dict(current[name])
 
+    def holdout_loss_of(self, state: dict[str, dict[str, torch.Tensor]]) -> float:
+        """Mean loss of the weights `state` over the held-back windows."""
+        return self.holdout_stats_of(state)[0]
+
     def validate(self) -> bool:
         """Compare the current weights with the last validated ones on the held-back windows; keep the
-        better (ties keep the new). True when the new weights passed."""
-        reference = self.holdout_loss_of(self._validated)
-        new = self.holdout_loss_of(self._good)
+        better (ties keep the new) unless its depth spread collapsed. True when the new weights passed."""
+        reference, _ = self.holdout_stats_of(self._validated)
+        new, spread = self.holdout_stats_of(self._good)
         self.validations += 1
         self.holdout_loss = (reference, new)
-        if new <= reference * (1.0 + self.config.holdout_tolerance):
+        collapsed = False
+        if self.config.min_spread_ratio > 0:
+            start_spread = self.holdout_stats_of(self._start)[1]
+            self.holdout_spread = (start_spread, spread)
+            collapsed = spread < self.config.min_spread_ratio * start_spread
+        if not collapsed and new <= reference * (1.0 + self.config.holdout_tolerance):
             self._validated = self._good
             with self._lock:
                 self._weights = self._validated
@@ -290,7 +311,8 @@ class OnlineAdapter:
         return {"steps": self.steps, "rollbacks": self.rollbacks, "loss": self.last_loss,
                 "mean_loss": self.mean_loss, "checkpoints": self.checkpoints, "error": self.last_error,
                 "validations": self.validations, "validation_rollbacks": self.validation_rollbacks,
-                "holdout_loss": self.holdout_loss, "skipped_static": self.skipped_static}
+                "holdout_loss": self.holdout_loss, "holdout_spread": self.holdout_spread,
+                "skipped_static": self.skipped_static}
 
     # ------------------------------------------------------------------------------------------ thread
 
