@@ -32,7 +32,6 @@ from .replay import compare_recordings, replay_through_node
 from .report import write_report
 
 TRAIN_CONFIG = "train_synth_cpu.yaml"  # in the installed share/objdepth_ros/config (resources.config_file)
-WORLD_CONFIG = "synth_sim2real.yaml"  # the training drives' world (DemoSettings.world_config)
 NODE_PARAMS = "objdepth_node.yaml"
 MODELS = ("baseline", "full")
 Runner = Callable[[list[str]], int]
@@ -63,9 +62,10 @@ class DemoSettings:
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
     # the shipped config/train_synth_cpu.yaml; "" (quick mode): a tiny-model config written into the run
     train_config: str = field(default_factory=lambda: str(config_file(TRAIN_CONFIG)))
-    # scene config of the training and ObjectNet drives (sim-to-real: vans, trucks, denser traffic; the
-    # held-out test drives stay in the default world); "" = the default world for them too
-    world_config: str = field(default_factory=lambda: str(config_file(WORLD_CONFIG)))
+    # scene config of the training and ObjectNet drives; "" = the default world. The shipped
+    # config/synth_sim2real.yaml (vans, trucks, denser traffic) bought 0.026 median-scaled abs rel on real
+    # KITTI frames and no more (docs/real-frames.md), so it is not the default; test drives never take it
+    world_config: str = ""
 
     def __post_init__(self) -> None:
         seen = set(self.test_seeds) & (set(self.train_seeds) | set(self.object_seeds))
