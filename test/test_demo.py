@@ -138,8 +138,8 @@ def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:
     here (ROS topic names such as /camera/image_raw have none)."""
     for name in ("report.md", "report.html", "demo.json"):
         text = (report_dir / name).read_text()
-        for root in roots:
-            assert str(root) not in text, (name, str(root))
+        for root in roots:  # as an absolute path; "../../tmp/x" (relative to where the demo ran) is fine
+            assert not re.search(r"(?<![\w.])" + re.escape(str(root)), text), (name, str(root))
         for token in re.findall(r"(?<![^\s='\"(])/[^\s'\"<>)`]+", text):
             parts = Path(token).parts
             assert len(parts) < 2 or not Path(parts[0], parts[1]).exists(), (name, token)
