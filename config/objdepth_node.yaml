@@ -59,7 +59,8 @@ objdepth:
       min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
       static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
       scale_correction: true                # rescale depth and PoseNet translation from the objects (live)
-      scale_source: depth                   # scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes)
+      scale_source: depth                   # scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | ground (the road ahead at camera_height)
+      camera_height: 1.65                   # scale_source ground: the camera's height above the road (m; the camera mount's z)
       min_object_pixels: 20                 # scale_source depth: depth pixels a box must cover to count
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
@@ -74,3 +75,9 @@ objdepth:
       checkpoint_every_s: 60.0              # write a checkpoint this often (s)
       divergence_ratio: 3.0                 # roll back when a loss exceeds this multiple of the running mean (or is NaN)
       warmup_steps: 3                       # steps before the divergence test applies
+      holdout_every: 0                      # every n-th window is held back to validate the new weights on (0: no validation)
+      holdout_windows: 8                    # held-back windows kept (the newest)
+      validate_every: 20                    # verified steps between two validations
+      holdout_tolerance: 0.0                # new weights may be worse on the held-back windows by this fraction; worse rolls back
+      min_spread_ratio: 0.0                 # roll back when the held-back depth spread falls below this fraction of the start's (collapse guard)
+      min_image_change: 0.0                 # skip windows whose frames differ less (mean |difference|, 0..1): a standing camera

@@ -118,7 +118,10 @@ PARAMS: tuple[Param, ...] = (
     Param("perception.scale_correction", _P.scale_correction,
           "rescale depth and PoseNet translation from the objects (off: the networks' own scale)", live=True),
     Param("perception.scale_source", _P.scale_source,
-          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes)"),
+          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | "
+          "ground (the road ahead at camera_height)"),
+    Param("perception.camera_height", _P.camera_height,
+          "scale_source ground: the camera's height above the road (m; the camera mount's z)"),
     Param("perception.min_object_pixels", _P.min_object_pixels,
           "scale_source depth: depth pixels a box must cover to count"),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),
@@ -135,6 +138,16 @@ PARAMS: tuple[Param, ...] = (
     Param("online_finetune.divergence_ratio", _A.divergence_ratio,
           "roll back when a loss exceeds this multiple of the running mean (or is NaN)"),
     Param("online_finetune.warmup_steps", _A.warmup_steps, "steps before the divergence test applies"),
+    Param("online_finetune.holdout_every", _A.holdout_every,
+          "every n-th window is held back to validate the new weights on (0: no validation)"),
+    Param("online_finetune.holdout_windows", _A.holdout_windows, "held-back windows kept (the newest)"),
+    Param("online_finetune.validate_every", _A.validate_every, "verified steps between two validations"),
+    Param("online_finetune.holdout_tolerance", _A.holdout_tolerance,
+          "new weights may be worse on the held-back windows by this fraction; worse rolls back"),
+    Param("online_finetune.min_spread_ratio", _A.min_spread_ratio,
+          "roll back when the held-back depth spread falls below this fraction of the start's (collapse guard)"),
+    Param("online_finetune.min_image_change", _A.min_image_change,
+          "skip windows whose frames differ less (mean |difference|, 0..1): a standing camera"),
 )
 
 PARAMS_BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
