@@ -65,6 +65,7 @@ objdepth:
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)
+      consistent_translation: true          # fit PoseNet's translation to DepthNet's depth (photometric 1-D search) before the one scale applies
       speed_filter: 0.5                     # weight of one frame's speed in a track's smoothed speed
     online_finetune:
       enabled: false                        # self-supervised fine-tuning on the live stream, beside inference

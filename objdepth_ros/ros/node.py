@@ -555,6 +555,7 @@ class PerceptionCore:
             "pairing": self.pairer.counters.as_dict(),
             "perception": dict(self.perception.counters),
             "scale": self.perception.applied_scale,
+            "translation_factor": self.perception.translation_factor,
             "scale_estimate": self.perception.scale,
             "mount": "tf" if self.mount.from_tf else "parameters" if self.mount.enabled else "none",
             "latency_ms_mean": float(np.mean(lat)) if lat else None,

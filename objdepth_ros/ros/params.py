@@ -127,6 +127,8 @@ PARAMS: tuple[Param, ...] = (
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),
     Param("perception.max_scale_step", _P.max_scale_step, "a frame's scale estimate must be within this factor"),
     Param("perception.min_translation", _P.min_translation, "camera translation below which scale is not updated (m)"),
+    Param("perception.consistent_translation", _P.consistent_translation,
+          "fit PoseNet's translation to DepthNet's depth (photometric 1-D search) before the one scale applies"),
     Param("perception.speed_filter", _P.speed_filter, "weight of one frame's speed in a track's smoothed speed"),
     Param("online_finetune.enabled", _A.enabled, "self-supervised fine-tuning on the live stream, beside inference"),
     Param("online_finetune.lr", _A.lr, "learning rate of the fine-tuning steps (Adam)"),
