@@ -30,11 +30,11 @@ CALIB_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_ve
 LFS_MAGIC = b"version https://git-lfs"
 
 
-def git_blob(git_dir: Path, path: str) -> bytes:
-    """The bytes of `path` at HEAD of a bare or non-bare git directory, refusing LFS pointers."""
-    out = subprocess.run(["git", "--git-dir", str(git_dir), "show", f"HEAD:{path}"], capture_output=True)
+def git_blob(git_dir: Path, path: str, commit: str = "HEAD") -> bytes:
+    """The bytes of `path` at `commit` of a bare or non-bare git directory, refusing LFS pointers."""
+    out = subprocess.run(["git", "--git-dir", str(git_dir), "show", f"{commit}:{path}"], capture_output=True)
     if out.returncode != 0:
-        raise SystemExit(f"{git_dir}: no {path} at HEAD ({out.stderr.decode().strip()})")
+        raise SystemExit(f"{git_dir}: no {path} at {commit[:8]} ({out.stderr.decode().strip()})")
     if out.stdout.startswith(LFS_MAGIC):
         raise SystemExit(f"{git_dir}:{path} is a Git LFS pointer, not the file: fetch a copy with the LFS objects")
     return out.stdout

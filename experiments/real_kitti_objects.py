@@ -17,22 +17,15 @@ from __future__ import annotations
 import argparse
 import io
 import pickle
-import subprocess
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from real_kitti_fragment import git_blob  # noqa: E402  (experiments/real_kitti_fragment.py)
 
 COMMIT = "0b243c8c41909cf70af66f6a906427918610bd56"
 ROOT = "data/kitti/training"
 FOLDERS = {"image_2": ".png", "label_2": ".txt", "calib": ".txt", "velodyne": ".bin"}
-LFS_MAGIC = b"version https://git-lfs"
-
-
-def git_blob(git_dir: Path, commit: str, path: str) -> bytes:
-    out = subprocess.run(["git", "--git-dir", str(git_dir), "show", f"{commit}:{path}"], capture_output=True)
-    if out.returncode != 0:
-        raise SystemExit(f"{git_dir}: no {path} at {commit[:8]} ({out.stderr.decode().strip()})")
-    if out.stdout.startswith(LFS_MAGIC):
-        raise SystemExit(f"{git_dir}:{path} is a Git LFS pointer, not the file")
-    return out.stdout
 
 
 def _matrix_line(name: str, m) -> str:
@@ -44,10 +37,10 @@ def write_mmdet3d_frame(git_dir: Path, out: Path) -> None:
     import numpy as np
 
     root = "tests/data/kitti"
-    info = pickle.load(io.BytesIO(git_blob(git_dir, "HEAD", f"{root}/kitti_infos_mono3d.pkl")))[0]
+    info = pickle.load(io.BytesIO(git_blob(git_dir, f"{root}/kitti_infos_mono3d.pkl")))[0]
     if info["image"]["image_idx"] != 7:
         raise SystemExit(f"{git_dir}: kitti_infos_mono3d.pkl no longer describes frame 000007")
-    image = git_blob(git_dir, "HEAD", f"{root}/training/image_2/000007.png")
+    image = git_blob(git_dir, f"{root}/training/image_2/000007.png")
     (out / "training" / "image_2" / "000007.png").write_bytes(image)
     a, calib = info["annos"], info["calib"]
     lines = []
@@ -77,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
         for folder, ext in FOLDERS.items():
             target = args.out / "training" / folder / f"{i:06d}{ext}"
             target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(git_blob(git_dir, args.commit, f"{ROOT}/{folder}/{i:06d}{ext}"))
+            target.write_bytes(git_blob(git_dir, f"{ROOT}/{folder}/{i:06d}{ext}", args.commit))
     if args.mmdet3d is not None:
         write_mmdet3d_frame(args.mmdet3d / ".git" if (args.mmdet3d / ".git").exists() else args.mmdet3d, args.out)
     print(f"wrote {6 + (args.mmdet3d is not None)} labelled object frames under {args.out}/training")
