@@ -25,7 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import matplotlib
 import yaml
 
@@ -66,10 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     pcfg = PerceptionConfig(**({"scale_source": args.scale_source} if args.scale_source else {}))
     perception = Perception.from_checkpoint(args.checkpoint, pcfg)
     adapter = OnlineAdapter(perception.models, cfg)
-    images = {}
-    for i in args.adapt:
-        bgr = cv2.imread(str(drive / f"image_0{real_frames.CAMERA}" / "data" / f"{i:010d}.png"), cv2.IMREAD_COLOR)
-        images[i] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    images = {i: real_frames.read_image(drive, i) for i in args.adapt}
     curve, n, t0 = [], 0, time.perf_counter()
     for loop in range(args.loops):
         if loop:

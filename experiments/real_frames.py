@@ -52,6 +52,14 @@ def find_drive(raw: Path) -> Path:
     return drives[0]
 
 
+def read_image(drive: Path, frame: int) -> np.ndarray:
+    """RGB image of `frame` of the drive's camera, or a one-line exit naming the missing file."""
+    bgr = cv2.imread(str(drive / f"image_0{CAMERA}" / "data" / f"{frame:010d}.png"), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise SystemExit(f"{drive}: frame {frame} has no readable image_0{CAMERA} PNG")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
 def points_in_box(points_cam: np.ndarray, box: ObjectBox) -> int:
     """Lidar points (N, 3), camera frame, inside the box (centre, (l, h, w) along the object's x, y, z)."""
     L = box.pose()
@@ -89,10 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     panels, labels, cuboids, on_cluster, per_frame = [], [], 0, 0, []
     started = time.perf_counter()
     for n, i in enumerate(args.frames):
-        bgr = cv2.imread(str(drive / f"image_0{CAMERA}" / "data" / f"{i:010d}.png"), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise SystemExit(f"{drive}: frame {i} has no readable image_0{CAMERA} PNG")
-        image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        image = read_image(drive, i)
         scan = read_velodyne(drive / "velodyne_points" / "data" / f"{i:010d}.bin")
         gt = lidar_depth_map(scan, P, size)
         result = perception.process(1_600_000_000_000_000_000 + n * FRAME_DT_NS, image, K.copy(), "camera")

@@ -15,10 +15,6 @@ import calendar
 import json
 import os
 import re
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -26,6 +22,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from replay_support import replay_through_node
 from rosbags.highlevel import AnyReader
 
 from objdepth_ros.bag.readers import read_frames, read_predictions
@@ -223,31 +220,7 @@ def test_the_node_replays_the_real_bag_at_10_hz_as_offline_inference(path):
     params = tmp / "params.yaml"
     params.write_text("objdepth:\n  ros__parameters:\n    threads: 1\n    perception:\n      objects: false\n")
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), OMP_NUM_THREADS="1")
-    node = subprocess.Popen(
-        [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "--params-file", str(params),
-         "-p", f"checkpoint:={path['ckpt']}", "-p", f"record.path:={rec}", "-p", "queue_size:=100",
-         "-p", "input_reliability:=reliable", "-p", "status_period_s:=0.5",
-         "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info"],
-        env=env, stderr=subprocess.PIPE, text=True)
-    try:
-        play = subprocess.run([sys.executable, "-m", "objdepth_ros.cli", "play", str(path["bag"]),
-                               "--wait-subscribers", "60", "--wait-for", "/camera/image_raw", "/camera/camera_info"],
-                              env=env, capture_output=True, text=True, timeout=120)
-        assert play.returncode == 0, play.stderr
-        end, log = time.monotonic() + 60, []
-        while time.monotonic() < end:
-            line = node.stderr.readline()
-            log.append(line)
-            if f"processed {len(FRAMES)}," in line:
-                break
-        else:
-            pytest.fail("".join(log[-20:]))
-        node.send_signal(signal.SIGINT)
-        _, err = node.communicate(timeout=60)
-    finally:
-        if node.poll() is None:
-            node.kill()
-    assert node.returncode == 0, err
+    log = replay_through_node(path["bag"], path["ckpt"], params, rec, env, len(FRAMES), wait_s=60)
     latency = re.search(r"latency (\d+) ms", log[-1])
     assert latency and int(latency.group(1)) > 0
     live, offline = list(read_predictions(rec)), list(read_predictions(path["pred"]))

@@ -7,13 +7,10 @@ import dataclasses
 import json
 import math
 import os
-import signal
-import subprocess
-import sys
-import time
 
 import pytest
 import torch
+from replay_support import replay_through_node
 
 from objdepth_ros.bag.readers import read_predictions
 from objdepth_ros.bag.writer import BagWriter
@@ -81,34 +78,7 @@ def test_replay_through_the_live_node_evaluates_like_offline_inference(setup):
                      "--params", str(params)]) == 0
     rec = tmp / "recording"
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
-    node = subprocess.Popen(
-        [sys.executable, "-m", "objdepth_ros.ros.main", "--ros-args", "--params-file", str(params),
-         "-p", f"checkpoint:={ckpt}", "-p", f"record.path:={rec}", "-p", "queue_size:=100",
-         "-p", "input_reliability:=reliable",
-         "-r", "image:=/camera/image_raw", "-r", "camera_info:=/camera/camera_info",
-         "-p", "status_period_s:=0.5"],
-        env=env, stderr=subprocess.PIPE, text=True)
-    try:
-        play = subprocess.run([sys.executable, "-m", "objdepth_ros.cli", "play", str(bag), "--wait-subscribers",
-                               "60", "--wait-for", "/camera/image_raw", "/camera/camera_info"],
-                              env=env, capture_output=True, text=True, timeout=120)
-        assert play.returncode == 0, play.stderr
-        # the node reports its counters in the log; stop it once every frame went through
-        end = time.monotonic() + 120
-        log = []
-        while time.monotonic() < end:
-            line = node.stderr.readline()
-            log.append(line)
-            if f"processed {FRAMES}," in line:
-                break
-        else:
-            pytest.fail("".join(log[-20:]))
-        node.send_signal(signal.SIGINT)
-        _, err = node.communicate(timeout=60)
-    finally:
-        if node.poll() is None:
-            node.kill()
-    assert node.returncode == 0, err
+    replay_through_node(bag, ckpt, params, rec, env, FRAMES, wait_s=120)
     assert [p.stamp_ns for p in read_predictions(rec)] == stamps
     for what in ("depth", "odom", "objects"):
         results = []

@@ -26,7 +26,7 @@ docs/real-frames.md), so `min_spread_ratio` also rolls back weights whose depth 
 varies less (std of log depth) than this fraction of the starting model's: a collapse guard that needs no
 ground truth. Windows whose frames barely
 change (`min_image_change`, mean absolute difference of the target to its sources, as training's windows
-filter) carry no depth signal and are skipped.
+filter; here on the colour images, the mean of both neighbours) carry no depth signal and are skipped.
 """
 
 from __future__ import annotations
@@ -219,20 +219,17 @@ class OnlineAdapter:
             for name in TRAINED:
                 getattr(self.models, name).load_state_dict(current[name])
 
-    def holdout_loss_of(self, state: dict[str, dict[str, torch.Tensor]]) -> float:
-        """Mean loss of the weights `state` over the held-back windows."""
-        return self.holdout_stats_of(state)[0]
-
     def validate(self) -> bool:
         """Compare the current weights with the last validated ones on the held-back windows; keep the
         better (ties keep the new) unless its depth spread collapsed. True when the new weights passed."""
-        reference, _ = self.holdout_stats_of(self._validated)
+        reference, reference_spread = self.holdout_stats_of(self._validated)
         new, spread = self.holdout_stats_of(self._good)
         self.validations += 1
         self.holdout_loss = (reference, new)
         collapsed = False
-        if self.config.min_spread_ratio > 0:
-            start_spread = self.holdout_stats_of(self._start)[1]
+        if self.config.min_spread_ratio > 0:  # the start's spread on this bank (already known while it is validated)
+            start = self._start
+            start_spread = reference_spread if self._validated is start else self.holdout_stats_of(start)[1]
             self.holdout_spread = (start_spread, spread)
             collapsed = spread < self.config.min_spread_ratio * start_spread
         if not collapsed and new <= reference * (1.0 + self.config.holdout_tolerance):

@@ -509,9 +509,7 @@ class Perception:
         if self.config.scale_source == "depth":
             self._scale_from_depth(depth, K_net, objects)
         elif self.config.scale_source == "ground" and self.config.scale_correction:
-            h, w = depth.shape
-            s_ground = ground_scale(depth, scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1]),
-                                    self.config.camera_height)
+            s_ground = ground_scale(depth, self._depth_intrinsics(depth, K_net), self.config.camera_height)
             if s_ground is not None:
                 self._update_scale(s_ground)
 
@@ -620,14 +618,11 @@ class Perception:
                     x0, y0, x1, y1 = o.box2d
                     mask[max(0, int(y0 * sy)):max(0, int(math.ceil(y1 * sy))),
                          max(0, int(x0 * sx)):max(0, int(math.ceil(x1 * sx)))] = False
-                K_d = scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1])
-                f = translation_consistency(x, previous.image, depth, K_d, T_raw, mask, self.translation_factor,
-                                            cfg.max_scale_step)
+                f = translation_consistency(x, previous.image, depth, self._depth_intrinsics(depth, K_net), T_raw,
+                                            mask, self.translation_factor, cfg.max_scale_step)
                 if f is not None:
-                    n = self.counters["translation_updates"]
-                    wgt = max(cfg.scale_filter, 1.0 / (n + 1))
-                    self.translation_factor = float(math.exp((1 - wgt) * math.log(self.translation_factor)
-                                                             + wgt * math.log(f)))
+                    self.translation_factor = self._fold(self.translation_factor, f,
+                                                         self.counters["translation_updates"])
                     self.counters["translation_updates"] += 1
         T = T_raw.copy()
         T[:3, 3] *= self.applied_translation_factor
@@ -641,7 +636,7 @@ class Perception:
         if not cfg.scale_correction or not objects:
             return
         h, w = depth.shape
-        K_d = scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1])
+        K_d = self._depth_intrinsics(depth, K_net)
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
         box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
@@ -650,13 +645,22 @@ class Perception:
         if n:
             self._update_scale(float(k))
 
+    def _depth_intrinsics(self, depth: np.ndarray, K_net: np.ndarray) -> np.ndarray:
+        """K of DepthNet's output `depth` (its size can differ from the network input's, K_net's)."""
+        h, w = depth.shape
+        return scale_intrinsics(K_net, w / self.input_size[0], h / self.input_size[1])
+
+    def _fold(self, current: float, estimate: float, updates: int) -> float:
+        """The log-space filter of the scale and the translation factor: a running mean over the first
+        `updates`, then exponential with weight `scale_filter`."""
+        w = max(self.config.scale_filter, 1.0 / (updates + 1))
+        return float(math.exp((1 - w) * math.log(current) + w * math.log(estimate)))
+
     def _update_scale(self, s_frame: float) -> None:
-        """Fold one frame's estimate, clipped to [s / max_scale_step, s * max_scale_step], into the log-space
-        filter: a running mean over the first updates, then exponential with weight `scale_filter`."""
+        """Fold one frame's estimate, clipped to [s / max_scale_step, s * max_scale_step], into the filter."""
         cfg = self.config
         s_frame = float(np.clip(s_frame, self.scale / cfg.max_scale_step, self.scale * cfg.max_scale_step))
-        w = max(cfg.scale_filter, 1.0 / (self.counters["scale_updates"] + 1))
-        self.scale = float(math.exp((1 - w) * math.log(self.scale) + w * math.log(s_frame)))
+        self.scale = self._fold(self.scale, s_frame, self.counters["scale_updates"])
         self.counters["scale_updates"] += 1
 
     def _label_motion(self, T: np.ndarray, pairs: list[tuple[ObjectBox, ObjectBox]], dt: float) -> None:
