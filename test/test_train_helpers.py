@@ -39,6 +39,21 @@ def write_drive(path: Path, frames: int, seed: int = 1, size: tuple[int, int] = 
     return path
 
 
+def tiny_drive(tmp_path_factory) -> str:
+    """For a module fixture `drive`: 4 frames = 2 windows = one batch of 2, so every step sees the same batch."""
+    return str(write_drive(tmp_path_factory.mktemp("bags") / "tiny", 4))
+
+
+def tiny_objnet(drive: str, tmp_path_factory) -> str:
+    """For a module fixture `objnet`: an ObjectNet pretrained 3 steps on `drive` (its last.pt)."""
+    from objdepth_ros.train.config import TrainConfig
+    from objdepth_ros.train.pretrain import train_objects
+
+    out = tmp_path_factory.mktemp("objnet")
+    assert train_objects(TrainConfig.from_dict(tiny_config(steps=3)), [drive], out, show_progress=False) == 0
+    return str(out / "checkpoints" / "last.pt")
+
+
 def tiny_config(mode: str = "baseline", steps: int = 6, **sections) -> dict:
     """A training config dict: fixed batches (no augmentation), every step logged; `sections` merge in."""
     cfg = {

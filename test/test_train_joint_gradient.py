@@ -8,26 +8,18 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_train_helpers import one_thread, tiny_config, write_drive
+from test_train_helpers import one_thread, tiny_config, tiny_drive, tiny_objnet
 
 import objdepth_ros.train.trainer as trainer_module
 from objdepth_ros.train.config import TrainConfig
-from objdepth_ros.train.pretrain import train_objects
 from objdepth_ros.train.trainer import Trainer
 
 _threads = pytest.fixture(scope="module", autouse=True)(one_thread)
 
 
-@pytest.fixture(scope="module")
-def drive(tmp_path_factory):
-    return str(write_drive(tmp_path_factory.mktemp("bags") / "tiny", 4))
-
-
-@pytest.fixture(scope="module")
-def objnet(drive, tmp_path_factory):
-    out = tmp_path_factory.mktemp("objnet")
-    assert train_objects(TrainConfig.from_dict(tiny_config(steps=3)), [drive], out, show_progress=False) == 0
-    return str(out / "checkpoints" / "last.pt")
+# every step sees the same batch (tiny_drive), so the loss must fall
+drive = pytest.fixture(scope="module", name="drive")(tiny_drive)
+objnet = pytest.fixture(scope="module", name="objnet")(tiny_objnet)
 
 
 @pytest.fixture

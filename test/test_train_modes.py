@@ -8,7 +8,7 @@ import signal
 import pytest
 import torch
 import yaml
-from test_train_helpers import one_thread, tiny_config, write_drive
+from test_train_helpers import one_thread, tiny_config, tiny_drive, tiny_objnet
 
 from objdepth_ros.cli import main
 from objdepth_ros.model.checkpoint import CheckpointError, load_checkpoint
@@ -21,17 +21,9 @@ from objdepth_ros.train.trainer import Trainer
 _threads = pytest.fixture(scope="module", autouse=True)(one_thread)
 
 
-@pytest.fixture(scope="module")
-def drive(tmp_path_factory):
-    # 4 frames = 2 windows = one batch of 2: every step sees the same batch, so the loss must fall.
-    return str(write_drive(tmp_path_factory.mktemp("bags") / "tiny", 4))
-
-
-@pytest.fixture(scope="module")
-def objnet(drive, tmp_path_factory):
-    out = tmp_path_factory.mktemp("objnet")
-    assert train_objects(TrainConfig.from_dict(tiny_config(steps=3)), [drive], out, show_progress=False) == 0
-    return str(out / "checkpoints" / "last.pt")
+# every step sees the same batch (tiny_drive), so the loss must fall
+drive = pytest.fixture(scope="module", name="drive")(tiny_drive)
+objnet = pytest.fixture(scope="module", name="objnet")(tiny_objnet)
 
 
 def losses(run_dir) -> dict[int, float]:
