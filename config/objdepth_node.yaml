@@ -14,12 +14,13 @@ objdepth:
     backend: "torch"                        # torch | onnxruntime | openvino | auto (times the installed ones at start-up)
     onnx_dir: ""                            # objdepth export output for the ONNX backends; empty = export into ~/.cache/objdepth_ros
     int8: false                             # ONNX backends: int8 DepthNet/PoseNet of objdepth export --int8
-    parallel_networks: "auto"               # auto | on | off: networks side by side on shares of the threads (auto: cpu, threads >= 2)
+    parallel_networks: "auto"               # auto | on | off: networks side by side on shares of the threads (auto: off in the node: side by side stalled live frames)
     memory_format: ""                       # nchw | channels_last; empty = the checkpoint's setting
     threads: 0                              # intra-op threads for inference, all networks together; 0 = torch's default
     warmup: true                            # run the networks once at startup so the first frames do not pay the kernel set-up
     image_transport: "raw"                  # raw: input 'image' (Image rgb8/bgr8/mono8) | compressed: '<image>/compressed'
     image_topic: ""                         # DEPRECATED: remap instead (-r image:=/camera/image_raw)
+    jpeg_reduced_decode: true               # compressed: decode a JPEG at 1/2, 1/4 or 1/8 size (libjpeg DCT scaling, K scaled) when that still covers the networks' largest input
     compressed: false                       # DEPRECATED: image_transport: compressed
     camera_info_topic: ""                   # DEPRECATED: remap instead (-r camera_info:=/camera/camera_info)
     queue_size: 2                           # frames waiting for inference; when full the oldest is dropped (and counted)

@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -31,6 +32,7 @@ from objdepth_ros.model.networks import build_models
 from objdepth_ros.ros.factory import message_class, rclpy_builder
 from objdepth_ros.ros.node import PerceptionNode
 from objdepth_ros.ros.session import RosSession
+from objdepth_ros.ros.sync import Pair
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
 
@@ -208,6 +210,50 @@ def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive, ho
     camera.info.publish(camera.b.camera_info(frame.K, *frame.size, header))
     (depth,) = out.wait("depth/image", 1)
     assert _ns(depth.header) == frame.stamp_ns and (depth.width, depth.height) == NET
+
+
+@pytest.mark.parametrize("fmt, reduce, shape", [("jpeg", True, (96, 320, 3)), ("jpeg", False, (192, 640, 3)),
+                                                ("png", True, (192, 640, 3))])
+def test_a_large_jpeg_is_decoded_at_the_fraction_that_still_covers_the_networks(system, drive, fmt, reduce, shape):
+    # a 640x192 camera and 64x64 networks: a half-size decode (320x96) still covers them, a quarter (160x48) not
+    ros, make, camera, out = system
+    node = make(image_transport="compressed", jpeg_reduced_decode=reduce)
+    frame = drive[0]
+    big, K_big = cv2.resize(frame.image, (640, 192), interpolation=cv2.INTER_LINEAR), scale_intrinsics(frame.K, 2, 2)
+    header = camera.b.header(frame.stamp_ns, frame.frame_id)
+    msg = camera.b.compressed_image(big, header, fmt, jpeg_quality=95)
+    image, K = node._decode(Pair(frame.stamp_ns, msg, camera.b.camera_info(K_big, 640, 192, header), frame.stamp_ns))
+    assert image.shape == shape
+    np.testing.assert_allclose(K, scale_intrinsics(K_big, shape[1] / 640, shape[0] / 192), rtol=0, atol=1e-12)
+    want = cv2.resize(big, shape[1::-1], interpolation=cv2.INTER_AREA)  # the content of that size, colours in order
+    assert np.abs(image.astype(float) - want).mean() < 3.0
+    assert not [text for key, text in node.warnings if key == "info-size"]  # a reduction is not a size mismatch
+
+
+def test_networks_run_one_after_the_other_in_the_node_unless_asked(system):
+    ros, make, camera, out = system
+    auto = make()  # the start-up timing does not see DDS and the camera beside it: auto is off in the node
+    assert auto.perception.parallel is False and "stalled" in auto.perception.parallel_reason
+    on = make(parallel_networks=True)  # `-p parallel_networks:=on` arrives as the YAML bool true
+    assert on.params["parallel_networks"] == "on" and on.perception.parallel is True
+    off = make(parallel_networks=False)
+    assert off.params["parallel_networks"] == "off" and off.perception.parallel is False
+
+
+def test_status_says_where_a_frames_time_goes(system, drive):
+    ros, make, camera, out = system
+    node = make()
+    camera.wait_matched()
+    for frame in drive[:3]:
+        camera.send(frame)
+    out.wait("depth/image", 3)
+    _wait_counter(node, "processed", 3)
+    stages = node.status()["stage_ms_p50"]
+    names = {"decode", "prepare", "depth", "pose", "objects", "tracking", "total", "publish", "node", "frame"}
+    assert names <= set(stages) and all(v >= 0 for v in stages.values())
+    for _, st in node.stage_ms:  # per frame: the node's own part holds decode, resize and publish; the frame all
+        assert st["node"] >= st["decode"] + st["prepare"] + st["publish"]
+        assert st["frame"] >= st["node"] and st["frame"] >= st["total"]
 
 
 def test_unknown_encoding_is_skipped_and_the_node_keeps_running(system, drive):

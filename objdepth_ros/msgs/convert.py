@@ -149,15 +149,41 @@ def array_to_image_fields(
     }
 
 
-def compressed_to_array(msg: Any) -> np.ndarray:
-    """Decode a sensor_msgs/CompressedImage (png or jpeg): colour -> (H, W, 3) uint8 RGB, grey -> (H, W)."""
+_JPEG_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def is_jpeg(msg: Any) -> bool:
+    """Whether a CompressedImage's format string names jpeg (image_transport writes "... jpeg compressed ...")."""
+    fmt = str(msg.format).lower()
+    return "jpeg" in fmt or "jpg" in fmt
+
+
+def jpeg_reduction(size: tuple[int, int], covers: tuple[int, int]) -> int:
+    """The largest libjpeg DCT scaling 1/r (r in 1, 2, 4, 8) whose output of a `size` (w, h) JPEG, ceil(w / r) x
+    ceil(h / r) (libjpeg's rounding), is still at least `covers` (w, h) in both directions."""
+    w, h = size
+    for r in (8, 4, 2):
+        if -(-w // r) >= covers[0] and -(-h // r) >= covers[1]:
+            return r
+    return 1
+
+
+def compressed_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (png or jpeg): colour -> (H, W, 3) uint8 RGB, grey -> (H, W).
+
+    `reduction` 2, 4 or 8 decodes a JPEG at that fraction of its size in libjpeg's DCT domain (as colour), several
+    times faster than a full decode and a resize; png ignores it.
+    """
     fmt = str(msg.format).lower()
     if not any(name in fmt for name in ("png", "jpeg", "jpg")):
         raise ValueError(f"CompressedImage.format {msg.format!r} is not supported; expected png or jpeg")
+    if reduction != 1 and reduction not in _JPEG_REDUCED:
+        raise ValueError(f"JPEG decode reduction must be 1, 2, 4 or 8, got {reduction}")
     data = _bytes_of(msg.data)
     if data.size == 0:
         raise ValueError("CompressedImage.data is empty")
-    pixels = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    flag = _JPEG_REDUCED[reduction] if reduction > 1 and is_jpeg(msg) else cv2.IMREAD_UNCHANGED
+    pixels = cv2.imdecode(data, flag)
     if pixels is None:
         raise ValueError(f"CompressedImage.data ({data.size} bytes) does not decode as {msg.format!r}")
     if pixels.ndim == 3 and pixels.shape[2] == 4:

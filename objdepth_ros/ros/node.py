@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import threading
 import time
 from collections import OrderedDict, deque
@@ -40,7 +41,7 @@ from ..bag.writer import BagWriter
 from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
-from ..msgs.convert import camera_info_to_K, compressed_to_array, image_to_array, stamp_to_ns
+from ..msgs.convert import camera_info_to_K, compressed_to_array, image_to_array, is_jpeg, jpeg_reduction, stamp_to_ns
 from ..runtime.adapter import OnlineAdapter
 from ..runtime.backends import BackendError
 from ..runtime.perception import Perception, PerceptionResult
@@ -58,6 +59,7 @@ from .params import (
     check_live_value,
     declare_parameters,
     perception_config,
+    read_parameters,
 )
 from .sync import Pair, StampPairer
 
@@ -77,6 +79,24 @@ OUTPUTS: dict[str, tuple[str, str, str | None]] = {
     "tf": (TF_MESSAGE, "/tf", "publish.tf"),
     "points": ("sensor_msgs/msg/PointCloud2", "~/points", "publish.points"),
 }
+
+
+
+# parallel_networks auto in the node: measured on a 2-core AVX2 EPYC with a 10 Hz camera, the networks side by side
+# stalled 1-2 % of the frames for 1-3.7 s (the same frames offline never over 112 ms) and gave fewer frames out
+LIVE_PARALLEL = ("auto in the live node: side by side stalled frames for seconds beside DDS and the camera "
+                 "(docs/node.md, \"Real image sizes\"); parallel_networks: on to use it")
+FASTDDS_DEFAULT_SEGMENT_BYTES = 512 * 1024  # Fast DDS's default shared-memory segment (SharedMemTransportDescriptor)
+FASTDDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def large_sample_risk() -> bool:
+    """Whether this process runs Fast DDS with its default transports (no XML profile in the environment)."""
+    from rclpy.utilities import get_rmw_implementation_identifier
+
+    if any(os.environ.get(name) for name in FASTDDS_PROFILE_VARIABLES):
+        return False
+    return get_rmw_implementation_identifier().startswith("rmw_fastrtps")
 
 
 class _GcWatch:
@@ -134,7 +154,7 @@ class PerceptionCore:
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _configure(self, perception: Perception | None = None) -> None:
-        p = self.params = {name: self.get_parameter(name).value for name in self.params}
+        p = self.params = read_parameters(self)
         with self._pending_lock:
             self._pending.clear()
         self.throttle = float(p["log_throttle_s"])
@@ -165,7 +185,10 @@ class PerceptionCore:
                          "errors": 0, "recorded": 0, "record_skipped": 0, "wrong_type_inputs": 0}
         self.latency_ms: deque[float] = deque(maxlen=100)  # decode + pipeline + publish, per frame
         self.in_node_ms: deque[float] = deque(maxlen=1000)  # image arrival -> last output published
-        self.stage_ms: deque[tuple[int, dict[str, float]]] = deque(maxlen=100)  # (stamp, pipeline stage times)
+        # (stamp, stage times of one frame): decode, the pipeline's stages (prepare = resize, the networks,
+        # tracking, total), publish, node = decode + prepare + publish + the rest of the handling (the node's
+        # own overhead) and frame = all of it
+        self.stage_ms: deque[tuple[int, dict[str, float]]] = deque(maxlen=100)
         self._slowest: dict | None = None  # the slowest frame since the last status report, stage by stage
         self._arrival: OrderedDict[int, float] = OrderedDict()  # image stamp -> monotonic arrival time
         self._gc = _GcWatch()
@@ -192,19 +215,27 @@ class PerceptionCore:
                                       T_base_camera=self.mount.T)
             self.recorder.__enter__()
         self.perception = perception
+        sizes = [perception.input_size] + ([perception.objects_input_size] if perception.config.objects else [])
+        self._largest_input = (max(w for w, _ in sizes), max(h for _, h in sizes))  # a reduced JPEG covers it
 
     def _load_perception(self, p: dict) -> Perception:
         """The checkpoint's Perception on the configured backend; one that cannot run here (not installed, ONNX
         files of other weights or size) falls back to torch with a warning rather than not starting."""
         config = perception_config(p)
+        live_auto = config.parallel_networks == "auto"
+        if live_auto:  # the start-up timing runs the networks alone, not beside DDS and a camera (LIVE_PARALLEL)
+            config.parallel_networks = "off"
         try:
-            return Perception.from_checkpoint(p["checkpoint"], config, log=self.get_logger().info)
+            perception = Perception.from_checkpoint(p["checkpoint"], config, log=self.get_logger().info)
         except BackendError as exc:
             if config.backend == "torch":
                 raise
             self.get_logger().warning(f"backend {config.backend} cannot run ({exc}); running on torch instead")
             config.backend = "torch"
-            return Perception.from_checkpoint(p["checkpoint"], config)
+            perception = Perception.from_checkpoint(p["checkpoint"], config)
+        if live_auto:
+            perception.parallel_reason = LIVE_PARALLEL
+        return perception
 
     def _activate(self, worker_thread: bool) -> None:
         p = self.params
@@ -336,6 +367,8 @@ class PerceptionCore:
 
     def _on_image(self, msg) -> None:
         self.counters["images"] += 1
+        if self.counters["images"] == 1:
+            self._check_transport_size(len(msg.data))
         stamp = stamp_to_ns(msg.header.stamp)
         self._arrival[stamp] = time.monotonic()
         while len(self._arrival) > 4 * self.pairer.max_images + self._queue_size:
@@ -347,6 +380,16 @@ class PerceptionCore:
             what = "no CameraInfo has arrived" if self.pairer.counters.infos == 0 else "no CameraInfo within the slop"
             self._warn("unpaired", f"{unpaired} image(s) dropped unpaired: {what} on {self.info_topic} (sync.slop_ms "
                        f"= {self.params['sync.slop_ms']:g}); check the camera driver's CameraInfo")
+
+    def _check_transport_size(self, nbytes: int) -> None:
+        """Say once when images are too large for Fast DDS's default shared-memory segment: best-effort frames
+        then travel in UDP fragments and many are lost (docs/node.md "Real image sizes")."""
+        if nbytes <= FASTDDS_DEFAULT_SEGMENT_BYTES or not large_sample_risk():
+            return
+        self.get_logger().warning(
+            f"images of {nbytes / 1e6:.1f} MB exceed Fast DDS's default 0.5 MB shared-memory segment: best-effort "
+            "frames go in UDP fragments and many are lost; in the camera's and this node's environment set "
+            "FASTRTPS_DEFAULT_PROFILES_FILE=$(objdepth share config/fastdds_large_images.xml)")
 
     def _on_info(self, msg) -> None:
         self.counters["infos"] += 1
@@ -367,8 +410,12 @@ class PerceptionCore:
     def _decode(self, pair: Pair) -> tuple[np.ndarray, np.ndarray]:
         """RGB uint8 image and K for it, or ValueError saying what is wrong with the messages."""
         msg = pair.image
+        iw, ih = int(pair.info.width), int(pair.info.height)
+        reduction = 1
         if self.compressed:
-            image = compressed_to_array(msg)
+            if self.params["jpeg_reduced_decode"] and iw > 0 and ih > 0 and is_jpeg(msg):
+                reduction = jpeg_reduction((iw, ih), self._largest_input)
+            image = compressed_to_array(msg, reduction)
         else:
             if msg.encoding not in COLOUR_ENCODINGS:
                 raise ValueError(f"image encoding {msg.encoding!r} on {self.image_topic} is not a camera image; "
@@ -380,9 +427,9 @@ class PerceptionCore:
         if not np.isfinite(K).all():
             raise ValueError(f"CameraInfo on {self.info_topic} has non-finite intrinsics {K.tolist()}")
         h, w = image.shape[:2]
-        iw, ih = int(pair.info.width), int(pair.info.height)
         if iw > 0 and ih > 0 and (iw, ih) != (w, h):
-            self._warn("info-size", f"CameraInfo is for {iw}x{ih} but the image is {w}x{h}: intrinsics rescaled")
+            if reduction == 1 or (w, h) != (-(-iw // reduction), -(-ih // reduction)):
+                self._warn("info-size", f"CameraInfo is for {iw}x{ih} but the image is {w}x{h}: intrinsics rescaled")
             K = scale_intrinsics(K, w / iw, h / ih)
         return image, K
 
@@ -458,6 +505,7 @@ class PerceptionCore:
         t0 = time.perf_counter()
         start = time.monotonic()
         image, K = self._decode(pair)
+        t_decoded = time.perf_counter()
         if self.adapter is not None:
             weights = self.adapter.take_weights()
             if weights is not None:
@@ -467,12 +515,17 @@ class PerceptionCore:
             self._warn("reset", f"frame {pair.stamp_ns}: {result.reset}")
         t_process = time.perf_counter()
         self._publish(result, image)
+        t_published = time.perf_counter()
         if self.adapter is not None:
             self.adapter.offer(list(self.perception.window))
         done = time.perf_counter()
         self.counters["processed"] += 1
-        self.stage_ms.append((pair.stamp_ns, result.timings))
-        self.latency_ms.append((done - t0) * 1e3)
+        handled = (done - t0) * 1e3
+        stages = {**result.timings, "decode": (t_decoded - t0) * 1e3, "publish": (t_published - t_process) * 1e3}
+        stages["node"] = handled - result.timings["total"] + result.timings.get("prepare", 0.0)
+        stages["frame"] = handled
+        self.stage_ms.append((pair.stamp_ns, stages))
+        self.latency_ms.append(handled)
         arrived = self._arrival.pop(pair.stamp_ns, queued_at)
         total = (time.monotonic() - arrived) * 1e3
         self.in_node_ms.append(total)
@@ -481,7 +534,8 @@ class PerceptionCore:
                              "pairing_ms": round((queued_at - arrived) * 1e3, 1),
                              "queue_ms": round((start - queued_at) * 1e3, 1),
                              "process_ms": round((t_process - t0) * 1e3, 1),
-                             "publish_ms": round((done - t_process) * 1e3, 1)}
+                             "publish_ms": round((done - t_process) * 1e3, 1),
+                             "stages_ms": {name: round(ms, 1) for name, ms in stages.items()}}
 
     def _publish(self, result: PerceptionResult, image: np.ndarray) -> None:
         pred = result.prediction
@@ -559,12 +613,21 @@ class PerceptionCore:
             "scale_estimate": self.perception.scale,
             "mount": "tf" if self.mount.from_tf else "parameters" if self.mount.enabled else "none",
             "latency_ms_mean": float(np.mean(lat)) if lat else None,
+            "stage_ms_p50": self._stage_medians(),
             "in_node_ms": None if in_node is None else {
                 "p50": float(np.percentile(in_node, 50)), "p99": float(np.percentile(in_node, 99)),
                 "max": float(in_node.max())},
             "finetune": self.adapter.status() if self.adapter else None,
             "last_warnings": [text for _, text in list(self.warnings)[-3:]],
         }
+
+    def _stage_medians(self) -> dict[str, float] | None:
+        """Median ms of each stage over the last frames (stage_ms): where a frame's time goes, on ~/status."""
+        records = [st for _, st in self.stage_ms]
+        if not records:
+            return None
+        names = sorted({name for st in records for name in st})
+        return {name: round(float(np.median([st[name] for st in records if name in st])), 2) for name in names}
 
     def _report(self) -> None:
         status = self.status()

@@ -56,8 +56,8 @@ PARAMS: tuple[Param, ...] = (
           "--int8 --calib BAG --heldout BAG); ObjectNet stays fp32"),
     Param("parallel_networks", "auto",
           "auto | on | off: run DepthNet, PoseNet and ObjectNet side by side, each lane on its share of the threads "
-          "(DepthNet + PoseNet beside ObjectNet), instead of one after the other on all; same outputs; auto: on a "
-          "CPU with threads >= 2"),
+          "(DepthNet + PoseNet beside ObjectNet), instead of one after the other on all; same outputs; auto: off in "
+          "the node (side by side stalled live frames for seconds), timed at start-up in objdepth infer"),
     Param("memory_format", "", "nchw | channels_last; empty = the checkpoint's setting"),
     Param("threads", 0, "intra-op threads for inference, all networks together (torch and the ONNX backends); "
           "0 = torch's default"),
@@ -66,6 +66,9 @@ PARAMS: tuple[Param, ...] = (
           "raw | compressed: subscribe to the input 'image' (sensor_msgs/Image rgb8, bgr8, mono8) or to "
           "'<image>/compressed' (CompressedImage png/jpeg), the topic names image_transport uses"),
     Param("image_topic", "", "DEPRECATED (remap instead: -r image:=/camera/image_raw); non-empty: the image topic"),
+    Param("jpeg_reduced_decode", True,
+          "image_transport compressed: decode a JPEG at 1/2, 1/4 or 1/8 of its size (libjpeg's DCT scaling, K "
+          "scaled with it) when that still covers the networks' largest input; false = full-size decode"),
     Param("compressed", False, "DEPRECATED (use image_transport: compressed); true: subscribe to <image>/compressed"),
     Param("camera_info_topic", "",
           "DEPRECATED (remap instead: -r camera_info:=/camera/camera_info); non-empty: the CameraInfo topic"),
@@ -161,14 +164,25 @@ DEPRECATED = {  # old name -> what replaces it
 }
 
 
+ON_OFF_PARAMS = ("parallel_networks",)  # string parameters whose values "on" / "off" YAML reads as booleans
+
+
 def declare_parameters(node) -> dict[str, Any]:
     """Declare every parameter on `node` (with its description; read-only unless live) and return the values."""
     from rcl_interfaces.msg import ParameterDescriptor
 
+    for p in PARAMS:
+        node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description, read_only=not p.live,
+                                                                      dynamic_typing=p.name in ON_OFF_PARAMS))
+    return read_parameters(node)
+
+
+def read_parameters(node) -> dict[str, Any]:
+    """The declared parameters' values; `-p NAME:=off` arrives as the bool false (YAML 1.1): read as "off"."""
     values = {}
     for p in PARAMS:
-        node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description, read_only=not p.live))
-        values[p.name] = node.get_parameter(p.name).value
+        value = node.get_parameter(p.name).value
+        values[p.name] = ("on" if value else "off") if p.name in ON_OFF_PARAMS and isinstance(value, bool) else value
     return values
 
 
