@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 
 import numpy as np
@@ -111,6 +112,33 @@ def test_background_thread_takes_offers_and_never_blocks_the_caller(window):
         a.stop()
     assert a.steps >= 1 and a.last_error is None
     assert a.steps < 20  # offers replace each other instead of queueing
+
+
+def test_the_fine_tuning_thread_has_its_own_thread_count_and_leaves_the_callers(window):
+    models, win = window
+    own = torch.get_num_threads()
+    torch.set_num_threads(2)
+    seen = []
+    a = OnlineAdapter(models, AdapterConfig(lr=1e-3, threads=1))
+    a.step = lambda window: seen.append(torch.get_num_threads())  # what a step in that thread would run with
+    try:
+        a.start()
+        assert torch.get_num_threads() == 2  # the caller (the node's inference) keeps its two
+        later = []
+        t = threading.Thread(target=lambda: later.append(torch.get_num_threads()))
+        t.start()
+        t.join()
+        assert later == [2]  # and threads started afterwards take the caller's count, not the adapter's
+        a.offer(win)
+        end = time.monotonic() + 20
+        while not seen and time.monotonic() < end:
+            time.sleep(0.01)
+        assert seen and set(seen) == {1}
+    finally:
+        a.stop()
+        torch.set_num_threads(own)
+    with pytest.raises(ValueError, match="online_finetune.threads must be >= 0"):
+        AdapterConfig.from_dict({"threads": -1})
 
 
 def test_object_tensors_pair_tracks_and_paint_nearer_boxes_on_top():

@@ -136,6 +136,8 @@ PARAMS: tuple[Param, ...] = (
     Param("online_finetune.enabled", _A.enabled, "self-supervised fine-tuning on the live stream, beside inference"),
     Param("online_finetune.lr", _A.lr, "learning rate of the fine-tuning steps (Adam)"),
     Param("online_finetune.min_interval_s", _A.min_interval_s, "at least this long between two steps (s)"),
+    Param("online_finetune.threads", _A.threads,
+          "intra-op threads of the fine-tuning thread; 0 = torch's count (two teams on two cores stalled frames)"),
     Param("online_finetune.swap_every", _A.swap_every, "steps between two weight swaps into the inference model"),
     Param("online_finetune.checkpoint_path", _A.checkpoint_path,
           "where fine-tuned checkpoints go (atomic writes); empty = <checkpoint>.finetuned.pt"),

@@ -48,6 +48,7 @@ from ..model.checkpoint import save_checkpoint
 from ..model.networks import Models
 from ..selfsup.losses import photometric_loss
 from ..selfsup.motion import scale_loss
+from .parallel import set_own_threads
 
 TRAINED = ("depth", "pose")
 MAX_OBJECTS = 16
@@ -71,10 +72,13 @@ class AdapterConfig:
     holdout_tolerance: float = 0.0  # new weights may be worse on them by at most this fraction
     min_image_change: float = 0.0  # skip windows whose target differs from its sources less (mean |diff|, 0..1)
     min_spread_ratio: float = 0.0  # roll back when the held-back depth spread falls below this x the start's
+    threads: int = 1  # intra-op threads of the fine-tuning thread (0: torch's count); see start()
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
         cfg = dataclass_from_dict(cls, data, where="online_finetune")
+        if cfg.threads < 0:
+            raise ValueError(f"online_finetune.threads must be >= 0 (0: torch's count), got {cfg.threads}")
         if cfg.lr <= 0 or cfg.divergence_ratio <= 1 or cfg.swap_every < 1 or cfg.checkpoint_every_s <= 0:
             raise ValueError(
                 "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"
@@ -327,8 +331,21 @@ class OnlineAdapter:
             self._wake.notify()
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="online-finetune", daemon=True)
+        """Fine-tune in a background thread with `threads` intra-op threads of its own. One, by default: on the
+        2-core EPYC an hour's soak with fine-tuning on the inference's two threads stalled 37 frames for 1-4 s
+        (two OpenMP teams on two cores wait at each other's barriers; docs/node.md "Real image sizes")."""
+        own, ready = torch.get_num_threads(), threading.Event()
+
+        def run() -> None:
+            if self.config.threads > 0:
+                set_own_threads(self.config.threads)
+            ready.set()
+            self._run()
+
+        self._thread = threading.Thread(target=run, name="online-finetune", daemon=True)
         self._thread.start()
+        ready.wait()
+        torch.set_num_threads(own)  # a new thread's count follows the last set_num_threads: put this one back
 
     def stop(self, timeout: float = 30.0) -> None:
         self._stop.set()

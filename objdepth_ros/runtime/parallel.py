@@ -62,7 +62,9 @@ def resolve_parallel(mode: str, device: torch.device, threads: int) -> tuple[boo
     return None, f"auto: {threads} threads on the CPU, timed at start-up"
 
 
-def _set_threads(n: int) -> None:
+def set_own_threads(n: int) -> None:
+    """This thread's intra-op thread count (call it in the thread; the caller of a new thread that does so
+    puts its own count back afterwards: see Lanes)."""
     torch.get_num_threads()  # PyTorch sets a thread's OpenMP count on its first use: let it happen first,
     torch.set_num_threads(n)  # then this thread's own count (OpenMP and MKL keep one per thread)
 
@@ -80,7 +82,7 @@ class Lanes:
         self._workers = [ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"objdepth_lane{i}")
                          for i in range(len(plan.lanes))]
         for worker, n in zip(self._workers, plan.threads):
-            worker.submit(_set_threads, n).result()
+            worker.submit(set_own_threads, n).result()
         torch.set_num_threads(own)
 
     def run(self, jobs: dict[str, Callable[[], Any]], timings: dict[str, float]) -> dict[str, Any]:
