@@ -178,6 +178,9 @@ def _record(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
         finally:
+            # out of the executor first: its subscriptions and timer are then destroyed outside a wait set that
+            # is spinning in the other thread (destroying them under it hung the command once in CI)
+            ros.executor.remove_node(node)
             recorder.close()
     counts = ", ".join(f"{t}: {n}" for t, n in sorted(recorder.counts.items())) or "no messages"
     print(f"objdepth record: wrote {args.out} ({counts})", file=sys.stderr)
