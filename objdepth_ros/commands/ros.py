@@ -162,6 +162,9 @@ def _record(args: argparse.Namespace) -> int:
         print(f"objdepth record: --duration must be positive seconds, got {args.duration}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, raise_interrupt)
+    # Ctrl-C stops the recording even where the command started with SIGINT ignored (a background job of a
+    # script, or a parent that ignores it: the disposition is inherited), as ros2 bag record does
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     with RosSession(threads=1) as ros:
         node = ros.node("objdepth_recorder")
         try:
