@@ -158,12 +158,17 @@ def is_jpeg(msg: Any) -> bool:
     return "jpeg" in fmt or "jpg" in fmt
 
 
+def jpeg_reduced_size(size: tuple[int, int], r: int) -> tuple[int, int]:
+    """(w, h) of a `size` JPEG decoded at 1/r: ceil(w / r) x ceil(h / r), libjpeg's rounding."""
+    return -(-size[0] // r), -(-size[1] // r)
+
+
 def jpeg_reduction(size: tuple[int, int], covers: tuple[int, int]) -> int:
-    """The largest libjpeg DCT scaling 1/r (r in 1, 2, 4, 8) whose output of a `size` (w, h) JPEG, ceil(w / r) x
-    ceil(h / r) (libjpeg's rounding), is still at least `covers` (w, h) in both directions."""
-    w, h = size
+    """The largest libjpeg DCT scaling 1/r (r in 1, 2, 4, 8) whose output of a `size` (w, h) JPEG
+    (`jpeg_reduced_size`) is still at least `covers` (w, h) in both directions."""
     for r in (8, 4, 2):
-        if -(-w // r) >= covers[0] and -(-h // r) >= covers[1]:
+        w, h = jpeg_reduced_size(size, r)
+        if w >= covers[0] and h >= covers[1]:
             return r
     return 1
 

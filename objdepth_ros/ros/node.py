@@ -41,7 +41,15 @@ from ..bag.writer import BagWriter
 from ..geometry.camera import scale_intrinsics
 from ..geometry.frames import base_odometry, base_step
 from ..geometry.se3 import matrix_to_axis_angle
-from ..msgs.convert import camera_info_to_K, compressed_to_array, image_to_array, is_jpeg, jpeg_reduction, stamp_to_ns
+from ..msgs.convert import (
+    camera_info_to_K,
+    compressed_to_array,
+    image_to_array,
+    is_jpeg,
+    jpeg_reduced_size,
+    jpeg_reduction,
+    stamp_to_ns,
+)
 from ..runtime.adapter import OnlineAdapter
 from ..runtime.backends import BackendError
 from ..runtime.perception import Perception, PerceptionResult
@@ -79,7 +87,6 @@ OUTPUTS: dict[str, tuple[str, str, str | None]] = {
     "tf": (TF_MESSAGE, "/tf", "publish.tf"),
     "points": ("sensor_msgs/msg/PointCloud2", "~/points", "publish.points"),
 }
-
 
 
 # parallel_networks auto in the node: measured on a 2-core AVX2 EPYC with a 10 Hz camera, the networks side by side
@@ -428,7 +435,7 @@ class PerceptionCore:
             raise ValueError(f"CameraInfo on {self.info_topic} has non-finite intrinsics {K.tolist()}")
         h, w = image.shape[:2]
         if iw > 0 and ih > 0 and (iw, ih) != (w, h):
-            if reduction == 1 or (w, h) != (-(-iw // reduction), -(-ih // reduction)):
+            if reduction == 1 or (w, h) != jpeg_reduced_size((iw, ih), reduction):
                 self._warn("info-size", f"CameraInfo is for {iw}x{ih} but the image is {w}x{h}: intrinsics rescaled")
             K = scale_intrinsics(K, w / iw, h / ih)
         return image, K

@@ -333,7 +333,8 @@ class OnlineAdapter:
     def start(self) -> None:
         """Fine-tune in a background thread with `threads` intra-op threads of its own. One, by default: on the
         2-core EPYC an hour's soak with fine-tuning on the inference's two threads stalled 37 frames for 1-4 s
-        (two OpenMP teams on two cores wait at each other's barriers; docs/node.md "Real image sizes")."""
+        (two intra-op teams on two cores); on one thread it gave more frames, more steps and fewer stalls,
+        though not none (docs/node.md "Real image sizes")."""
         own, ready = torch.get_num_threads(), threading.Event()
 
         def run() -> None:
