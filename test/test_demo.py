@@ -7,6 +7,7 @@ import json
 import os
 import re
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from objdepth_ros.cli import main
-from objdepth_ros.demo.pipeline import QUICK, DemoSettings, Layout, plan
+from objdepth_ros.demo.pipeline import QUICK, DemoError, DemoSettings, Lane, Layout, Step, lane_threads, plan
 from objdepth_ros.demo.report import portable_command, write_report
 from objdepth_ros.resources import share_dir
 from objdepth_ros.runtime.backends import resident_mb
@@ -58,6 +59,11 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
         assert f"{label}: {verdict} (std of log depth per image {depth['spread']['pred_log_std']:.2f}" in first_lines
     assert "| Car | 3d | 0.7 |" in report and "| Car | bev | 0.5 |" in report
     assert "Pedestrian" not in report.split("## 3D objects")[1].split("##")[0]
+    # ObjectNet pretrained in its own process beside the baseline; its progress went to a log of its own
+    summary = json.loads((report_dir / "demo.json").read_text())
+    objnet = next(st for st in summary["steps"] if st["name"].startswith("ObjectNet pretraining"))
+    assert objnet["status"] == "ran" and "own process" in objnet["note"] and objnet["seconds"] > 0
+    assert "--threads 1" in objnet["commands"][0] and [*demo.glob("logs/*train-objects.log")]
     html = (report_dir / "report.html").read_text()
     separators = sum(line.startswith("| --- |") for line in report.splitlines())
     assert html.count("<table>") == separators >= 6 and "scale_curve.png" in html
@@ -125,12 +131,46 @@ def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_
     lay = Layout(tmp_path, QUICK)
     steps = {st.name: st.argv for st in plan(lay, QUICK, domain_id=0)}
     extra = str(lay.objects_only[0])
-    assert extra in steps["ObjectNet pretraining (supervised, ground-truth boxes)"]
+    objnet = next(argv for name, argv in steps.items() if name.startswith("ObjectNet pretraining"))
+    assert extra in objnet
     assert f"synthetic ObjectNet-only drive, seed {QUICK.object_seeds[0]}" in steps
     depth = [argv for name, argv in steps.items() if name.startswith(("depth + pose", "mode full"))]
     assert len(depth) == 2 and all(extra not in argv and str(lay.train[0]) in argv for argv in depth)
     with pytest.raises(ValueError, match=r"test seeds \[15\] are also training seeds"):
         DemoSettings(test_seeds=(15, 101))
+
+
+def test_objectnet_pretrains_in_a_child_process_beside_the_baseline_on_half_the_threads(tmp_path):
+    def training(settings: DemoSettings) -> dict[str, Step]:
+        return {st.argv[0] + ("" if st.argv[0] != "train" else " " + st.argv[st.argv.index("--mode") + 1]): st
+                for st in plan(Layout(tmp_path, settings), settings, domain_id=0) if st.argv[:1] in (["train"],
+                                                                                            ["train-objects"])}
+
+    def threads(step: Step) -> int | None:
+        return int(step.argv[step.argv.index("--threads") + 1]) if "--threads" in step.argv else None
+
+    lanes = training(replace(QUICK, threads=5))
+    assert lanes["train-objects"].background and not lanes["train baseline"].background
+    assert [threads(lanes[k]) for k in ("train-objects", "train baseline", "train full")] == [2, 3, 5]
+    assert lane_threads(replace(QUICK, threads=5)) == (2, 3, 5)
+    # one thread, a GPU, or --sequential: one step after the other, each on every thread
+    for settings in (replace(QUICK, threads=1), replace(QUICK, threads=4, device="cuda"),
+                     replace(QUICK, threads=4, lanes=False)):
+        assert lane_threads(settings) is None
+        one = training(settings)
+        assert not any(st.background for st in one.values())
+        assert {threads(st) for st in one.values()} == {settings.threads}
+    assert {threads(st) for st in training(replace(QUICK, threads=0, lanes=False)).values()} == {None}
+
+
+def test_a_failing_background_step_names_itself_its_command_and_its_log(tmp_path):
+    step = Step("ObjectNet pretraining", ["train-objects", "--config", str(tmp_path / "missing.yaml"), "--data",
+                                          str(tmp_path), "--out", str(tmp_path / "objnet")], [tmp_path / "x"])
+    lane = Lane(step, tmp_path / "logs" / "objnet.log")
+    with pytest.raises(DemoError, match=r"(?s)step 'ObjectNet pretraining' failed with status [1-9].*"
+                                        r"objdepth train-objects --config .*its whole log: .*objnet.log"):
+        lane.wait()
+    assert step.seconds > 0 and (tmp_path / "logs" / "objnet.log").stat().st_size > 0
 
 
 def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:

@@ -37,6 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="more training drives for ObjectNet alone, seeds after the training ones (default 8: "
                    "15-22; 0: ObjectNet pretrains on the depth's drives only; docs/demo.md)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="for training, inference and the node (cpu)")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="intra-op threads of the whole demo (default: torch's, the physical cores)")
+    p.add_argument("--sequential", action="store_true",
+                   help="pretrain ObjectNet before the baseline on all threads, instead of beside it on half of them "
+                   "(docs/demo.md, 'Two lanes')")
     # the demo runs the other sub-commands through the parsers `objdepth` registered, exactly as typed
     p.set_defaults(func=lambda args: _run(args, subparsers))
 
@@ -60,7 +65,7 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
     from ..demo.pipeline import QUICK, DemoError, DemoSettings, run_demo
 
     settings = QUICK if args.quick else DemoSettings()
-    for name in ("objects_steps", "depth_steps", "finetune_steps", "train_frames"):
+    for name in ("objects_steps", "depth_steps", "finetune_steps", "train_frames", "threads"):
         value = getattr(args, name)
         if value is not None and value < 1:
             print(f"objdepth demo: --{name.replace('_', '-')} must be at least 1, got {value}", file=sys.stderr)
@@ -75,6 +80,8 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
         settings = replace(settings, object_seeds=tuple(itertools.islice(free, args.object_drives)))
     if args.device:
         settings = replace(settings, device=args.device)
+    if args.sequential:
+        settings = replace(settings, lanes=False)
     try:
         report = run_demo(args.out, _runner(subparsers), quick=args.quick, reuse=args.reuse, settings=settings)
     except (DemoError, FileNotFoundError, ValueError) as err:

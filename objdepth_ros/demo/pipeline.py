@@ -2,21 +2,30 @@
 
 Steps, each an `objdepth` command line run in-process (so the report's commands are exactly what ran):
 synthetic train and held-out test drives (different seeds) -> ObjectNet pretraining -> depth + pose
-training in mode `full` (object-aware warping, scale loss, joint fine-tuning) and the Monodepth2
-`baseline`, the same config and steps -> offline inference on the test drives -> depth / odometry /
+training: the Monodepth2 `baseline`, then mode `full` (the baseline fine-tuned with object-aware warping, scale
+loss, joint fine-tuning) -> offline inference on the test drives -> depth / odometry /
 object evaluation -> a live replay of one test drive through the ROS 2 node with recording on -> viz
 panels -> OUT/report/report.md and report.html (tables, scale curve, figures, commands, timings).
 With `reuse`, finished steps of an earlier run in the same folder are kept (and interrupted training
 resumes); anything downstream of a step that ran again runs again.
+
+On the CPU, ObjectNet pretraining and the baseline need nothing of each other, so they run side by side (two
+lanes): ObjectNet in a child process on half the threads, the baseline in-process on the other half; the full
+model then trains on all of them. On 2 cores a second intra-op thread makes a training step only 1.2-1.5x
+faster, while two one-thread trainings side by side each keep their one-thread speed (docs/demo.md, "Two lanes").
 """
 
 from __future__ import annotations
 
 import json
 import os
+import resource
 import shlex
 import shutil
+import signal
+import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -54,12 +63,15 @@ class DemoSettings:
     # three times the cars localises them better in 3D, while the depth is better on fewer drives (docs/demo.md)
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
-    objects_steps: int = 400  # ObjectNet pretraining at 640x192 (docs/demo.md: measured times)
-    depth_steps: int = 1100  # the baseline (Monodepth2), from scratch
-    finetune_steps: int = 500  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
+    objects_steps: int = 800  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    depth_steps: int = 1400  # the baseline (Monodepth2), from scratch
+    finetune_steps: int = 600  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
     device: str = "cpu"  # training, inference and the node: cpu | cuda | auto
+    # ObjectNet pretraining beside the baseline, each on half the threads (CPU only; docs/demo.md "Two lanes")
+    lanes: bool = True
+    threads: int = 0  # intra-op threads of the whole demo; 0 = torch's default (the physical cores)
     # the shipped config/train_synth_cpu.yaml; "" (quick mode): a tiny-model config written into the run
     train_config: str = field(default_factory=lambda: str(config_file(TRAIN_CONFIG)))
     # scene config of the training and ObjectNet drives; "" = the default world. The shipped
@@ -75,7 +87,7 @@ class DemoSettings:
 
 QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), object_seeds=(4,), test_seeds=(2, 3), train_frames=6,
                      test_frames=5, objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0,
-                     train_config="")
+                     train_config="", threads=2)  # two lanes on any machine, so that the suite runs them
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
 QUICK_MODEL = {
@@ -97,6 +109,7 @@ class Step:
     inputs: list[Path] = field(default_factory=list)  # outputs of earlier steps it reads
     shown: list[str] = field(default_factory=list)  # command lines for the report (default: argv)
     always: bool = False  # cheap steps (evaluation, replay, viz) run on every call, --reuse or not
+    background: bool = False  # runs in a child process beside the following steps (see `Lane`)
     status: str = "pending"  # ran | reused
     seconds: float = 0.0
     rss_mb: float | None = None  # the demo process's resident memory after the step (Linux)
@@ -163,9 +176,25 @@ def test_drive_config(path: Path, index: int) -> Path:
                             f"start_stamp_ns: {stamp}\n")
 
 
+def lane_threads(s: DemoSettings) -> tuple[int, int, int] | None:
+    """Intra-op threads of (ObjectNet pretraining, the baseline, the full model) when the two first run side by
+    side, or None when they run one after the other (lanes off, a GPU, or a single thread)."""
+    total = s.threads or _default_threads()
+    if not s.lanes or s.device != "cpu" or total < 2:
+        return None
+    return total // 2, total - total // 2, total
+
+
+def _default_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     """The demo's steps in order."""
     w, h = s.size
+    lanes = lane_threads(s)
     steps: list[Step] = []
     for kind, bags, seeds, frames in (("train", lay.train, s.train_seeds, s.train_frames),
                                       ("ObjectNet-only", lay.objects_only, s.object_seeds, s.train_frames),
@@ -183,16 +212,23 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     def common(bags: list[Path]) -> list[str]:
         return ["--config", cfg, "--data", *map(str, bags), "--device", s.device]
 
+    def threads(k: int) -> list[str]:
+        if lanes:
+            return ["--threads", str(lanes[k])]
+        return ["--threads", str(s.threads)] if s.threads else []
+
     object_bags = [*lay.train, *lay.objects_only]
-    steps.append(Step("ObjectNet pretraining (supervised, ground-truth boxes)",
+    beside = ", beside the baseline" if lanes else ""
+    steps.append(Step(f"ObjectNet pretraining (supervised, ground-truth boxes){beside}",
                       ["train-objects", *common(object_bags), "--out", str(lay.objnet),
-                       "--steps", str(s.objects_steps)],
-                      [lay.checkpoint(lay.objnet)], object_bags))
+                       "--steps", str(s.objects_steps), *threads(0)],
+                      [lay.checkpoint(lay.objnet)], object_bags, background=lanes is not None))
     objnet = lay.checkpoint(lay.objnet)
     baseline = lay.checkpoint(lay.run("baseline"))
     for model in MODELS:  # the baseline first: full starts from it
         steps_n = s.depth_steps if model == "baseline" else s.finetune_steps
-        argv = ["train", *common(lay.train), "--out", str(lay.run(model)), "--steps", str(steps_n), "--mode", model]
+        argv = ["train", *common(lay.train), "--out", str(lay.run(model)), "--steps", str(steps_n), "--mode", model,
+                *threads(1 if model == "baseline" else 2)]
         inputs = list(lay.train)
         name = f"depth + pose training, mode {model}"
         if model != "baseline":
@@ -292,6 +328,56 @@ def _run_step(step: Step, run: Runner) -> None:
         raise DemoError(f"step '{step.name}' failed with status {code}: {step.commands()[0]}")
 
 
+class Lane:
+    """A step running as `python -m objdepth_ros.cli ARGV` in a child process, beside the demo's next steps.
+
+    Its output goes to a log file (two progress bars on one terminal are unreadable). The demo waits for it
+    before any step that reads its outputs, and at the end. On Ctrl-C the child gets SIGINT as well (the same
+    process group): a training run saves last.pt, and `--reuse` resumes it as any other step.
+    """
+
+    def __init__(self, step: Step, log: Path):
+        self.step, self.log = step, log
+        log.parent.mkdir(parents=True, exist_ok=True)
+        self._out = log.open("w")
+        self._t0 = time.perf_counter()
+        self.proc = subprocess.Popen([sys.executable, "-m", "objdepth_ros.cli", *step.argv], stdout=self._out,
+                                     stderr=subprocess.STDOUT)
+        self._done = threading.Event()
+        threading.Thread(target=self._watch, daemon=True).start()
+
+    def _watch(self) -> None:
+        self.proc.wait()
+        self.step.seconds = time.perf_counter() - self._t0  # its own wall time, not how long the demo waited
+        self._done.set()
+
+    def wait(self) -> None:
+        """Block until the child exits; a failure raises DemoError with the log's last lines."""
+        self._done.wait()
+        self._out.close()
+        code = self.proc.returncode
+        self.step.rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # KiB on Linux
+        self.step.note = ", ".join(filter(None, (self.step.note, f"own process, peak {self.step.rss_mb:.0f} MB")))
+        if code in (INTERRUPTED, -signal.SIGINT):
+            raise KeyboardInterrupt  # Ctrl-C reached the child too: it saved last.pt, --reuse resumes
+        if code != 0:
+            tail = self.log.read_text(errors="replace").replace("\r", "\n").strip().splitlines()[-3:]
+            raise DemoError(f"step '{self.step.name}' failed with status {code}: {self.step.commands()[0]}\n  "
+                            + "\n  ".join(tail) + f"\n  (its whole log: {self.log})")
+
+    def stop(self) -> None:
+        """After the demo failed or was interrupted: let the child save and exit. SIGTERM, not SIGINT: a training
+        run takes either as 'save and stop', but a second SIGINT (the terminal's Ctrl-C reached it already)
+        would abort the save."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self._out.close()
+
+
 def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
@@ -321,28 +407,51 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
     fresh: set[Path] = set()
     load = [os.getloadavg()[0]]
     replay: dict[str, Any] = {}
-    for k, step in enumerate(steps, 1):
-        if not _prepare(step, reuse, fresh):
-            step.status = "reused"
-            _say(f"[demo {k}/{len(steps)}] {step.name}: reused from the earlier run")
-            continue
-        _say(f"[demo {k}/{len(steps)}] {step.name}\n  {step.commands()[0]}")
-        t0 = time.perf_counter()
-        if step.argv:
-            _run_step(step, run)
-        else:
-            replay = replay_through_node(lay.checkpoint(lay.run("full")), lay.test[0], lay.replay,
-                                         rate=s.replay_rate, queue=s.test_frames + 10, domain_id=domain,
-                                         device=s.device)
-            if replay["recorded"]:
-                replay.update(compare_recordings(lay.replay, lay.pred("full", lay.test[0])))
-            step.note = f"{replay['recorded']} of {replay['played_images']} frames recorded"
-        step.seconds = time.perf_counter() - t0
-        step.rss_mb = resident_mb()
-        step.status = "ran"
-        fresh.update(step.outputs)
-        load.append(os.getloadavg()[0])
-        _say(f"  done in {step.seconds:.1f} s{f' ({step.note})' if step.note else ''}")
+    lanes: dict[Path, Lane] = {}  # output -> the child process writing it
+
+    def wait_for(paths: list[Path]) -> None:
+        for lane in {lanes[p] for p in paths if p in lanes}:
+            lane.wait()
+            for p in lane.step.outputs:
+                lanes.pop(p)
+            _say(f"  (beside it) {lane.step.name}: done in {lane.step.seconds:.1f} s")
+
+    try:
+        for k, step in enumerate(steps, 1):
+            wait_for(step.inputs)
+            if not _prepare(step, reuse, fresh):
+                step.status = "reused"
+                _say(f"[demo {k}/{len(steps)}] {step.name}: reused from the earlier run")
+                continue
+            _say(f"[demo {k}/{len(steps)}] {step.name}\n  {step.commands()[0]}")
+            if step.background:
+                lane = Lane(step, out / "logs" / f"{k:02d}_{step.argv[0]}.log")
+                lanes.update(dict.fromkeys(step.outputs, lane))
+                _say(f"  in a child process beside the next steps; its output: {lane.log}")
+                step.status = "ran"
+                fresh.update(step.outputs)
+                continue
+            t0 = time.perf_counter()
+            if step.argv:
+                _run_step(step, run)
+            else:
+                replay = replay_through_node(lay.checkpoint(lay.run("full")), lay.test[0], lay.replay,
+                                             rate=s.replay_rate, queue=s.test_frames + 10, domain_id=domain,
+                                             device=s.device)
+                if replay["recorded"]:
+                    replay.update(compare_recordings(lay.replay, lay.pred("full", lay.test[0])))
+                step.note = f"{replay['recorded']} of {replay['played_images']} frames recorded"
+            step.seconds = time.perf_counter() - t0
+            step.rss_mb = resident_mb()
+            step.status = "ran"
+            fresh.update(step.outputs)
+            load.append(os.getloadavg()[0])
+            _say(f"  done in {step.seconds:.1f} s{f' ({step.note})' if step.note else ''}")
+        wait_for(list(lanes))
+    except BaseException:
+        for lane in set(lanes.values()):
+            lane.stop()
+        raise
     wall = time.time() - start
     summary = {"quick": quick, "reuse": reuse, "settings": asdict(s), "wall_s": wall, "cpu_count": os.cpu_count(),
                "load_average": {"min": min(load), "max": max(load)}, "replay": replay, "ros_domain_id": domain,
