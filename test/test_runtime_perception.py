@@ -174,6 +174,40 @@ def test_published_odometry_and_depth_share_one_scale_on_a_drive_with_known_moti
     assert abs(depth - 1) <= 0.05 and odom / depth == pytest.approx(0.85, rel=0.01)
 
 
+class FarMoversOracle(Oracle):
+    """Exact depth and PoseNet, except that the moving cars' pixels are predicted 1.6x too far: what the demo's
+    DepthNet did with the co-moving cars of its held-out drive test_s101 (docs/node.md "One scale")."""
+
+    pose_scale = 1.0
+
+    def _depth(self, x):
+        depth = super()._depth(x)
+        sx, sy = self.input_size[0] / self.cur.size[0], self.input_size[1] / self.cur.size[1]
+        far = depth.copy()
+        for o in visible(self.cur.objects):
+            if o.moving:
+                x0, y0, x1, y1 = o.box2d
+                box = (slice(int(y0 * sy), int(np.ceil(y1 * sy))), slice(int(x0 * sx), int(np.ceil(x1 * sx))))
+                far[box] = depth[box] * np.float32(1.6)
+        return far
+
+
+def test_the_depth_scale_comes_from_the_static_objects_so_co_moving_cars_predicted_too_far_do_not_pull_it(
+        models, drive):
+    """With every box (moving cars too), the too-far movers pull the scale, and with it the static scene and the
+    odometry, short of metric; with the boxes of the objects tracked as static it stays metric, and depth and
+    odometry agree within 5 %."""
+    p = FarMoversOracle(models, PerceptionConfig(scale_source="depth", scale_objects="all"))
+    odom_all, _ = _odometry_and_depth_scale(p, drive)
+    scale_all = p.scale
+    p = FarMoversOracle(models, PerceptionConfig(scale_source="depth"))  # scale_objects: static, the default
+    odom, depth = _odometry_and_depth_scale(p, drive)
+    assert abs(p.scale - 1) <= 0.02 and abs(odom - 1) <= 0.05 and abs(depth - 1) <= 0.05, (p.scale, odom, depth)
+    assert scale_all < 0.95 and odom_all < 0.95, (scale_all, odom_all)  # 0.89 and 0.86 here
+    with pytest.raises(ValueError, match="perception.scale_objects"):
+        PerceptionConfig(scale_objects="moving").validate()
+
+
 def test_translation_consistency_finds_the_factor_that_synthesises_the_frame(drive):
     prev, cur = drive[4], drive[5]
     size = (160, 64)

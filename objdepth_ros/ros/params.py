@@ -127,6 +127,8 @@ PARAMS: tuple[Param, ...] = (
           "scale_source ground: the camera's height above the road (m; the camera mount's z)"),
     Param("perception.min_object_pixels", _P.min_object_pixels,
           "scale_source depth: depth pixels a box must cover to count"),
+    Param("perception.scale_objects", _P.scale_objects,
+          "scale_source depth: boxes of static (tracked slower than static_speed; every box while none is) | all"),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),
     Param("perception.max_scale_step", _P.max_scale_step, "a frame's scale estimate must be within this factor"),
     Param("perception.min_translation", _P.min_translation, "camera translation below which scale is not updated (m)"),

@@ -69,6 +69,7 @@ from .ground_scale import ground_scale
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
 
 DEVICES = ("cpu", "cuda", "auto")
+SCALE_OBJECTS = ("static", "all")  # whose boxes the depth scale comes from (PerceptionConfig.scale_objects)
 SCALE_SOURCES = ("motion", "depth", "ground")  # where the scale correction comes from (PerceptionConfig.scale_source)
 
 
@@ -90,6 +91,9 @@ class PerceptionConfig:
     # ground: the road just ahead at camera_height below the camera (runtime.ground_scale; needs no detection)
     camera_height: float = 1.65  # m above the road (the camera mount's height; KITTI's 1.65 m), for ground
     min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
+    # scale_source depth: whose boxes give the scale. static: objects tracked slower than static_speed (else every
+    # box, as at start-up, when a scale far off makes every object look moving); all: every box
+    scale_objects: str = "static"
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
@@ -127,6 +131,8 @@ class PerceptionConfig:
             if w <= 0 or h <= 0 or w % 32 or h % 32:
                 raise ValueError(f"perception.input_size must be positive multiples of 32, got {self.input_size}")
             self.input_size = (w, h)
+        if self.scale_objects not in SCALE_OBJECTS:
+            raise ValueError(f"perception.scale_objects must be one of {SCALE_OBJECTS}, got {self.scale_objects!r}")
         if self.scale_source not in SCALE_SOURCES:
             raise ValueError(f"perception.scale_source must be one of {SCALE_SOURCES}, got {self.scale_source!r}")
         if self.min_object_pixels < 1:
@@ -506,8 +512,12 @@ class Perception:
                                               timings)
         t = time.perf_counter()
         net_depth = depth
+        if previous is not None:
+            matches = associate(objects, previous.objects, self.config.min_association_score)
+        else:
+            matches = np.full(len(objects), -1)
         if self.config.scale_source == "depth":
-            self._scale_from_depth(depth, K_net, objects)
+            self._scale_from_depth(depth, K_net, objects, self._scale_objects(objects, previous, matches))
         elif self.config.scale_source == "ground" and self.config.scale_correction:
             s_ground = ground_scale(depth, self._depth_intrinsics(depth, K_net), self.config.camera_height)
             if s_ground is not None:
@@ -516,7 +526,6 @@ class Perception:
         dt = (stamp_ns - previous.stamp_ns) / 1e9 if previous is not None else 0.0
         T = None
         if previous is not None:
-            matches = associate(objects, previous.objects, self.config.min_association_score)
             pairs = [(objects[i], previous.objects[j]) for i, j in enumerate(matches) if j >= 0]
             T = self._correct_scale(self._consistent_translation(T_raw, x, depth, previous, objects, K_net, size),
                                     pairs, dt)
@@ -524,8 +533,6 @@ class Perception:
             self._T_odom = self._T_odom @ T
             U, _, Vt = np.linalg.svd(self._T_odom[:3, :3])  # keep a proper rotation over long drives
             self._T_odom[:3, :3] = U @ Vt
-        else:
-            matches = np.full(len(objects), -1)
         for i, obj in enumerate(objects):
             if matches[i] < 0:
                 obj.track_id = self._next_track
@@ -628,18 +635,33 @@ class Perception:
         T[:3, 3] *= self.applied_translation_factor
         return T
 
-    def _scale_from_depth(self, depth: np.ndarray, K_net: np.ndarray, objects: list[ObjectBox]) -> None:
+    def _scale_objects(self, objects: list[ObjectBox], previous: WindowFrame | None,
+                       matches: np.ndarray) -> np.ndarray:
+        """Which boxes the depth scale comes from (`scale_objects`), a bool per object. static: those associated
+        with a track whose smoothed speed so far is at most `static_speed`, when there is one; else every box.
+        A moving car's depth is the part of DepthNet's least like the static scene's (co-moving cars are
+        predicted too far, docs/node.md "One scale"), and the translation follows the static scene."""
+        every = np.ones(len(objects), bool)
+        if self.config.scale_objects == "all" or previous is None:
+            return every
+        static = np.array([j >= 0 and self._speeds.get(previous.objects[j].track_id, math.inf)
+                           <= self.config.static_speed for j in matches], bool)
+        return static if static.any() else every
+
+    def _scale_from_depth(self, depth: np.ndarray, K_net: np.ndarray, objects: list[ObjectBox],
+                          use: np.ndarray) -> None:
         """This frame's scale from the cuboids' depth against DepthNet's on the pixels each box covers (the
-        nearest box where two overlap): the median over objects of their median ratio, as training's
-        `scale_target: depth` measures it. Moving objects count too: a box's depth needs no static world."""
+        nearest box where two overlap): the median over the objects in `use` of their median ratio, as training's
+        `scale_target: depth` measures it. Every box is drawn, so that one left out still hides what it covers."""
         cfg = self.config
-        if not cfg.scale_correction or not objects:
+        if not cfg.scale_correction or not use.any():
             return
         h, w = depth.shape
         K_d = self._depth_intrinsics(depth, K_net)
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
         box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
+        slot = torch.where(torch.from_numpy(np.concatenate([[False], use]))[slot], slot, 0)  # slot 0: no object
         k, n = depth_scale_factor(torch.from_numpy(depth.astype(np.float64))[None, None], box_depth[None, None],
                                   slot[None], len(objects), cfg.min_object_pixels)
         if n:
