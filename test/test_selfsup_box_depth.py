@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
-from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, render_cuboids
+from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, render_cuboids, select_slots
 from objdepth_ros.synth.config import SynthConfig
 from objdepth_ros.synth.world import generate_drive
 
@@ -77,6 +77,22 @@ def test_depth_scale_factor_is_the_median_over_objects_of_their_median_ratio():
     k, n = depth_scale_factor(depth, box_depth, slot, 3, min_pixels=9)
     assert n == 1 and k.item() == pytest.approx(2.0)  # objects 2 and 3 have too few pixels
     k, n = depth_scale_factor(depth, box_depth * float("nan"), slot, 3)
+    assert n == 0 and k.item() == 1.0
+
+
+def test_select_slots_leaves_out_objects_whose_pixels_then_count_for_none():
+    box_depth = torch.full((2, 1, 4, 8), 10.0, dtype=F64)
+    slot = torch.zeros(2, 4, 8, dtype=torch.long)
+    slot[:, :, :4], slot[:, :, 4:6], slot[:, :, 6:] = 1, 2, 3
+    depth = torch.full((2, 1, 4, 8), 5.0, dtype=F64)  # ratios: object 1 2, object 2 3, object 3 10
+    depth[..., 4:6], depth[..., 6:] = 10.0 / 3, 1.0
+    keep = torch.tensor([[True, False, False], [False, True, True]])
+    picked = select_slots(slot, keep)
+    assert picked[0].unique().tolist() == [0, 1] and picked[1].unique().tolist() == [0, 2, 3]
+    assert torch.equal(picked[1][slot[1] != 1], slot[1][slot[1] != 1])  # kept objects keep their pixels
+    k, n = depth_scale_factor(depth, box_depth, picked, 3, min_pixels=8)
+    assert n == 3 and k.item() == pytest.approx(3.0)  # 2 (sample 0) and 3, 10 (sample 1)
+    k, n = depth_scale_factor(depth, box_depth, select_slots(slot, torch.zeros(2, 3, dtype=torch.bool)), 3)
     assert n == 0 and k.item() == 1.0
 
 

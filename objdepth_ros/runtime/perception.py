@@ -63,7 +63,7 @@ from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
-from ..selfsup.motion import depth_scale_factor, motion_magnitude, object_motion, render_cuboids
+from ..selfsup.motion import depth_scale_factor, motion_magnitude, object_motion, render_cuboids, select_slots
 from .backends import BACKENDS, BackendChoice, OnnxEngine
 from .ground_scale import ground_scale
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
@@ -661,7 +661,7 @@ class Perception:
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
         box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
-        slot = torch.where(torch.from_numpy(np.concatenate([[False], use]))[slot], slot, 0)  # slot 0: no object
+        slot = select_slots(slot[None], torch.from_numpy(use)[None])[0]
         k, n = depth_scale_factor(torch.from_numpy(depth.astype(np.float64))[None, None], box_depth[None, None],
                                   slot[None], len(objects), cfg.min_object_pixels)
         if n:

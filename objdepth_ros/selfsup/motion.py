@@ -302,6 +302,13 @@ def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height:
     return depth.reshape(height, width), slot.reshape(height, width)
 
 
+def select_slots(slot_map: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """`slot_map` (B, H, W; i + 1 = object i, 0 = none) with the pixels of the objects not in `keep` (B, N)
+    bool set to 0: those objects no longer count, while the pixels they hide stay theirs, not the box behind."""
+    keep = torch.cat([torch.zeros_like(keep[:, :1]), keep], 1)
+    return torch.where(keep.gather(1, slot_map.flatten(1).long()).view_as(slot_map), slot_map, 0)
+
+
 def depth_scale_factor(depth: torch.Tensor, box_depth: torch.Tensor, slot_map: torch.Tensor, slots: int,
                        min_pixels: int = 20) -> tuple[torch.Tensor, int]:
     """The metric scale the detected boxes give the predicted depth: the median over objects of the median

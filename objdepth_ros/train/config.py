@@ -91,6 +91,8 @@ class LossConfig:
     # scale loss also reaches the ObjectNet head
     scale_push: str = "depth"  # scale_target depth only: depth (the loss moves the depth) or both (depth and
     # PoseNet's translation together, the direction the photometric loss is blind to; selfsup.motion.depth_scale_loss)
+    scale_objects: str = "all"  # scale_target depth only: whose boxes give k. all: every detection (a box's depth
+    # needs no static world); static: those the static test passes from both sources, the paper's "static objects"
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (the paper's Eq. 7 "applied to all the associated objects"; exact for exact
     # boxes, and the path by which the joint stage reaches the head through parked cars too)
@@ -235,6 +237,8 @@ class TrainConfig:
             raise ValueError(f"loss.scale_reduce must be one of {SCALE_REDUCES}, got '{self.loss.scale_reduce}'")
         if self.loss.scale_push not in SCALE_PUSHES:
             raise ValueError(f"loss.scale_push must be one of {SCALE_PUSHES}, got '{self.loss.scale_push}'")
+        if self.loss.scale_objects not in ("all", "static"):
+            raise ValueError(f"loss.scale_objects must be all or static, got '{self.loss.scale_objects}'")
         if self.loss.scale_pooling not in ("pair", "batch"):
             raise ValueError(f"loss.scale_pooling must be pair or batch, got '{self.loss.scale_pooling}'")
         if self.loss.scale_pooling == "batch" and self.loss.scale_target == "depth":

@@ -49,7 +49,7 @@ from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
-from ..selfsup.motion import cuboid_depth, depth_scale_factor, depth_scale_loss, scale_loss, static_test
+from ..selfsup.motion import cuboid_depth, depth_scale_factor, depth_scale_loss, scale_loss, select_slots, static_test
 from . import distributed as dist_utils
 from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
@@ -443,7 +443,9 @@ class Trainer(TrainingLoop):
             weight = cfg.loss.scale_weight * cfg.objects.scale
             if cfg.loss.scale_target == "depth":
                 box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
-                k, n = depth_scale_factor(depths[0], box_depth, objs.slot_map, objs.L_t.shape[1],
+                slots = objs.slot_map if cfg.loss.scale_objects == "all" else select_slots(objs.slot_map,
+                                                                                            static.all(1))
+                k, n = depth_scale_factor(depths[0], box_depth, slots, objs.L_t.shape[1],
                                           cfg.loss.static_test.min_pixels)
                 sl = (depth_scale_loss(depths[0], T[..., :3, 3], k, weight, cfg.loss.scale_push) if n
                       else (depths[0] * 0.0).sum())
