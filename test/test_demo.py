@@ -151,6 +151,14 @@ def test_objectnet_pretrains_in_a_child_process_beside_the_baseline_on_half_the_
 
     lanes = training(replace(QUICK, threads=5))
     assert lanes["train-objects"].background and not lanes["train baseline"].background
+    # the lane renders ObjectNet's own drives first, on its own share; the demo renders the test drives on the other
+    synth = {st.name: st for st in plan(Layout(tmp_path, replace(QUICK, threads=5)), replace(QUICK, threads=5), 0)
+             if st.argv[0] == "synth"}
+    workers = {name: (st.background, st.argv[st.argv.index("--workers") + 1] if "--workers" in st.argv else None)
+               for name, st in synth.items()}
+    assert workers == {f"synthetic train drive, seed {QUICK.train_seeds[0]}": (False, None),
+                       f"synthetic ObjectNet-only drive, seed {QUICK.object_seeds[0]}": (True, "2"),
+                       **{f"synthetic test drive, seed {k}": (False, "3") for k in QUICK.test_seeds}}
     assert [threads(lanes[k]) for k in ("train-objects", "train baseline", "train full")] == [2, 3, 5]
     assert lane_threads(replace(QUICK, threads=5)) == (2, 3, 5)
     # one thread, a GPU, or --sequential: one step after the other, each on every thread
@@ -163,14 +171,21 @@ def test_objectnet_pretrains_in_a_child_process_beside_the_baseline_on_half_the_
     assert {threads(st) for st in training(replace(QUICK, threads=0, lanes=False)).values()} == {None}
 
 
-def test_a_failing_background_step_names_itself_its_command_and_its_log(tmp_path):
+def test_a_failing_lane_step_names_itself_its_command_and_its_log_and_the_lane_runs_nothing_after_it(tmp_path):
+    lane = Lane()
     step = Step("ObjectNet pretraining", ["train-objects", "--config", str(tmp_path / "missing.yaml"), "--data",
                                           str(tmp_path), "--out", str(tmp_path / "objnet")], [tmp_path / "x"])
-    lane = Lane(step, tmp_path / "logs" / "objnet.log")
+    after = Step("a later step", ["synth", "--out", str(tmp_path / "drive"), "--frames", "2"], [tmp_path / "drive"])
+    lane.add(step, tmp_path / "logs" / "objnet.log")
+    lane.add(after, tmp_path / "logs" / "after.log")
     with pytest.raises(DemoError, match=r"(?s)step 'ObjectNet pretraining' failed with status [1-9].*"
                                         r"objdepth train-objects --config .*its whole log: .*objnet.log"):
-        lane.wait()
+        lane.wait(step)
+    with pytest.raises(DemoError, match="'a later step' did not run: a step before it in its lane failed"):
+        lane.wait(after)
+    lane.close()
     assert step.seconds > 0 and (tmp_path / "logs" / "objnet.log").stat().st_size > 0
+    assert not (tmp_path / "drive").exists() and not (tmp_path / "logs" / "after.log").exists()
 
 
 def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import resource
 import shlex
 import shutil
@@ -109,7 +110,7 @@ class Step:
     inputs: list[Path] = field(default_factory=list)  # outputs of earlier steps it reads
     shown: list[str] = field(default_factory=list)  # command lines for the report (default: argv)
     always: bool = False  # cheap steps (evaluation, replay, viz) run on every call, --reuse or not
-    background: bool = False  # runs in a child process beside the following steps (see `Lane`)
+    background: bool = False  # runs in the ObjectNet lane, beside the demo's own steps (see `Lane`)
     status: str = "pending"  # ran | reused
     seconds: float = 0.0
     rss_mb: float | None = None  # the demo process's resident memory after the step (Linux)
@@ -196,16 +197,23 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     w, h = s.size
     lanes = lane_threads(s)
     steps: list[Step] = []
-    for kind, bags, seeds, frames in (("train", lay.train, s.train_seeds, s.train_frames),
-                                      ("ObjectNet-only", lay.objects_only, s.object_seeds, s.train_frames),
-                                      ("test", lay.test, s.test_seeds, s.test_frames)):
+
+    def drives(kind: str, bags: list[Path], seeds: tuple[int, ...], frames: int, lane: bool = False) -> list[Step]:
+        out = []
         for k, (bag, seed) in enumerate(zip(bags, seeds)):
             argv = ["synth", "--out", str(bag), "--frames", str(frames), "--seed", str(seed), "--size", f"{w}x{h}"]
             if kind == "test":
                 argv += ["--config", str(test_drive_config(lay.out / "config" / f"synth_{bag.name}.yaml", k))]
             elif s.world_config:
                 argv += ["--config", s.world_config]
-            steps.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag]))
+            if lanes and kind != "train":  # rendered while the other lane works: one process each
+                argv += ["--workers", str(lanes[0] if lane else lanes[1])]
+            out.append(Step(f"synthetic {kind} drive, seed {seed}", argv, [bag], background=lane))
+        return out
+
+    steps += drives("train", lay.train, s.train_seeds, s.train_frames)
+    # the ObjectNet lane renders its own drives, while the demo renders the test drives and trains the baseline
+    steps += drives("ObjectNet-only", lay.objects_only, s.object_seeds, s.train_frames, lane=lanes is not None)
     cfg = s.train_config
     node_params = config_file(NODE_PARAMS)
 
@@ -223,6 +231,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
                       ["train-objects", *common(object_bags), "--out", str(lay.objnet),
                        "--steps", str(s.objects_steps), *threads(0)],
                       [lay.checkpoint(lay.objnet)], object_bags, background=lanes is not None))
+    steps += drives("test", lay.test, s.test_seeds, s.test_frames)
     objnet = lay.checkpoint(lay.objnet)
     baseline = lay.checkpoint(lay.run("baseline"))
     for model in MODELS:  # the baseline first: full starts from it
@@ -329,53 +338,80 @@ def _run_step(step: Step, run: Runner) -> None:
 
 
 class Lane:
-    """A step running as `python -m objdepth_ros.cli ARGV` in a child process, beside the demo's next steps.
+    """Steps run one after another, each as `python -m objdepth_ros.cli ARGV` in a child process, in a thread
+    beside the demo's own steps (the ObjectNet lane: its drives, then its pretraining).
 
-    Its output goes to a log file (two progress bars on one terminal are unreadable). The demo waits for it
-    before any step that reads its outputs, and at the end. On Ctrl-C the child gets SIGINT as well (the same
-    process group): a training run saves last.pt, and `--reuse` resumes it as any other step.
+    Each step's output goes to a log file of its own (two progress bars on one terminal are unreadable). The
+    demo waits for a lane step before the first step that reads its outputs. After a failure the lane runs
+    nothing more. On Ctrl-C the child gets SIGINT as well (the same process group): a training run saves
+    last.pt, and `--reuse` resumes it as any other step.
     """
 
-    def __init__(self, step: Step, log: Path):
-        self.step, self.log = step, log
-        log.parent.mkdir(parents=True, exist_ok=True)
-        self._out = log.open("w")
-        self._t0 = time.perf_counter()
-        self.proc = subprocess.Popen([sys.executable, "-m", "objdepth_ros.cli", *step.argv], stdout=self._out,
-                                     stderr=subprocess.STDOUT)
-        self._done = threading.Event()
-        threading.Thread(target=self._watch, daemon=True).start()
+    def __init__(self) -> None:
+        self._queue: queue.Queue[tuple[Step, Path] | None] = queue.Queue()
+        self._done: dict[int, threading.Event] = {}
+        self._codes: dict[int, int | None] = {}
+        self._logs: dict[int, Path] = {}
+        self._proc: subprocess.Popen | None = None
+        self._stopping = False
+        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._thread.start()
 
-    def _watch(self) -> None:
-        self.proc.wait()
-        self.step.seconds = time.perf_counter() - self._t0  # its own wall time, not how long the demo waited
-        self._done.set()
+    def add(self, step: Step, log: Path) -> None:
+        self._done[id(step)] = threading.Event()
+        self._logs[id(step)] = log
+        self._queue.put((step, log))
 
-    def wait(self) -> None:
-        """Block until the child exits; a failure raises DemoError with the log's last lines."""
-        self._done.wait()
-        self._out.close()
-        code = self.proc.returncode
-        self.step.rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # KiB on Linux
-        self.step.note = ", ".join(filter(None, (self.step.note, f"own process, peak {self.step.rss_mb:.0f} MB")))
-        if code in (INTERRUPTED, -signal.SIGINT):
+    def _work(self) -> None:
+        failed = False
+        while (item := self._queue.get()) is not None:
+            step, log = item
+            code = None
+            if not (failed or self._stopping):
+                log.parent.mkdir(parents=True, exist_ok=True)
+                t0 = time.perf_counter()
+                with log.open("w") as out:
+                    self._proc = subprocess.Popen([sys.executable, "-m", "objdepth_ros.cli", *step.argv], stdout=out,
+                                                  stderr=subprocess.STDOUT)
+                    code = self._proc.wait()
+                step.seconds = time.perf_counter() - t0
+                step.rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # peak so far, KiB
+                step.note = ", ".join(filter(None, (step.note, f"own process, peak {step.rss_mb:.0f} MB")))
+                failed = code != 0
+            self._codes[id(step)] = code
+            self._done[id(step)].set()
+
+    def wait(self, step: Step) -> None:
+        """Block until `step` has run; its failure raises DemoError with its log's last lines."""
+        self._done[id(step)].wait()
+        code, log = self._codes[id(step)], self._logs[id(step)]
+        if code in (INTERRUPTED, -signal.SIGINT, -signal.SIGTERM):
             raise KeyboardInterrupt  # Ctrl-C reached the child too: it saved last.pt, --reuse resumes
+        if code is None:
+            raise DemoError(f"step '{step.name}' did not run: a step before it in its lane failed")
         if code != 0:
-            tail = self.log.read_text(errors="replace").replace("\r", "\n").strip().splitlines()[-3:]
-            raise DemoError(f"step '{self.step.name}' failed with status {code}: {self.step.commands()[0]}\n  "
-                            + "\n  ".join(tail) + f"\n  (its whole log: {self.log})")
+            tail = log.read_text(errors="replace").replace("\r", "\n").strip().splitlines()[-3:]
+            raise DemoError(f"step '{step.name}' failed with status {code}: {step.commands()[0]}\n  "
+                            + "\n  ".join(tail) + f"\n  (its whole log: {log})")
+
+    def close(self) -> None:
+        """Let the queued steps finish and end the thread."""
+        self._queue.put(None)
+        self._thread.join()
 
     def stop(self) -> None:
-        """After the demo failed or was interrupted: let the child save and exit. SIGTERM, not SIGINT: a training
-        run takes either as 'save and stop', but a second SIGINT (the terminal's Ctrl-C reached it already)
-        would abort the save."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+        """After the demo failed or was interrupted: run nothing more and let the running child save and exit.
+        SIGTERM, not SIGINT: a training run takes either as 'save and stop', but a second SIGINT (the terminal's
+        Ctrl-C reached it already) would abort the save."""
+        self._stopping = True
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
             try:
-                self.proc.wait(timeout=120)
+                proc.wait(timeout=120)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self._out.close()
+                proc.kill()
+        self.close()
 
 
 def _say(text: str) -> None:
@@ -407,27 +443,30 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
     fresh: set[Path] = set()
     load = [os.getloadavg()[0]]
     replay: dict[str, Any] = {}
-    lanes: dict[Path, Lane] = {}  # output -> the child process writing it
+    lane = Lane()  # the ObjectNet lane (steps with `background`)
+    pending: dict[Path, Step] = {}  # output -> the lane step writing it
 
     def wait_for(paths: list[Path]) -> None:
-        for lane in {lanes[p] for p in paths if p in lanes}:
-            lane.wait()
-            for p in lane.step.outputs:
-                lanes.pop(p)
-            _say(f"  (beside it) {lane.step.name}: done in {lane.step.seconds:.1f} s")
+        for st in list(dict.fromkeys(pending[p] for p in paths if p in pending)):
+            lane.wait(st)
+            for p in st.outputs:
+                pending.pop(p)
+            _say(f"  (in the ObjectNet lane) {st.name}: done in {st.seconds:.1f} s")
 
     try:
         for k, step in enumerate(steps, 1):
-            wait_for(step.inputs)
+            if not step.background:  # a lane step's inputs are earlier steps of the demo or of its own lane
+                wait_for(step.inputs)
             if not _prepare(step, reuse, fresh):
                 step.status = "reused"
                 _say(f"[demo {k}/{len(steps)}] {step.name}: reused from the earlier run")
                 continue
             _say(f"[demo {k}/{len(steps)}] {step.name}\n  {step.commands()[0]}")
             if step.background:
-                lane = Lane(step, out / "logs" / f"{k:02d}_{step.argv[0]}.log")
-                lanes.update(dict.fromkeys(step.outputs, lane))
-                _say(f"  in a child process beside the next steps; its output: {lane.log}")
+                log = out / "logs" / f"{k:02d}_{step.argv[0]}.log"
+                lane.add(step, log)
+                pending.update(dict.fromkeys(step.outputs, step))
+                _say(f"  in the ObjectNet lane, a child process beside the demo's own steps; its output: {log}")
                 step.status = "ran"
                 fresh.update(step.outputs)
                 continue
@@ -447,10 +486,10 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
             fresh.update(step.outputs)
             load.append(os.getloadavg()[0])
             _say(f"  done in {step.seconds:.1f} s{f' ({step.note})' if step.note else ''}")
-        wait_for(list(lanes))
+        wait_for(list(pending))
+        lane.close()
     except BaseException:
-        for lane in set(lanes.values()):
-            lane.stop()
+        lane.stop()
         raise
     wall = time.time() - start
     summary = {"quick": quick, "reuse": reuse, "settings": asdict(s), "wall_s": wall, "cpu_count": os.cpu_count(),

@@ -299,10 +299,10 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
     if objects:
         doc.code(tables.detection_table(objects))
     doc.h(2, "Commands run")
-    beside = [st.name for st in steps if st.background and st.status == "ran"]
-    lanes = (f"{', '.join(beside)} ran in a child process beside the steps after it (shown with '&'; the demo "
-             "waited for it before the first step that reads its output, 'wait' below), its seconds its own; "
-             if beside else "")
+    lane = [st for st in steps if st.background and st.status == "ran"]
+    lanes = ("the steps of the ObjectNet lane (" + ", ".join(str(steps.index(st) + 1) for st in lane) + ") ran one "
+             "after another in child processes beside the others (the subshell with '&' below; the demo waited for "
+             "it before the first step that reads its output, 'wait'), their seconds their own; " if lane else "")
     doc.p("Each step is the objdepth command shown, run in-process in this order; " + lanes + "'reused' steps kept "
           "the outputs of an earlier run (objdepth demo --reuse). Paths are relative to the folder the demo ran in, "
           "shipped configs are named through `objdepth share`, so the commands run as they are from that folder on "
@@ -311,13 +311,17 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
               [[str(k), st.name, st.status + (f" ({st.note})" if st.note else ""), _num(st.seconds, 1),
                 _num(st.rss_mb, 0)] for k, st in enumerate(steps, 1)])
     cwd, share = Path.cwd(), _share_or_none()
-    lines, running = [], [b for b in steps if b.background and b.status == "ran"]
+    lines, waiting = [], bool(lane)
+    chained = " \\\n  && ".join(portable_command(c, cwd, share) for b in lane for c in b.commands())
     for st in steps:
-        if any(p in st.inputs for b in running for p in b.outputs):
-            lines.append("wait  # for the step running beside")
-            running = []
-        lines += [portable_command(c, cwd, share) + (" &" if st.background and st.status == "ran" else "")
-                  for c in st.commands()]
+        if any(st is b for b in lane):
+            if st is lane[0]:
+                lines.append(f"( {chained} ) &")
+            continue
+        if waiting and any(p in st.inputs for b in lane for p in b.outputs):
+            lines.append("wait  # for the ObjectNet lane")
+            waiting = False
+        lines += [portable_command(c, cwd, share) for c in st.commands()]
     doc.code("\n".join(lines))
     write_text(root / "report.md", doc.markdown())
     write_text(root / "report.html", doc.html("objdepth demo report"))
