@@ -153,7 +153,7 @@ def test_objectnet_pretrains_in_a_child_process_beside_the_baseline_on_half_the_
     assert lanes["train-objects"].background and not lanes["train baseline"].background
     # the lane renders ObjectNet's own drives first, on its own share; the demo renders the test drives on the other
     synth = {st.name: st for st in plan(Layout(tmp_path, replace(QUICK, threads=5)), replace(QUICK, threads=5), 0)
-             if st.argv[0] == "synth"}
+             if st.argv[:1] == ["synth"]}
     workers = {name: (st.background, st.argv[st.argv.index("--workers") + 1] if "--workers" in st.argv else None)
                for name, st in synth.items()}
     assert workers == {f"synthetic train drive, seed {QUICK.train_seeds[0]}": (False, None),

@@ -64,8 +64,8 @@ class DemoSettings:
     # three times the cars localises them better in 3D, while the depth is better on fewer drives (docs/demo.md)
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
-    objects_steps: int = 800  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
-    depth_steps: int = 1400  # the baseline (Monodepth2), from scratch
+    objects_steps: int = 650  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    depth_steps: int = 1300  # the baseline (Monodepth2), from scratch
     finetune_steps: int = 600  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
     replay_rate: float = 1.0  # bag playback speed into the node (1 = the camera's 10 Hz)
@@ -447,7 +447,11 @@ def run_demo(out: str | Path, run: Runner, *, quick: bool = False, reuse: bool =
     pending: dict[Path, Step] = {}  # output -> the lane step writing it
 
     def wait_for(paths: list[Path]) -> None:
-        for st in list(dict.fromkeys(pending[p] for p in paths if p in pending)):
+        needed: list[Step] = []
+        for st in (pending[p] for p in paths if p in pending):
+            if not any(st is n for n in needed):
+                needed.append(st)
+        for st in needed:
             lane.wait(st)
             for p in st.outputs:
                 pending.pop(p)
