@@ -7,6 +7,7 @@ import json
 import os
 import re
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -186,6 +187,24 @@ def test_a_failing_lane_step_names_itself_its_command_and_its_log_and_the_lane_r
     lane.close()
     assert step.seconds > 0 and (tmp_path / "logs" / "objnet.log").stat().st_size > 0
     assert not (tmp_path / "drive").exists() and not (tmp_path / "logs" / "after.log").exists()
+
+
+def test_stopping_a_lane_ends_its_running_child_and_runs_nothing_after_it(tmp_path):
+    lane = Lane()
+    long = Step("a long drive", ["synth", "--out", str(tmp_path / "long"), "--frames", "100000", "--size", "64x32"],
+                [tmp_path / "long"])
+    after = Step("after it", ["synth", "--out", str(tmp_path / "after"), "--frames", "2"], [tmp_path / "after"])
+    lane.add(long, tmp_path / "long.log")
+    lane.add(after, tmp_path / "after.log")
+    time.sleep(2.0)  # the child is rendering
+    t0 = time.perf_counter()
+    lane.stop()
+    assert time.perf_counter() - t0 < 60
+    with pytest.raises(KeyboardInterrupt):  # stopped as by Ctrl-C: --reuse picks it up
+        lane.wait(long)
+    with pytest.raises(DemoError, match="did not run"):
+        lane.wait(after)
+    assert not (tmp_path / "after").exists()
 
 
 def _assert_no_machine_path(report_dir: Path, roots: list[Path]) -> None:

@@ -17,10 +17,10 @@ faster, while two one-thread trainings side by side each keep their one-thread s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
-import resource
 import shlex
 import shutil
 import signal
@@ -64,7 +64,7 @@ class DemoSettings:
     # three times the cars localises them better in 3D, while the depth is better on fewer drives (docs/demo.md)
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
-    objects_steps: int = 650  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    objects_steps: int = 600  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
     depth_steps: int = 1300  # the baseline (Monodepth2), from scratch
     finetune_steps: int = 600  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
@@ -373,9 +373,10 @@ class Lane:
                 with log.open("w") as out:
                     self._proc = subprocess.Popen([sys.executable, "-m", "objdepth_ros.cli", *step.argv], stdout=out,
                                                   stderr=subprocess.STDOUT)
-                    code = self._proc.wait()
+                    _, status, usage = os.wait4(self._proc.pid, 0)  # this child's own peak memory, not the lane's
+                    code = self._proc.returncode = os.waitstatus_to_exitcode(status)
                 step.seconds = time.perf_counter() - t0
-                step.rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # peak so far, KiB
+                step.rss_mb = usage.ru_maxrss / 1024  # KiB on Linux
                 step.note = ", ".join(filter(None, (step.note, f"own process, peak {step.rss_mb:.0f} MB")))
                 failed = code != 0
             self._codes[id(step)] = code
@@ -405,12 +406,14 @@ class Lane:
         Ctrl-C reached it already) would abort the save."""
         self._stopping = True
         proc = self._proc
-        if proc is not None and proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=120)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        if proc is not None and proc.returncode is None:  # the lane thread reaps it (os.wait4), not this one
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGTERM)
+            self._queue.put(None)
+            self._thread.join(timeout=120)
+            if self._thread.is_alive():
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(proc.pid, signal.SIGKILL)
         self.close()
 
 
