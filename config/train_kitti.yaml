@@ -103,6 +103,7 @@ loss:
   scale_detach_objects: false  # L_final = L_photo + beta L_scale as written: in the joint stage the scale loss
                                # reaches the ObjectNet head too (true: the target is a constant)
   scale_push: depth            # scale_target depth only (unused here)
+  scale_objects: all           # scale_target depth only (unused here: pose uses the static objects, Eq. 12)
   object_warp: all             # Eq. 7 "applied to all the associated objects": parked cars too, which is how
                                # the joint stage's photometric loss reaches the head through every object
 

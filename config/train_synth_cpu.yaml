@@ -81,6 +81,8 @@ loss:                          # the CPU recipe's measured choices; config/train
                                # pixels, not from their frame-to-frame motion, which ObjectNet compresses to
                                # 0.46x (docs/training.md: abs rel 0.254 vs 0.353 with detections)
   scale_push: depth            # the depth scale loss moves the depth (both: the translation too)
+  scale_objects: all           # k from every box (a box's depth needs no static world); static: those the static
+                               # test passes, worse in one fine-tuning (docs/training.md "The scale from the static boxes")
   scale_reduce: median         # scale_target centre | pose only (unused with depth)
   scale_pooling: pair          # scale_target centre | pose only (depth pools one factor per batch)
   scale_detach_objects: true   # scale_target centre | pose only (depth always uses the boxes as constants)

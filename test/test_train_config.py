@@ -155,6 +155,7 @@ def test_the_static_test_follows_the_photometric_alpha_unless_set():
     ({"loss": {"scale_reduce": "trimmed"}}, "loss.scale_reduce must be one of"),
     ({"loss": {"scale_target": "depth", "scale_pooling": "batch"}}, "scale_target depth always pools"),
     ({"objects": {"association": "hungarian"}}, "objects.association must be one of"),
+    ({"loss": {"scale_objects": "moving"}}, "loss.scale_objects must be all or static"),
 ])
 def test_new_scale_and_association_keys_are_checked(data, message):
     with pytest.raises(ValueError, match=message):

@@ -25,12 +25,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="tiny drives, a tiny model and 2 training steps: the whole pipeline in well under a minute "
                    "(what the test suite runs); the numbers mean nothing")
-    p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 400)")
+    p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 650)")
     p.add_argument("--depth-steps", type=int, metavar="N",
-                   help="training steps of the baseline (default 1100; docs/training.md measures what longer "
+                   help="training steps of the baseline (default 1300; docs/training.md measures what longer "
                    "schedules give)")
     p.add_argument("--finetune-steps", type=int, metavar="N",
-                   help="steps of the full model, the baseline fine-tuned with objects (default 500)")
+                   help="steps of the full model, the baseline fine-tuned with objects (default 600)")
     p.add_argument("--train-frames", type=int, metavar="N",
                    help="frames per training drive (default 100; 200: a better ObjectNet, docs/demo.md)")
     p.add_argument("--object-drives", type=int, metavar="N",

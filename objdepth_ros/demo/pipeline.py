@@ -64,7 +64,7 @@ class DemoSettings:
     # three times the cars localises them better in 3D, while the depth is better on fewer drives (docs/demo.md)
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
-    objects_steps: int = 600  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    objects_steps: int = 650  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
     depth_steps: int = 1300  # the baseline (Monodepth2), from scratch
     finetune_steps: int = 600  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
