@@ -74,6 +74,7 @@ objdepth:
       lr: 1.0e-5                            # learning rate of the fine-tuning steps (Adam)
       min_interval_s: 0.0                   # at least this long between two steps (s)
       threads: 1                            # intra-op threads of the fine-tuning thread; 0 = torch's count (two teams on two cores stalled frames)
+      nice: 0                               # niceness of the fine-tuning thread, 0-19 (Linux, per thread): higher yields the CPU to inference
       swap_every: 1                         # steps between two weight swaps into the inference model
       checkpoint_path: ""                   # where fine-tuned checkpoints go (atomic writes); empty = <checkpoint>.finetuned.pt
       checkpoint_every_s: 60.0              # write a checkpoint this often (s)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import threading
 import time
 
@@ -139,6 +140,28 @@ def test_the_fine_tuning_thread_has_its_own_thread_count_and_leaves_the_callers(
         torch.set_num_threads(own)
     with pytest.raises(ValueError, match="online_finetune.threads must be >= 0"):
         AdapterConfig.from_dict({"threads": -1})
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority") or not hasattr(threading, "get_native_id"),
+                    reason="per-thread priority is a Linux feature")
+def test_the_fine_tuning_thread_yields_the_cpu_by_its_niceness_and_the_callers_priority_stays(window):
+    models, win = window
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    seen = []
+    a = OnlineAdapter(models, AdapterConfig(lr=1e-3, nice=5))
+    a.step = lambda window: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+    try:
+        a.start()
+        a.offer(win)
+        end = time.monotonic() + 20
+        while not seen and time.monotonic() < end:
+            time.sleep(0.01)
+        assert seen and set(seen) == {min(19, base + 5)}  # the thread that runs the steps
+        assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base  # the node's own stays
+    finally:
+        a.stop()
+    with pytest.raises(ValueError, match="online_finetune.nice must be in 0..19"):
+        AdapterConfig.from_dict({"nice": 20})
 
 
 def test_object_tensors_pair_tracks_and_paint_nearer_boxes_on_top():

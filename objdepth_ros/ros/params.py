@@ -140,6 +140,8 @@ PARAMS: tuple[Param, ...] = (
     Param("online_finetune.min_interval_s", _A.min_interval_s, "at least this long between two steps (s)"),
     Param("online_finetune.threads", _A.threads,
           "intra-op threads of the fine-tuning thread; 0 = torch's count (two teams on two cores stalled frames)"),
+    Param("online_finetune.nice", _A.nice,
+          "niceness of the fine-tuning thread, 0-19 (Linux, per thread): higher yields the CPU to inference"),
     Param("online_finetune.swap_every", _A.swap_every, "steps between two weight swaps into the inference model"),
     Param("online_finetune.checkpoint_path", _A.checkpoint_path,
           "where fine-tuned checkpoints go (atomic writes); empty = <checkpoint>.finetuned.pt"),

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -73,12 +74,15 @@ class AdapterConfig:
     min_image_change: float = 0.0  # skip windows whose target differs from its sources less (mean |diff|, 0..1)
     min_spread_ratio: float = 0.0  # roll back when the held-back depth spread falls below this x the start's
     threads: int = 1  # intra-op threads of the fine-tuning thread (0: torch's count); see start()
+    nice: int = 0  # the fine-tuning thread's niceness, 0-19 (Linux, per thread): higher yields the CPU to inference
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> AdapterConfig:
         cfg = dataclass_from_dict(cls, data, where="online_finetune")
         if cfg.threads < 0:
             raise ValueError(f"online_finetune.threads must be >= 0 (0: torch's count), got {cfg.threads}")
+        if not 0 <= cfg.nice <= 19:
+            raise ValueError(f"online_finetune.nice must be in 0..19 (0: the node's own priority), got {cfg.nice}")
         if cfg.lr <= 0 or cfg.divergence_ratio <= 1 or cfg.swap_every < 1 or cfg.checkpoint_every_s <= 0:
             raise ValueError(
                 "online_finetune needs lr > 0, divergence_ratio > 1, swap_every >= 1 and checkpoint_every_s > 0"
@@ -89,6 +93,18 @@ class AdapterConfig:
                              "validate_every >= 1, holdout_tolerance >= 0, min_image_change >= 0 and "
                              "min_spread_ratio in [0, 1]")
         return cfg
+
+
+def lower_own_priority(nice: int) -> None:
+    """Raise the calling thread's niceness by `nice` (Linux schedules threads one by one: setpriority on the
+    thread id touches this thread only). With threads: 1 the fine-tuning's intra-op work runs on this thread
+    itself, so all of it yields the CPU to inference. Lowering a priority needs no privilege; where the
+    platform has no per-thread priority, nothing changes."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+    except (AttributeError, OSError):  # no setpriority (not POSIX) or not permitted
+        pass
 
 
 @dataclass
@@ -340,6 +356,8 @@ class OnlineAdapter:
         def run() -> None:
             if self.config.threads > 0:
                 set_own_threads(self.config.threads)
+            if self.config.nice:
+                lower_own_priority(self.config.nice)
             ready.set()
             self._run()
 
@@ -347,6 +365,11 @@ class OnlineAdapter:
         self._thread.start()
         ready.wait()
         torch.set_num_threads(own)  # a new thread's count follows the last set_num_threads: put this one back
+
+    @property
+    def thread_id(self) -> int | None:
+        """The fine-tuning thread's kernel id (for its priority), or None before start()."""
+        return self._thread.native_id if self._thread is not None else None
 
     def stop(self, timeout: float = 30.0) -> None:
         self._stop.set()
