@@ -17,7 +17,7 @@ from objdepth_ros.model.checkpoint import load_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
 from objdepth_ros.records import ObjectBox
-from objdepth_ros.runtime.adapter import AdapterConfig, OnlineAdapter, object_tensors
+from objdepth_ros.runtime.adapter import AdapterConfig, OnlineAdapter, lower_own_priority, object_tensors
 from objdepth_ros.runtime.perception import Perception, PerceptionConfig, WindowFrame
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
@@ -144,7 +144,7 @@ def test_the_fine_tuning_thread_has_its_own_thread_count_and_leaves_the_callers(
 
 @pytest.mark.skipif(not hasattr(os, "setpriority") or not hasattr(threading, "get_native_id"),
                     reason="per-thread priority is a Linux feature")
-def test_the_fine_tuning_thread_yields_the_cpu_by_its_niceness_and_the_callers_priority_stays(window):
+def test_the_fine_tuning_thread_yields_the_cpu_by_its_niceness_and_the_callers_priority_stays(window, monkeypatch):
     models, win = window
     base = os.getpriority(os.PRIO_PROCESS, 0)
     seen = []
@@ -158,10 +158,17 @@ def test_the_fine_tuning_thread_yields_the_cpu_by_its_niceness_and_the_callers_p
             time.sleep(0.01)
         assert seen and set(seen) == {min(19, base + 5)}  # the thread that runs the steps
         assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == base  # the node's own stays
+        assert a.nice_error is None
     finally:
         a.stop()
     with pytest.raises(ValueError, match="online_finetune.nice must be in 0..19"):
         AdapterConfig.from_dict({"nice": 20})
+
+    def refused(*args):
+        raise PermissionError("not permitted")
+
+    monkeypatch.setattr(os, "setpriority", refused)  # a platform that refuses: said, not swallowed
+    assert "online_finetune.nice 5 not applied (not permitted)" in lower_own_priority(5)
 
 
 def test_object_tensors_pair_tracks_and_paint_nearer_boxes_on_top():

@@ -409,12 +409,12 @@ class Lane:
         if proc is not None and proc.returncode is None:  # the lane thread reaps it (os.wait4), not this one
             with contextlib.suppress(ProcessLookupError):
                 os.kill(proc.pid, signal.SIGTERM)
-            self._queue.put(None)
-            self._thread.join(timeout=120)
-            if self._thread.is_alive():
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(proc.pid, signal.SIGKILL)
-        self.close()
+        self._queue.put(None)
+        self._thread.join(timeout=120)
+        if self._thread.is_alive() and proc is not None:  # the child ignored SIGTERM for two minutes
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+            self._thread.join()
 
 
 def _say(text: str) -> None:

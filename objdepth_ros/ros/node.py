@@ -217,6 +217,8 @@ class PerceptionCore:
                 acfg.checkpoint_path = str(Path(p["checkpoint"]).with_suffix(".finetuned.pt"))
             self.adapter = OnlineAdapter(perception.models, acfg)
             self.adapter.start()
+            if self.adapter.nice_error:
+                self._warn("finetune_nice", self.adapter.nice_error)
         if p["record.path"]:
             self.recorder = BagWriter(p["record.path"], odom_frame=p["odom_frame"], base_frame=p["base_frame"],
                                       T_base_camera=self.mount.T)

@@ -95,16 +95,17 @@ class AdapterConfig:
         return cfg
 
 
-def lower_own_priority(nice: int) -> None:
+def lower_own_priority(nice: int) -> str | None:
     """Raise the calling thread's niceness by `nice` (Linux schedules threads one by one: setpriority on the
     thread id touches this thread only). With threads: 1 the fine-tuning's intra-op work runs on this thread
-    itself, so all of it yields the CPU to inference. Lowering a priority needs no privilege; where the
-    platform has no per-thread priority, nothing changes."""
+    itself, so all of it yields the CPU to inference. Lowering a priority needs no privilege. Returns why it
+    could not be done (no per-thread priority on this platform, or refused), None when it was."""
     try:
         tid = threading.get_native_id()
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
-    except (AttributeError, OSError):  # no setpriority (not POSIX) or not permitted
-        pass
+    except (AttributeError, OSError) as err:
+        return f"online_finetune.nice {nice} not applied ({err}); the fine-tuning thread keeps the node's priority"
+    return None
 
 
 @dataclass
@@ -179,6 +180,7 @@ class OnlineAdapter:
         self._last_checkpoint = time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.nice_error: str | None = None  # why online_finetune.nice could not be applied (start())
         self._offers = 0
         self.holdout: list[list] = []  # held-back windows, never trained on (holdout_every)
         self._validated = self._good  # the weights that last passed validation (the start: the given model)
@@ -357,7 +359,7 @@ class OnlineAdapter:
             if self.config.threads > 0:
                 set_own_threads(self.config.threads)
             if self.config.nice:
-                lower_own_priority(self.config.nice)
+                self.nice_error = lower_own_priority(self.config.nice)
             ready.set()
             self._run()
 
@@ -365,11 +367,6 @@ class OnlineAdapter:
         self._thread.start()
         ready.wait()
         torch.set_num_threads(own)  # a new thread's count follows the last set_num_threads: put this one back
-
-    @property
-    def thread_id(self) -> int | None:
-        """The fine-tuning thread's kernel id (for its priority), or None before start()."""
-        return self._thread.native_id if self._thread is not None else None
 
     def stop(self, timeout: float = 30.0) -> None:
         self._stop.set()

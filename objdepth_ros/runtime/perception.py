@@ -21,9 +21,10 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
    those inliers give this frame's scale; a filter in log space smooths it over time (a running mean over
    the first frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. With
    `scale_source: depth` the frame's estimate is instead the cuboids' depth against DepthNet's on the pixels
-   each box covers (median over objects of the median ratio; every object, moving or not, from the first
-   frame on), the measurement of training's `scale_target: depth`. Objects whose
-   smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed` are moving;
+   each box covers (median over objects of the median ratio; the objects tracked as static, or every box
+   while none is, as on the first frame: `scale_objects`), the measurement of training's
+   `scale_target: depth`. Objects whose smoothed speed w.r.t. the ground (from V under the corrected
+   motion) exceeds `static_speed` are moving;
 6. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
 7. one scale for every output: after step 4 depth and translation are one pair up to one factor, so the
    factor that makes the depth agree with the boxes (or the translation with the static objects) corrects
