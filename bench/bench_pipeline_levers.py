@@ -145,6 +145,25 @@ def summary(results: list[Any]) -> dict[str, Any]:
     return row
 
 
+def fast_variants(paper: Models, drive: list, int8_ok: bool) -> dict[str, Perception]:
+    """config/model_fast.yaml (the lighter ObjectNet) with the paper models' own DepthNet and PoseNet weights, so
+    that only ObjectNet differs: on PyTorch, and with OpenVINO (fp32, and int8 depth + pose)."""
+    models = build_models(ModelConfig.from_yaml(ROOT / "config" / "model_fast.yaml")).eval()
+    models.depth.load_state_dict(paper.depth.state_dict())
+    models.pose.load_state_dict(paper.pose.state_dict())
+    models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    out = {"fast: torch fp32": make(models, "torch", None)}
+    if available("openvino"):
+        folder = scratch_folder("bench_levers_fast_")
+        export_onnx(models, folder)
+        out["fast: openvino fp32"] = make(models, "openvino", folder)
+        if int8_ok:
+            synthetic_int8(folder, drive, "bench_pipeline_levers.py")
+            out["fast: openvino int8"] = make(models, "openvino", folder, int8=True)
+            out["fast: openvino int8 side by side"] = make(models, "openvino", folder, parallel=True, int8=True)
+    return out
+
+
 def speed(args: argparse.Namespace) -> list[dict]:
     config = ModelConfig.from_yaml(ROOT / "config" / "model_paper.yaml")
     config = ModelConfig.from_dict({**config.to_dict(), "input_size": [640, 192]})
@@ -157,7 +176,7 @@ def speed(args: argparse.Namespace) -> list[dict]:
     int8_ok = available("onnxruntime")
     if int8_ok:
         synthetic_int8(folder, drive, "bench_pipeline_levers.py")
-    runs = variants(models, folder, int8_ok, 0.5)
+    runs = {**variants(models, folder, int8_ok, 0.5), **fast_variants(models, drive, int8_ok)}
     results: dict[str, list] = {name: [] for name in runs}
     for p in runs.values():
         p.warm_up()
@@ -169,7 +188,8 @@ def speed(args: argparse.Namespace) -> list[dict]:
                 results[name].append(r)
     rows = []
     for name, res in results.items():
-        row = {"variant": name, "model": "paper", "input": "640x192", "frames": len(res), **summary(res)}
+        row = {"variant": name, "model": "fast" if name.startswith("fast:") else "paper", "input": "640x192",
+               "frames": len(res), **summary(res)}
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows

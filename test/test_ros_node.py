@@ -254,6 +254,18 @@ def test_status_says_where_a_frames_time_goes(system, drive):
     for _, st in node.stage_ms:  # per frame: the node's own part holds decode, resize and publish; the frame all
         assert st["node"] >= st["decode"] + st["prepare"] + st["publish"]
         assert st["frame"] >= st["node"] and st["frame"] >= st["total"]
+    # ~/status also says where each period's slowest frame's time went: on the CPU, or off it
+    end = time.monotonic() + 10.0
+    while not (reports := [r for r in map(json.loads, (m.data for m in out.wait("status", 1))) if r["slowest"]]):
+        assert time.monotonic() < end, "no status with a slowest frame"
+        time.sleep(0.2)
+    slowest = reports[0]["slowest"]
+    cpu = slowest["cpu"]
+    assert 0 <= cpu["thread_cpu_ms"] <= slowest["in_node_ms"] + 0.2  # one thread's CPU time within its wall time
+    assert cpu["process_cpu_ms"] >= cpu["thread_cpu_ms"] - 0.2  # the process's holds the worker thread's
+    if sys.platform == "linux":
+        assert {"involuntary_switches", "voluntary_switches", "minor_faults", "steal_ms", "iowait_ms"} <= set(cpu)
+        assert cpu["steal_ms"] >= 0 and cpu["involuntary_switches"] >= 0
 
 
 def test_unknown_encoding_is_skipped_and_the_node_keeps_running(system, drive):

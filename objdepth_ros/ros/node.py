@@ -55,6 +55,7 @@ from ..runtime.backends import BackendError
 from ..runtime.perception import Perception, PerceptionResult
 from ..viz.colormaps import colorize_depth
 from .factory import can_publish_live, message_class, rclpy_builder
+from .frame_cpu import CpuSample
 from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
 from .params import (
     CAMERA_INFO_INPUT,
@@ -511,6 +512,7 @@ class PerceptionCore:
                     self._warn("error", f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}")
 
     def _handle(self, pair: Pair, queued_at: float) -> None:
+        cpu_before = CpuSample.take()
         t0 = time.perf_counter()
         start = time.monotonic()
         image, K = self._decode(pair)
@@ -544,7 +546,8 @@ class PerceptionCore:
                              "queue_ms": round((start - queued_at) * 1e3, 1),
                              "process_ms": round((t_process - t0) * 1e3, 1),
                              "publish_ms": round((done - t_process) * 1e3, 1),
-                             "stages_ms": {name: round(ms, 1) for name, ms in stages.items()}}
+                             "stages_ms": {name: round(ms, 1) for name, ms in stages.items()},
+                             "cpu": cpu_before.until(CpuSample.take())}  # on the CPU, preempted or stolen
 
     def _publish(self, result: PerceptionResult, image: np.ndarray) -> None:
         pred = result.prediction
