@@ -208,7 +208,7 @@ def accuracy(args: argparse.Namespace) -> list[dict]:
     drives = [list(read_frames(b, require=("image", "camera_info", "objects"))) for b in args.heldout]
     backend = "openvino" if available("openvino") else "torch"  # ObjectNet's outputs agree to 1e-4 on both
     runs = {f"{backend} fp32" + (f", objects every {k}" if k > 1 else ""):
-            make(models, backend, folder if backend != "torch" else None, k, score_threshold=None) for k in (1, 2, 3)}
+            make(models, backend, folder if backend != "torch" else None, k, score_threshold=None) for k in args.every}
     rows = []
     for name, p in runs.items():
         gt, dt, scales, res = [], [], [], []
@@ -245,6 +245,8 @@ def main() -> int:
     ap.add_argument("--checkpoint", type=Path, help="a trained model for the accuracy rows")
     ap.add_argument("--objects-checkpoint", type=Path, help="take ObjectNet from this checkpoint instead")
     ap.add_argument("--heldout", type=Path, nargs="*", default=[], help="held-out drives with ground truth")
+    ap.add_argument("--every", type=int, nargs="+", default=[1, 2, 3],
+                    help="accuracy rows: ObjectNet on every k-th frame for these k (default 1 2 3)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     if not args.speed and not (args.checkpoint and args.heldout):

@@ -20,8 +20,10 @@ Reported per run (JSON to --json and a summary on stdout):
   prepare (the resize), the networks, tracking, publish, and the node's own overhead (decode + resize +
   publish + the rest of the handling) as a share of the frame;
 - the node's own latency (image arrival in the node -> last output published) from ~/status, and for the
-  slowest frame of each status period its parts (pairing, queue, pipeline, publishing) and the longest
-  garbage-collector pause; a worst end-to-end frame whose in-node time is small waited in transport (DDS);
+  slowest frame of each status period its parts (pairing, queue, pipeline, publishing), where its time went
+  (`cpu`: on the worker thread's CPU, preempted, or stolen by the hypervisor; every such frame over 1 s is
+  kept in `slow_frames_in_node`) and the longest garbage-collector pause; a worst end-to-end frame whose
+  in-node time is small waited in transport (DDS);
 - the node's RSS (from /proc) every `--rss-every` s, and its slope (MB/min) by least squares over the second
   half of the run, when start-up allocation is over; with `--online` the fine-tuning's steps, rollbacks and
   swaps.
@@ -272,6 +274,8 @@ def run_soak(args, frames: list[CameraFrame], checkpoint: Path, tmp: Path, trans
                 "in_node_ms_max_per_period": percentiles([s["in_node_ms"] for s in slowest]),
                 "slowest_in_node": max(slowest, key=lambda s: s["in_node_ms"]) if slowest else None,
                 "gc_max_pause_ms": max((s.get("gc_max_pause_ms", 0.0) for s in statuses), default=None),
+                # every period's slowest frame over 1 s, stage by stage and where its time went (its "cpu")
+                "slow_frames_in_node": [s for s in slowest if s["in_node_ms"] > 1000.0],
                 "worst_odom_frames": [{"stamp_ns": s, "latency_ms": round(ms, 1),
                                        "in_node": next((x for x in slowest if x["stamp_ns"] == s), None)}
                                       for s, ms in worst],
