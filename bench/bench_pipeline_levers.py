@@ -104,9 +104,9 @@ class ObjectsEveryK(Perception):
         T[:3, 3] *= self.applied_scale
         return depth, T_raw, move_objects(self.window[-1].objects, T, K, (image.shape[1], image.shape[0]))
 
-    def _scale_from_depth(self, depth, K_net, objects) -> None:  # noqa: ANN001 - Perception's signature
+    def _scale_from_depth(self, depth, K_net, objects, use) -> None:  # noqa: ANN001 - Perception's signature
         if not self._moved:  # moved boxes carry the scale they were moved with: no new measurement
-            super()._scale_from_depth(depth, K_net, objects)
+            super()._scale_from_depth(depth, K_net, objects, use)
 
 
 def make(models: Models, backend: str, folder: Path | None, k: int = 1, parallel: bool = False,
@@ -145,13 +145,17 @@ def summary(results: list[Any]) -> dict[str, Any]:
     return row
 
 
-def fast_variants(paper: Models, drive: list, int8_ok: bool) -> dict[str, Perception]:
-    """config/model_fast.yaml (the lighter ObjectNet) with the paper models' own DepthNet and PoseNet weights, so
-    that only ObjectNet differs: on PyTorch, and with OpenVINO (fp32, and int8 depth + pose)."""
+def fast_variants(paper: Models, drive: list, int8_ok: bool, objects: Path | None) -> dict[str, Perception]:
+    """config/model_fast.yaml (the lighter ObjectNet; trained, from the checkpoint `objects`, if given) with the
+    paper models' own DepthNet and PoseNet weights, so that only ObjectNet differs: on PyTorch, and with
+    OpenVINO (fp32, and int8 depth + pose)."""
     models = build_models(ModelConfig.from_yaml(ROOT / "config" / "model_fast.yaml")).eval()
     models.depth.load_state_dict(paper.depth.state_dict())
     models.pose.load_state_dict(paper.pose.state_dict())
-    models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    if objects is not None:
+        models.objects = load_checkpoint(objects)[0].objects.eval()
+    else:
+        models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
     out = {"fast: torch fp32": make(models, "torch", None)}
     if available("openvino"):
         folder = scratch_folder("bench_levers_fast_")
@@ -170,13 +174,17 @@ def speed(args: argparse.Namespace) -> list[dict]:
     drive = list(generate_drive(config_from_dict({"frames": 16, "camera": {"width": 640, "height": 192}}), 3))
     torch.manual_seed(0)
     models = build_models(config).eval()
-    models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    paper_objects, fast_objects = args.speed_objects or (None, None)
+    if paper_objects is not None:  # trained ObjectNets find as many cars as a real detector (random ones: 40)
+        models.objects = load_checkpoint(paper_objects)[0].objects.eval()
+    else:
+        models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
     folder = scratch_folder("bench_levers_")
     export_onnx(models, folder)
     int8_ok = available("onnxruntime")
     if int8_ok:
         synthetic_int8(folder, drive, "bench_pipeline_levers.py")
-    runs = {**variants(models, folder, int8_ok, 0.5), **fast_variants(models, drive, int8_ok)}
+    runs = {**variants(models, folder, int8_ok, 0.5), **fast_variants(models, drive, int8_ok, fast_objects)}
     results: dict[str, list] = {name: [] for name in runs}
     for p in runs.values():
         p.warm_up()
@@ -242,6 +250,9 @@ def main() -> int:
     ap.add_argument("--speed", action="store_true", help="time the paper networks at 640x192 (random weights)")
     ap.add_argument("--frames", type=int, default=24, help="timed frames per variant (default 24)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--speed-objects", type=Path, nargs=2, metavar=("PAPER", "FAST"),
+                    help="speed: trained ObjectNets (checkpoints of `objdepth train-objects` with the paper's and "
+                         "model_fast.yaml's ObjectNet) instead of random ones, whose 40 boxes a frame inflate tracking")
     ap.add_argument("--checkpoint", type=Path, help="a trained model for the accuracy rows")
     ap.add_argument("--objects-checkpoint", type=Path, help="take ObjectNet from this checkpoint instead")
     ap.add_argument("--heldout", type=Path, nargs="*", default=[], help="held-out drives with ground truth")

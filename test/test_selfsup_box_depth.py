@@ -8,7 +8,14 @@ import pytest
 import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
-from objdepth_ros.selfsup.motion import cuboid_depth, depth_scale_factor, render_cuboids, select_slots
+from objdepth_ros.selfsup.motion import (
+    _pixel_rays,
+    _ray_entry_depth,
+    cuboid_depth,
+    depth_scale_factor,
+    render_cuboids,
+    select_slots,
+)
 from objdepth_ros.synth.config import SynthConfig
 from objdepth_ros.synth.world import generate_drive
 
@@ -126,3 +133,29 @@ def test_render_cuboids_of_the_true_boxes_is_the_rendered_depth_where_a_car_is_i
         assert car.sum() > 0.9 * seen.sum()
         checked += int(car.sum())
     assert checked > 100
+
+
+def _render_every_pixel(L, size, K, height, width):
+    """The z-buffer by brute force: every box tested on every pixel's ray (render_cuboids' reference)."""
+    near = _ray_entry_depth(L[:, None], size[:, None] / 2, _pixel_rays(K, height, width, F64)[None])  # (N, HW)
+    depth, nearest = torch.where(torch.isnan(near), torch.inf, near).min(0)
+    hit = torch.isfinite(depth)
+    return (torch.where(hit, depth, torch.nan).reshape(height, width),
+            torch.where(hit, nearest + 1, 0).reshape(height, width))
+
+
+def test_render_cuboids_tests_each_box_only_where_it_can_be_and_draws_the_same():
+    """Boxes in view, half out of it, beside and behind the camera, and one around it: the windowed z-buffer
+    equals testing every box on every pixel."""
+    g = torch.Generator().manual_seed(3)
+    centres = torch.cat([torch.rand(12, 3, generator=g, dtype=F64) * torch.tensor([40.0, 4.0, 40.0], dtype=F64)
+                         - torch.tensor([20.0, 2.0, 5.0], dtype=F64),
+                         torch.tensor([[0.0, 0.0, 0.5], [9.0, 0.0, 10.0]], dtype=F64)])  # around us; at the edge
+    poses = object_pose(centres, torch.rand(14, generator=g, dtype=F64) * 6.0 - 3.0)
+    size = torch.tensor([[4.0, 1.5, 2.0]], dtype=F64).repeat(14, 1)
+    depth, slot = render_cuboids(poses, size, K, 64, 128)
+    want_depth, want_slot = _render_every_pixel(poses, size, K, 64, 128)
+    assert torch.equal(slot, want_slot)
+    assert torch.equal(torch.isnan(depth), torch.isnan(want_depth))
+    assert torch.equal(depth[slot > 0], want_depth[want_slot > 0])
+    assert (slot > 0).sum() > 500 and len(slot.unique()) > 5  # the check saw several boxes, not an empty image

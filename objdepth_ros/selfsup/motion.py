@@ -34,6 +34,7 @@ the other way round; `loss.scale_detach_objects: false` lets the scale loss reac
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -250,7 +251,7 @@ def _ray_entry_depth(Lp: torch.Tensor, half: torch.Tensor, rays: torch.Tensor) -
     frame; since the rays have z = 1, the ray parameter is the depth."""
     R, c = Lp[..., :3, :3], Lp[..., :3, 3]
     o = -(R.transpose(-1, -2) @ c[..., None])[..., 0]  # camera centre in the box frame
-    d = (R.transpose(-1, -2) @ rays[..., None])[..., 0]
+    d = torch.einsum("...ji,...j->...i", R, rays)  # R^T ray; one matmul when R is one box's (3, 3)
     d = torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
     t1, t2 = (-half - o) / d, (half - o) / d
     near = torch.minimum(t1, t2).amax(-1)
@@ -284,22 +285,52 @@ def cuboid_depth(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, slot_map:
 def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int,
                    width: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The cuboids of one image drawn as a depth map with a z-buffer: (depth (H, W), NaN where no box;
-    slot (H, W) long, i + 1 for the nearest box i a pixel's ray enters, 0 for none). For the runtime's
-    scale from object depth, where no instance masks exist: the nearest box stands in for the mask.
+    slot (H, W) long, i + 1 for the nearest box i a pixel's ray enters, 0 for none; where two boxes are
+    equally near, the first). For the runtime's scale from object depth, where no instance masks exist: the
+    nearest box stands in for the mask.
 
     L (N, 4, 4), size (N, 3) as `cuboid_depth`, K (3, 3) of the (height, width) image.
+
+    Each box's rays are tested only inside the bounding rectangle of its projected corners, where they can
+    meet it (the whole image for a box reaching behind the camera, whose projection is unbounded): the cost
+    follows the boxes' area, not boxes x pixels (40 boxes at 640x192: about 1 s when every box tested every
+    pixel, docs/node.md "A lighter ObjectNet").
     """
-    if L.shape[0] == 0:
-        return (torch.full((height, width), float("nan"), dtype=L.dtype, device=L.device),
-                torch.zeros(height, width, dtype=torch.long, device=L.device))
-    rays = _pixel_rays(K, height, width, L.dtype)  # (HW, 3)
-    near = _ray_entry_depth(L[:, None], size[:, None] / 2, rays[None])  # (N, HW)
-    ordered = torch.where(torch.isnan(near), torch.full_like(near, float("inf")), near)
-    depth, nearest = ordered.min(0)
-    hit = torch.isfinite(depth)
-    depth = torch.where(hit, depth, torch.full_like(depth, float("nan")))
-    slot = torch.where(hit, nearest + 1, torch.zeros_like(nearest))
-    return depth.reshape(height, width), slot.reshape(height, width)
+    depth = torch.full((height, width), float("inf"), dtype=L.dtype, device=L.device)
+    slot = torch.zeros(height, width, dtype=torch.long, device=L.device)
+    if L.shape[0]:
+        rays = _pixel_rays(K, height, width, L.dtype).reshape(height, width, 3)
+        for i, (u0, v0, u1, v1) in enumerate(_ray_windows(L, size, K.to(L.dtype), height, width)):
+            if u1 <= u0 or v1 <= v0:
+                continue
+            near = _ray_entry_depth(L[i], size[i] / 2, rays[v0:v1, u0:u1])
+            here = depth[v0:v1, u0:u1]
+            closer = near < here  # False where the ray misses (NaN)
+            depth[v0:v1, u0:u1] = torch.where(closer, near, here)
+            slot[v0:v1, u0:u1] = torch.where(closer, torch.full_like(slot[v0:v1, u0:u1], i + 1),
+                                             slot[v0:v1, u0:u1])
+    return torch.where(torch.isfinite(depth), depth, torch.full_like(depth, float("nan"))), slot
+
+
+def _ray_windows(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int,
+                 width: int) -> list[tuple[int, int, int, int]]:
+    """Per box, the pixel rectangle (u0, v0, u1, v1), end-exclusive and clipped to the image, outside which no
+    ray meets it: the bounding rectangle of its projected corners, one pixel wider on each side; the whole
+    image when a corner is not in front of the camera."""
+    signs = torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=L.dtype,
+                         device=L.device)
+    corners = (signs[None] * size[:, None] / 2) @ L[:, :3, :3].transpose(-1, -2) + L[:, None, :3, 3]  # (N, 8, 3)
+    z = corners[..., 2]
+    uv = (corners @ K.T)[..., :2] / z.clamp(min=1e-9)[..., None]
+    windows = []
+    for i in range(L.shape[0]):
+        if not bool((z[i] > 1e-6).all()) or not bool(torch.isfinite(uv[i]).all()):
+            windows.append((0, 0, width, height))
+            continue
+        (u_lo, v_lo), (u_hi, v_hi) = uv[i].amin(0).tolist(), uv[i].amax(0).tolist()
+        windows.append((max(0, math.floor(u_lo) - 1), max(0, math.floor(v_lo) - 1),
+                        min(width, math.ceil(u_hi) + 2), min(height, math.ceil(v_hi) + 2)))
+    return windows
 
 
 def select_slots(slot_map: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
