@@ -227,6 +227,28 @@ def test_translation_consistency_finds_the_factor_that_synthesises_the_frame(dri
     assert translation_consistency(x_t, x_s, depth, K, T, np.zeros_like(mask)) is None
 
 
+def test_translation_consistency_on_block_means_finds_the_same_factor_at_a_quarter_of_the_pixels():
+    """perception.consistency_pixels: the paper's 640x192 depth is searched on 2x2 block means (320x96)."""
+    frames = list(generate_drive(config_from_dict({"frames": 6, "camera": {"width": 640, "height": 192}}), 3))
+    prev, cur = frames[3], frames[4]
+    depth = np.nan_to_num(cur.depth, nan=80.0)
+    T = np.linalg.inv(prev.T_odom_camera) @ cur.T_odom_camera
+    T[:3, 3] *= 0.7  # PoseNet 30 % short
+    x_t, x_s = (image_to_tensor(f.image, (640, 192), torch.device("cpu")) for f in (cur, prev))
+    mask = np.ones(depth.shape, bool)
+    for o in cur.objects:
+        x0, y0, x1, y1 = np.asarray(o.box2d).astype(int)
+        mask[max(y0, 0):max(y1 + 1, 0), max(x0, 0):max(x1 + 1, 0)] = False
+    full = translation_consistency(x_t, x_s, depth, cur.K, T, mask)
+    blocks = translation_consistency(x_t, x_s, depth, cur.K, T, mask,
+                                     max_pixels=PerceptionConfig().consistency_pixels)
+    assert full == pytest.approx(1 / 0.7, rel=0.01) and blocks == pytest.approx(1 / 0.7, rel=0.01)
+    assert blocks == pytest.approx(full, rel=0.005)  # 0.5-0.6 % against 0.3-0.4 % off on six pairs here
+    assert translation_consistency(x_t, x_s, depth, cur.K, T, np.zeros_like(mask), max_pixels=32768) is None
+    with pytest.raises(ValueError, match="consistency_pixels"):
+        PerceptionConfig(consistency_pixels=50).validate()
+
+
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):
     p = Oracle(models, PerceptionConfig(max_gap_s=0.5, scale_source="motion"))
     for frame in drive[:5]:

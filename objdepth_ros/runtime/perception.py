@@ -101,6 +101,10 @@ class PerceptionConfig:
     # fit PoseNet's translation to DepthNet's depth of this frame and the previous one before the scale applies,
     # so that the one scale makes depth and odometry metric together (step 4 of the module docstring)
     consistent_translation: bool = True
+    # that fit's photometric search runs on at most this many pixels: images, depth and mask are averaged over
+    # k x k blocks (k the smallest integer that fits) first; 0 = full resolution. The paper's 640x192 depth
+    # searches at 320x96, 4x cheaper (80 -> 20 ms a frame on 2 AVX2 cores; docs/node.md "A lighter ObjectNet")
+    consistency_pixels: int = 32768
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
     backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
@@ -140,6 +144,9 @@ class PerceptionConfig:
             raise ValueError(f"perception.min_object_pixels must be >= 1, got {self.min_object_pixels}")
         if self.max_scale_step <= 1:
             raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
+        if self.consistency_pixels and self.consistency_pixels < MIN_CONSISTENCY_PIXELS:
+            raise ValueError(f"perception.consistency_pixels must be 0 (full resolution) or >= "
+                             f"{MIN_CONSISTENCY_PIXELS}, got {self.consistency_pixels}")
         for name in ("max_gap_s", "static_speed", "min_translation", "camera_height"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"perception.{name} must be positive, got {getattr(self, name)}")
@@ -244,7 +251,7 @@ def _photometric_against(target: torch.Tensor, ssim_weight: float = 0.85) -> Any
 
 def translation_consistency(image_t: torch.Tensor, image_s: torch.Tensor, depth_t: np.ndarray, K: np.ndarray,
                             T: np.ndarray, mask: np.ndarray, around: float = 1.0,
-                            max_step: float = 2.0) -> float | None:
+                            max_step: float = 2.0, max_pixels: int = 0) -> float | None:
     """The factor f on T's translation with which DepthNet's depth of the target frame best synthesises it
     from the source frame: training's photometric error (SSIM + L1, on the grey images) over `mask`,
     minimised over f.
@@ -255,15 +262,23 @@ def translation_consistency(image_t: torch.Tensor, image_s: torch.Tensor, depth_
     the best, then a parabola through the three best), over the `mask` pixels that land in the source image for
     every candidate and whose error at the coarse optimum beats the unwarped source's (Monodepth2's automask:
     sky, and whatever moves with the camera). image_t, image_s (1, 3, H, W) in [0, 1]; depth_t (H, W); K (3, 3)
-    of that size; T (4, 4) = T_t->s. None when fewer than MIN_CONSISTENCY_PIXELS pixels take part.
+    of that size; T (4, 4) = T_t->s. With `max_pixels` > 0 the search runs on k x k block means (k the smallest
+    integer giving at most that many pixels; a block counts in `mask` only when all of it does). None when fewer
+    than MIN_CONSISTENCY_PIXELS pixels take part.
     """
     _, _, h, w = image_t.shape
     target = image_t.float().cpu().mean(1, keepdim=True)
     source = image_s.float().cpu().mean(1, keepdim=True)
     keep = torch.from_numpy(np.ascontiguousarray(mask, dtype=bool))
+    d_t = torch.from_numpy(np.ascontiguousarray(depth_t, dtype=np.float32))[None, None]
+    k = math.ceil(math.sqrt(h * w / max_pixels)) if max_pixels and h * w > max_pixels else 1
+    if k > 1:
+        h, w = h // k, w // k
+        target, source, d_t = (functional.avg_pool2d(v[..., :h * k, :w * k], k) for v in (target, source, d_t))
+        keep = functional.avg_pool2d(keep[None, None, :h * k, :w * k].float(), k)[0, 0] == 1.0
+        K = scale_intrinsics(K, 1.0 / k, 1.0 / k)
     if int(keep.sum()) < MIN_CONSISTENCY_PIXELS:
         return None
-    d_t = torch.from_numpy(np.ascontiguousarray(depth_t, dtype=np.float32))[None, None]
     rotated = torch.from_numpy(T[:3, :3]).float() @ backproject(d_t, torch.from_numpy(np.linalg.inv(K)).float())[0]
     t = torch.from_numpy(T[:3, 3]).float()
     Kt = torch.from_numpy(K).float()[None]
@@ -627,7 +642,7 @@ class Perception:
                     mask[max(0, int(y0 * sy)):max(0, int(math.ceil(y1 * sy))),
                          max(0, int(x0 * sx)):max(0, int(math.ceil(x1 * sx)))] = False
                 f = translation_consistency(x, previous.image, depth, self._depth_intrinsics(depth, K_net), T_raw,
-                                            mask, self.translation_factor, cfg.max_scale_step)
+                                            mask, self.translation_factor, cfg.max_scale_step, cfg.consistency_pixels)
                 if f is not None:
                     self.translation_factor = self._fold(self.translation_factor, f,
                                                          self.counters["translation_updates"])
