@@ -68,7 +68,7 @@ objdepth:
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)
       consistent_translation: true          # fit PoseNet's translation to DepthNet's depth (photometric 1-D search) before the one scale applies
-      consistency_pixels: 32768             # that search runs on at most this many pixels (k x k block means); 0 = full resolution
+      fit_pixels: 32768             # that search runs on at most this many pixels (k x k block means); 0 = full resolution
       speed_filter: 0.5                     # weight of one frame's speed in a track's smoothed speed
     online_finetune:
       enabled: false                        # self-supervised fine-tuning on the live stream, beside inference

@@ -228,7 +228,7 @@ def test_translation_consistency_finds_the_factor_that_synthesises_the_frame(dri
 
 
 def test_translation_consistency_on_block_means_finds_the_same_factor_at_a_quarter_of_the_pixels():
-    """perception.consistency_pixels: the paper's 640x192 depth is searched on 2x2 block means (320x96)."""
+    """perception.fit_pixels: the paper's 640x192 depth is searched on 2x2 block means (320x96)."""
     frames = list(generate_drive(config_from_dict({"frames": 6, "camera": {"width": 640, "height": 192}}), 3))
     prev, cur = frames[3], frames[4]
     depth = np.nan_to_num(cur.depth, nan=80.0)
@@ -241,12 +241,28 @@ def test_translation_consistency_on_block_means_finds_the_same_factor_at_a_quart
         mask[max(y0, 0):max(y1 + 1, 0), max(x0, 0):max(x1 + 1, 0)] = False
     full = translation_consistency(x_t, x_s, depth, cur.K, T, mask)
     blocks = translation_consistency(x_t, x_s, depth, cur.K, T, mask,
-                                     max_pixels=PerceptionConfig().consistency_pixels)
+                                     max_pixels=PerceptionConfig().fit_pixels)
     assert full == pytest.approx(1 / 0.7, rel=0.01) and blocks == pytest.approx(1 / 0.7, rel=0.01)
     assert blocks == pytest.approx(full, rel=0.005)  # 0.5-0.6 % against 0.3-0.4 % off on six pairs here
     assert translation_consistency(x_t, x_s, depth, cur.K, T, np.zeros_like(mask), max_pixels=32768) is None
-    with pytest.raises(ValueError, match="consistency_pixels"):
-        PerceptionConfig(consistency_pixels=50).validate()
+    with pytest.raises(ValueError, match="fit_pixels"):
+        PerceptionConfig(fit_pixels=50).validate()
+
+
+def test_the_scale_from_the_boxes_on_every_other_pixel_is_the_scale_from_every_pixel(models, drive):
+    """perception.fit_pixels: the boxes' depth against a depth map 0.8x too near, on every pixel and on every
+    other pixel of every other row, gives the same scale, 1 / 0.8."""
+    cur = drive[5]
+    depth = (np.nan_to_num(cur.depth, nan=80.0) * 0.8).astype(np.float32)  # (96, 320): 30720 pixels
+    w_in, h_in = models.config.input_size
+    K_net = scale_intrinsics(cur.K, w_in / cur.size[0], h_in / cur.size[1])
+    scales = []
+    for fit_pixels in (0, 8000):  # every pixel; every other one (160x48)
+        p = Perception(models, PerceptionConfig(scale_source="depth", fit_pixels=fit_pixels))
+        p._scale_from_depth(depth, K_net, cur.objects, np.ones(len(cur.objects), bool))
+        assert p.counters["scale_updates"] == 1
+        scales.append(p.scale)
+    assert scales[0] == pytest.approx(1 / 0.8, rel=0.01) and scales[1] == pytest.approx(scales[0], rel=0.01)
 
 
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from objdepth_ros.geometry.cuboid import object_pose
+from objdepth_ros.geometry.intrinsics import scale_intrinsics
 from objdepth_ros.selfsup.motion import (
     _pixel_rays,
     _ray_entry_depth,
@@ -159,3 +160,15 @@ def test_render_cuboids_tests_each_box_only_where_it_can_be_and_draws_the_same()
     assert torch.equal(torch.isnan(depth), torch.isnan(want_depth))
     assert torch.equal(depth[slot > 0], want_depth[want_slot > 0])
     assert (slot > 0).sum() > 500 and len(slot.unique()) > 5  # the check saw several boxes, not an empty image
+
+
+def test_render_cuboids_on_every_other_pixel_is_the_full_render_there():
+    """The runtime's scale fit on every k-th pixel (perception.fit_pixels) renders with K / k: pixel (u, v) of
+    that map is pixel (k u, k v) of the full one, exactly."""
+    poses = object_pose(torch.tensor([[0.0, 0.0, 10.0], [4.0, 0.0, 20.0], [-6.0, 0.5, 14.0]], dtype=F64),
+                        torch.tensor([0.0, 0.7, -1.1], dtype=F64))
+    size = torch.tensor([[4.0, 1.5, 2.0]], dtype=F64).repeat(3, 1)
+    full_depth, full_slot = render_cuboids(poses, size, K, 64, 128)
+    depth, slot = render_cuboids(poses, size, scale_intrinsics(K, 0.5, 0.5), 32, 64)
+    assert torch.equal(slot, full_slot[::2, ::2]) and (slot > 0).sum() > 100
+    torch.testing.assert_close(depth, full_depth[::2, ::2], rtol=1e-12, atol=0.0, equal_nan=True)

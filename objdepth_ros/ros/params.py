@@ -134,7 +134,7 @@ PARAMS: tuple[Param, ...] = (
     Param("perception.min_translation", _P.min_translation, "camera translation below which scale is not updated (m)"),
     Param("perception.consistent_translation", _P.consistent_translation,
           "fit PoseNet's translation to DepthNet's depth (photometric 1-D search) before the one scale applies"),
-    Param("perception.consistency_pixels", _P.consistency_pixels,
+    Param("perception.fit_pixels", _P.fit_pixels,
           "that search runs on at most this many pixels (k x k block means); 0 = full resolution"),
     Param("perception.speed_filter", _P.speed_filter, "weight of one frame's speed in a track's smoothed speed"),
     Param("online_finetune.enabled", _A.enabled, "self-supervised fine-tuning on the live stream, beside inference"),

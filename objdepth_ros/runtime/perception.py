@@ -101,10 +101,11 @@ class PerceptionConfig:
     # fit PoseNet's translation to DepthNet's depth of this frame and the previous one before the scale applies,
     # so that the one scale makes depth and odometry metric together (step 4 of the module docstring)
     consistent_translation: bool = True
-    # that fit's photometric search runs on at most this many pixels: images, depth and mask are averaged over
-    # k x k blocks (k the smallest integer that fits) first; 0 = full resolution. The paper's 640x192 depth
-    # searches at 320x96, 4x cheaper (80 -> 20 ms a frame on 2 AVX2 cores; docs/node.md "A lighter ObjectNet")
-    consistency_pixels: int = 32768
+    # the two fits of a frame run on at most this many pixels (k the smallest integer that fits; 0 = every
+    # pixel): the translation's photometric search on k x k block means, the scale from the boxes' depth on
+    # every k-th pixel of every k-th row. The paper's 640x192 depth fits at 320x96, 4x cheaper (the search
+    # 127 -> 35 ms on 2 AVX2 cores; docs/node.md "A lighter ObjectNet")
+    fit_pixels: int = 32768
     speed_filter: float = 0.5  # weight of one frame's speed in a track's smoothed speed (0..1]
     input_size: tuple[int, int] | None = None  # (w, h) DepthNet/PoseNet input; None = the checkpoint's
     backend: str = "torch"  # torch | onnxruntime | openvino | auto (runtime.backends)
@@ -144,9 +145,9 @@ class PerceptionConfig:
             raise ValueError(f"perception.min_object_pixels must be >= 1, got {self.min_object_pixels}")
         if self.max_scale_step <= 1:
             raise ValueError(f"perception.max_scale_step must be > 1, got {self.max_scale_step}")
-        if self.consistency_pixels and self.consistency_pixels < MIN_CONSISTENCY_PIXELS:
-            raise ValueError(f"perception.consistency_pixels must be 0 (full resolution) or >= "
-                             f"{MIN_CONSISTENCY_PIXELS}, got {self.consistency_pixels}")
+        if self.fit_pixels and self.fit_pixels < MIN_CONSISTENCY_PIXELS:
+            raise ValueError(f"perception.fit_pixels must be 0 (full resolution) or >= "
+                             f"{MIN_CONSISTENCY_PIXELS}, got {self.fit_pixels}")
         for name in ("max_gap_s", "static_speed", "min_translation", "camera_height"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"perception.{name} must be positive, got {getattr(self, name)}")
@@ -249,6 +250,11 @@ def _photometric_against(target: torch.Tensor, ssim_weight: float = 0.85) -> Any
     return pe
 
 
+def fit_factor(pixels: int, max_pixels: int) -> int:
+    """The smallest integer k with pixels / k^2 <= max_pixels (1 when max_pixels is 0: every pixel)."""
+    return math.ceil(math.sqrt(pixels / max_pixels)) if max_pixels and pixels > max_pixels else 1
+
+
 def translation_consistency(image_t: torch.Tensor, image_s: torch.Tensor, depth_t: np.ndarray, K: np.ndarray,
                             T: np.ndarray, mask: np.ndarray, around: float = 1.0,
                             max_step: float = 2.0, max_pixels: int = 0) -> float | None:
@@ -271,7 +277,7 @@ def translation_consistency(image_t: torch.Tensor, image_s: torch.Tensor, depth_
     source = image_s.float().cpu().mean(1, keepdim=True)
     keep = torch.from_numpy(np.ascontiguousarray(mask, dtype=bool))
     d_t = torch.from_numpy(np.ascontiguousarray(depth_t, dtype=np.float32))[None, None]
-    k = math.ceil(math.sqrt(h * w / max_pixels)) if max_pixels and h * w > max_pixels else 1
+    k = fit_factor(h * w, max_pixels)
     if k > 1:
         h, w = h // k, w // k
         target, source, d_t = (functional.avg_pool2d(v[..., :h * k, :w * k], k) for v in (target, source, d_t))
@@ -642,7 +648,7 @@ class Perception:
                     mask[max(0, int(y0 * sy)):max(0, int(math.ceil(y1 * sy))),
                          max(0, int(x0 * sx)):max(0, int(math.ceil(x1 * sx)))] = False
                 f = translation_consistency(x, previous.image, depth, self._depth_intrinsics(depth, K_net), T_raw,
-                                            mask, self.translation_factor, cfg.max_scale_step, cfg.consistency_pixels)
+                                            mask, self.translation_factor, cfg.max_scale_step, cfg.fit_pixels)
                 if f is not None:
                     self.translation_factor = self._fold(self.translation_factor, f,
                                                          self.counters["translation_updates"])
@@ -668,18 +674,24 @@ class Perception:
                           use: np.ndarray) -> None:
         """This frame's scale from the cuboids' depth against DepthNet's on the pixels each box covers (the
         nearest box where two overlap): the median over the objects in `use` of their median ratio, as training's
-        `scale_target: depth` measures it. Every box is drawn, so that one left out still hides what it covers."""
+        `scale_target: depth` measures it. Every box is drawn, so that one left out still hides what it covers.
+        On a depth map over `fit_pixels`, on every k-th pixel of every k-th row (`min_object_pixels` / k^2 each)."""
         cfg = self.config
         if not cfg.scale_correction or not use.any():
             return
-        h, w = depth.shape
         K_d = self._depth_intrinsics(depth, K_net)
+        step = fit_factor(depth.size, cfg.fit_pixels)
+        min_pixels = cfg.min_object_pixels
+        if step > 1:  # pixel (u, v) is the full map's (step u, step v): K scales exactly by 1 / step
+            depth, K_d = depth[::step, ::step], scale_intrinsics(K_d, 1.0 / step, 1.0 / step)
+            min_pixels = -(-min_pixels // step**2)
+        h, w = depth.shape
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
         box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
         slot = select_slots(slot[None], torch.from_numpy(use)[None])[0]
         k, n = depth_scale_factor(torch.from_numpy(depth.astype(np.float64))[None, None], box_depth[None, None],
-                                  slot[None], len(objects), cfg.min_object_pixels)
+                                  slot[None], len(objects), min_pixels)
         if n:
             self._update_scale(float(k))
 
