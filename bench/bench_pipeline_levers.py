@@ -10,13 +10,17 @@ frame each, round after round), so machine load hits them alike:
 - `every k` (k = 2, 3): ObjectNet on every k-th frame only; in between the previous frame's cuboids are moved
   into this frame by the scale-corrected ego-motion (L_t = T_t->s^-1 L_s: right for parked cars, a lag of one
   to k-1 frames of their own motion for moving ones), their 2D boxes re-projected, and the scale is not
-  updated from them (`ObjectsEveryK`, here only: not a node option yet).
+  updated from them (`ObjectsEveryK`, here only: not a node option yet);
+- `fast: ...`: config/model_fast.yaml, the paper's DepthNet and PoseNet (the same weights) with the small
+  ObjectNet, on the same backends.
 
 Speed (`--speed`): the paper networks at 640x192 with random weights (anchors fitted on a synthetic drive),
-synthetic frames; per-stage medians from `PerceptionResult.timings` and the rate from the mean frame time
-(every-k frames alternate between short and long). Accuracy (`--checkpoint CKPT --heldout BAG...`): a trained
-model on held-out drives with ground truth: Car AP|R40 moderate (BEV and 3D at IoU 0.5 and 0.7) over every
-frame, and the scale's stability (std of log scale over the frames after the first ten), for the same k.
+or with trained ObjectNets (`--speed-objects PAPER FAST`: a random detector finds 40 boxes a frame and
+inflates the tracking stage), synthetic frames; per-stage medians from `PerceptionResult.timings` and the
+rate from the mean frame time (every-k frames alternate between short and long). Accuracy (`--checkpoint
+CKPT --heldout BAG...`): a trained model on held-out drives with ground truth: Car AP|R40 moderate (BEV and 3D
+at IoU 0.5 and 0.7) over every frame, and the scale's stability (std of log scale over the frames after the
+first ten), for the k of `--every`.
 
     PYTHONPATH=. OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/bench_pipeline_levers.py --speed --frames 24 \\
         --checkpoint MODEL.pt --heldout bags/test_s101 bags/test_s102 --json OUT.json
@@ -247,7 +251,8 @@ def accuracy(args: argparse.Namespace) -> list[dict]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--speed", action="store_true", help="time the paper networks at 640x192 (random weights)")
+    ap.add_argument("--speed", action="store_true",
+                    help="time the paper networks and model_fast.yaml's at 640x192 (random weights)")
     ap.add_argument("--frames", type=int, default=24, help="timed frames per variant (default 24)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--speed-objects", type=Path, nargs=2, metavar=("PAPER", "FAST"),
