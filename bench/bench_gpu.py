@@ -54,7 +54,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda", help="cuda (default) or cpu")
     ap.add_argument("--size", type=parse_size, default=(640, 192), help="network input WxH (default 640x192)")
-    ap.add_argument("--model", default="paper", choices=("paper", "lite"), help="network config (default paper)")
+    ap.add_argument("--model", default="paper", choices=("paper", "lite", "fast"),
+                    help="network config: config/model_{paper,lite,fast}.yaml (default paper)")
     ap.add_argument("--frames", type=int, default=8, help="synthetic drive frames the pipeline cycles over")
     ap.add_argument("--repeats", type=int, default=30, help="timed calls per row (default 30)")
     ap.add_argument("--warmup", type=int, default=5, help="untimed calls before them (default 5)")
