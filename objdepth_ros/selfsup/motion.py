@@ -251,7 +251,7 @@ def _ray_entry_depth(Lp: torch.Tensor, half: torch.Tensor, rays: torch.Tensor) -
     frame; since the rays have z = 1, the ray parameter is the depth."""
     R, c = Lp[..., :3, :3], Lp[..., :3, 3]
     o = -(R.transpose(-1, -2) @ c[..., None])[..., 0]  # camera centre in the box frame
-    d = torch.einsum("...ji,...j->...i", R, rays)  # R^T ray; one matmul when R is one box's (3, 3)
+    d = (R.transpose(-1, -2) @ rays[..., None])[..., 0]
     d = torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
     t1, t2 = (-half - o) / d, (half - o) / d
     near = torch.minimum(t1, t2).amax(-1)
