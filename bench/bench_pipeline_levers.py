@@ -189,15 +189,21 @@ def speed(args: argparse.Namespace) -> list[dict]:
     if int8_ok:
         synthetic_int8(folder, drive, "bench_pipeline_levers.py")
     runs = {**variants(models, folder, int8_ok, 0.5), **fast_variants(models, drive, int8_ok, fast_objects)}
-    results: dict[str, list] = {name: [] for name in runs}
-    for p in runs.values():
-        p.warm_up()
-    for i in range(args.frames + 3):  # the first three rounds warm up (first frame has no pose)
-        f = drive[i % len(drive)]
-        for name, p in runs.items():
-            r = p.process(f.stamp_ns + i * 10**8, f.image, f.K, f.frame_id)
-            if i >= 3:
-                results[name].append(r)
+    if args.alone:
+        unknown = sorted(set(args.alone) - set(runs))
+        if unknown:
+            raise SystemExit(f"--alone {unknown}: no such variant here; the variants are {sorted(runs)}")
+    blocks = [[name] for name in args.alone] if args.alone else [list(runs)]  # alone: one variant at a time
+    results: dict[str, list] = {}
+    for block, names in enumerate(blocks):
+        for name in names:
+            runs[name].warm_up()
+        for i in range(args.frames + 3):  # the first three rounds warm up (first frame has no pose)
+            f = drive[i % len(drive)]
+            for name in names:
+                r = runs[name].process(f.stamp_ns + (block * 1000 + i) * 10**8, f.image, f.K, f.frame_id)
+                if i >= 3:
+                    results.setdefault(f"{name} (alone, block {block + 1})" if args.alone else name, []).append(r)
     rows = []
     for name, res in results.items():
         row = {"variant": name, "model": "fast" if name.startswith("fast:") else "paper", "input": "640x192",
@@ -258,6 +264,9 @@ def main() -> int:
     ap.add_argument("--speed-objects", type=Path, nargs=2, metavar=("PAPER", "FAST"),
                     help="speed: trained ObjectNets (checkpoints of `objdepth train-objects` with the paper's and "
                          "model_fast.yaml's ObjectNet) instead of random ones, whose 40 boxes a frame inflate tracking")
+    ap.add_argument("--alone", nargs="+", default=[], metavar="VARIANT",
+                    help="speed: time these variants one at a time, each on its own for all frames, in this order "
+                         "(a name twice: twice), as the node runs one pipeline; default: every variant, in turn")
     ap.add_argument("--checkpoint", type=Path, help="a trained model for the accuracy rows")
     ap.add_argument("--objects-checkpoint", type=Path, help="take ObjectNet from this checkpoint instead")
     ap.add_argument("--heldout", type=Path, nargs="*", default=[], help="held-out drives with ground truth")
