@@ -9,6 +9,13 @@ import pytest
 from objdepth_ros.ros.frame_cpu import CpuSample
 
 
+def _spin(seconds: float) -> None:
+    """Keep this thread on the CPU until it has used `seconds` of its own CPU time."""
+    start = time.thread_time()
+    while time.thread_time() - start < seconds:
+        continue
+
+
 def test_sleeping_is_off_the_cpu_and_working_is_on_it():
     before = CpuSample.take()
     time.sleep(0.05)
@@ -16,9 +23,7 @@ def test_sleeping_is_off_the_cpu_and_working_is_on_it():
     assert slept["thread_cpu_ms"] < 25.0  # 50 ms of sleep costs (almost) no CPU time
 
     before = CpuSample.take()
-    start = time.thread_time()
-    while time.thread_time() - start < 0.03:  # 30 ms of this thread's own CPU time
-        pass
+    _spin(0.03)  # 30 ms of this thread's own CPU time
     worked = before.until(CpuSample.take())
     assert worked["thread_cpu_ms"] >= 30.0
     assert worked["process_cpu_ms"] >= worked["thread_cpu_ms"] - 0.2
@@ -28,9 +33,7 @@ def test_the_thread_counts_only_its_own_cpu_time():
     done = threading.Event()
 
     def busy():
-        start = time.thread_time()
-        while time.thread_time() - start < 0.1:
-            pass
+        _spin(0.1)
         done.set()
 
     before = CpuSample.take()

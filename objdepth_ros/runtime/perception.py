@@ -684,7 +684,7 @@ class Perception:
         min_pixels = cfg.min_object_pixels
         if step > 1:  # pixel (u, v) is the full map's (step u, step v): K scales exactly by 1 / step
             depth, K_d = depth[::step, ::step], scale_intrinsics(K_d, 1.0 / step, 1.0 / step)
-            min_pixels = -(-min_pixels // step**2)
+            min_pixels = math.ceil(min_pixels / step**2)
         h, w = depth.shape
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))

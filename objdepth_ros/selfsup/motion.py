@@ -34,12 +34,12 @@ the other way round; `loss.scale_detach_objects: false` lets the scale loss reac
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from ..geometry.camera import pixel_grid
+from ..geometry.cuboid import BOX_CORNER_SIGNS, project_points
 from ..geometry.se3 import invert_transform, rotation_angle
 from .losses import photometric_error
 from .warp import relative_object_transforms, synthesize_view
@@ -316,21 +316,14 @@ def _ray_windows(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: i
                  width: int) -> list[tuple[int, int, int, int]]:
     """Per box, the pixel rectangle (u0, v0, u1, v1), end-exclusive and clipped to the image, outside which no
     ray meets it: the bounding rectangle of its projected corners, one pixel wider on each side; the whole
-    image when a corner is not in front of the camera."""
-    signs = torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=L.dtype,
-                         device=L.device)
-    corners = (signs[None] * size[:, None] / 2) @ L[:, :3, :3].transpose(-1, -2) + L[:, None, :3, 3]  # (N, 8, 3)
-    z = corners[..., 2]
-    uv = (corners @ K.T)[..., :2] / z.clamp(min=1e-9)[..., None]
-    windows = []
-    for i in range(L.shape[0]):
-        if not bool((z[i] > 1e-6).all()) or not bool(torch.isfinite(uv[i]).all()):
-            windows.append((0, 0, width, height))
-            continue
-        (u_lo, v_lo), (u_hi, v_hi) = uv[i].amin(0).tolist(), uv[i].amax(0).tolist()
-        windows.append((max(0, math.floor(u_lo) - 1), max(0, math.floor(v_lo) - 1),
-                        min(width, math.ceil(u_hi) + 2), min(height, math.ceil(v_hi) + 2)))
-    return windows
+    image when a corner is not in front of the camera. Corners from the full pose L, any rotation."""
+    signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=L.dtype, device=L.device)
+    corners = (signs * size[:, None] / 2) @ L[:, :3, :3].transpose(-1, -2) + L[:, None, :3, 3]  # (N, 8, 3)
+    uv = project_points(corners, K)
+    bounded = (corners[..., 2] > 1e-6).all(-1) & torch.isfinite(uv).all(-1).all(-1)
+    lo, hi = (uv.amin(1).floor() - 1).tolist(), (uv.amax(1).ceil() + 2).tolist()
+    return [(max(0, int(a[0])), max(0, int(a[1])), min(width, int(b[0])), min(height, int(b[1]))) if ok
+            else (0, 0, width, height) for a, b, ok in zip(lo, hi, bounded.tolist())]
 
 
 def select_slots(slot_map: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
