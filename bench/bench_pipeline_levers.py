@@ -94,19 +94,19 @@ class ObjectsEveryK(Perception):
         self._frame = 0
         self._moved = False
 
-    def networks(self, x, previous, image, K, timings):  # noqa: ANN001, ANN201 - Perception.networks' signature
+    def networks(self, x, previous, image, K, timings, image_size=None):  # noqa: ANN001, ANN201 - Perception.networks' signature
         self._moved = previous is not None and self._frame % self.k != 0 and bool(self.window)
         self._frame += 1
         if not self._moved:
-            return super().networks(x, previous, image, K, timings)
+            return super().networks(x, previous, image, K, timings, image_size)
         self.config.objects = False  # depth and pose only (in their lanes, if on)
         try:
-            depth, T_raw, _ = super().networks(x, previous, image, K, timings)
+            depth, T_raw, _ = super().networks(x, previous, image, K, timings, image_size)
         finally:
             self.config.objects = True
         T = T_raw.copy()
         T[:3, 3] *= self.applied_scale
-        return depth, T_raw, move_objects(self.window[-1].objects, T, K, (image.shape[1], image.shape[0]))
+        return depth, T_raw, move_objects(self.window[-1].objects, T, K, image_size or (image.shape[1], image.shape[0]))
 
     def _scale_from_depth(self, depth, K_net, objects, use) -> None:  # noqa: ANN001 - Perception's signature
         if not self._moved:  # moved boxes carry the scale they were moved with: no new measurement

@@ -143,7 +143,7 @@ class HalfScaleOracle(Perception):
         T[:3, 3] *= 0.5
         return T
 
-    def _objects(self, image, K):
+    def _objects(self, image, K, image_size):
         return [dataclasses.replace(o, track_id=-1, moving=None) for o in self.cur.objects if 2 < o.center[2] < 60]
 
 

@@ -73,7 +73,7 @@ class Oracle(Perception):
         T[:3, 3] *= self.pose_scale
         return T
 
-    def _objects(self, image, K):
+    def _objects(self, image, K, image_size):
         return [dataclasses.replace(o, track_id=-1, moving=None) for o in visible(self.cur.objects)]
 
 
@@ -302,6 +302,36 @@ def test_real_networks_give_depth_in_range_at_the_network_size_with_scaled_K(mod
     r = p.process(frame.stamp_ns + 100_000_000, frame.image, frame.K, "cam")
     np.testing.assert_allclose(r.prediction.K, K_net, rtol=1e-12)
     assert r.T_t_to_s is not None and p.counters["size_changes"] == 1
+
+
+def test_a_large_frame_is_shrunk_once_so_it_gives_its_shrunk_copys_prediction_in_its_own_pixels(drive):
+    """A frame 2.5 times ObjectNet's input is resized to that input once and DepthNet's input from it, so it
+    predicts exactly what the pre-shrunk frame (K scaled) does: the same depth, odometry and cuboids, with the
+    2D boxes in the large frame's pixels. (Resized straight to DepthNet's input, its depth would differ.)"""
+    config = dataclasses.replace(LITE, objects=dataclasses.replace(LITE.objects, input_size=(320, 96))).validate()
+    torch.manual_seed(0)
+    two_sizes = build_models(config)  # ObjectNet at twice DepthNet's 160x64, as in the demo's models
+    two_sizes.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    objects_size = config.objects_input_size
+    large_size = (objects_size[0] * 5 // 2, objects_size[1] * 5 // 2)
+    runs = {}
+    for name in ("large", "shrunk"):
+        p = Perception(two_sizes, PerceptionConfig(score_threshold=0.0))
+        for frame in drive[:3]:
+            image = cv2.resize(frame.image, large_size, interpolation=cv2.INTER_CUBIC)
+            K = scale_intrinsics(frame.K, 2.5, 2.5)
+            if name == "shrunk":
+                image = cv2.resize(image, tuple(objects_size), interpolation=cv2.INTER_AREA)
+                K = frame.K
+            r = p.process(frame.stamp_ns, image, K, "cam")
+        runs[name] = r.prediction
+    large, shrunk = runs["large"], runs["shrunk"]
+    np.testing.assert_array_equal(large.depth, shrunk.depth)
+    np.testing.assert_allclose(large.T_odom_camera, shrunk.T_odom_camera, atol=1e-9)
+    assert len(large.objects) == len(shrunk.objects) > 0
+    for a, b in zip(large.objects, shrunk.objects):
+        np.testing.assert_allclose(a.center, b.center, rtol=1e-9)
+        np.testing.assert_allclose(a.box2d, b.box2d * 2.5, rtol=1e-9)
 
 
 def test_depth_and_pose_only_and_bf16_channels_last(models, drive):

@@ -11,6 +11,7 @@ the bindings stays in the factory, so bag files and live topics carry identical 
 from __future__ import annotations
 
 import array
+import copy
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
@@ -125,6 +126,14 @@ class RosbagsFactory:
         return np.asarray(values, dtype=np.float64).reshape(-1).copy()
 
 
+def _variant(template: Any, **fields: Any) -> Any:
+    """A shallow copy of message `template` with `fields` replaced (any binding: rclpy or rosbags)."""
+    msg = copy.copy(template)
+    for name, value in fields.items():
+        setattr(msg, name, value)
+    return msg
+
+
 class MessageBuilder:
     """Builds every message the project publishes or records, through one `MessageFactory`."""
 
@@ -225,33 +234,35 @@ class MessageBuilder:
         from ..geometry.cuboid import BOX_EDGES, box_corners
 
         speeds = speeds or {}
-        identity = self._quaternion((0.0, 0.0, 0.0, 1.0))
+        identity = self.make("geometry_msgs/msg/Pose", orientation=self._quaternion((0.0, 0.0, 0.0, 1.0)))
         markers = [self.make("visualization_msgs/msg/Marker", header=header, ns=ns, id=0, action=MARKER_DELETEALL,
-                             pose=self.make("geometry_msgs/msg/Pose", orientation=identity))]
+                             pose=identity)]
+        if not objects:
+            return self.make("visualization_msgs/msg/MarkerArray", markers=markers)
+        # One template per marker kind, shallow-copied per object with only its own fields replaced: a message
+        # constructor builds every default sub-message first (about 20 us a Marker in rclpy), a copy does not.
+        # The shared sub-messages (header, identity pose, scale, white) are never modified.
+        cuboid = self.make("visualization_msgs/msg/Marker", header=header, ns=f"{ns}/cuboids", type=MARKER_LINE_LIST,
+                           action=MARKER_ADD, pose=identity, scale=self._vector3((line_width, 0.0, 0.0)))
+        text = self.make("visualization_msgs/msg/Marker", header=header, ns=f"{ns}/labels",
+                         type=MARKER_TEXT_VIEW_FACING, action=MARKER_ADD, scale=self._vector3((0.0, 0.0, text_height)),
+                         color=self.make("std_msgs/msg/ColorRGBA", r=1.0, g=1.0, b=1.0, a=1.0))
+        order = [c for edge in BOX_EDGES for c in edge]
+        every_corner = box_corners(np.stack([o.center for o in objects]), np.stack([o.size for o in objects]),
+                                   np.array([o.rotation_y for o in objects], dtype=np.float64)).tolist()
         for i, obj in enumerate(objects):
             r, g, b = class_colour_unit(obj.class_name)  # the pictures' colours (class_colours)
-            corners = box_corners(obj.center, obj.size, obj.rotation_y)
-            markers.append(self.make(
-                "visualization_msgs/msg/Marker", header=header, ns=f"{ns}/cuboids", id=i, type=MARKER_LINE_LIST,
-                action=MARKER_ADD, pose=self.make("geometry_msgs/msg/Pose", orientation=identity),
-                scale=self._vector3((line_width, 0.0, 0.0)),
-                color=self.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0),
-                points=[self.point(corners[c]) for edge in BOX_EDGES for c in edge],
-            ))
+            corners = [self.point(c) for c in every_corner[i]]
+            markers.append(_variant(cuboid, id=i, color=self.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0),
+                                    points=[corners[c] for c in order]))
             label = f"{obj.class_name} #{int(obj.track_id)}"
             if obj.moving is not None:
                 label += " moving" if obj.moving else " static"
             if int(obj.track_id) in speeds:
                 label += f" {speeds[int(obj.track_id)]:.1f} m/s"
             above = np.asarray(obj.center, dtype=np.float64) - [0.0, obj.size[1] / 2 + text_height, 0.0]
-            markers.append(self.make(
-                "visualization_msgs/msg/Marker", header=header, ns=f"{ns}/labels", id=i, type=MARKER_TEXT_VIEW_FACING,
-                action=MARKER_ADD,
-                pose=self.make("geometry_msgs/msg/Pose", position=self.point(above), orientation=identity),
-                scale=self._vector3((0.0, 0.0, text_height)),
-                color=self.make("std_msgs/msg/ColorRGBA", r=1.0, g=1.0, b=1.0, a=1.0),
-                text=label,
-            ))
+            markers.append(_variant(text, id=i, text=label, pose=self.make(
+                "geometry_msgs/msg/Pose", position=self.point(above), orientation=identity.orientation)))
         return self.make("visualization_msgs/msg/MarkerArray", markers=markers)
 
     # ------------------------------------------------------------------------------------ motion

@@ -2,7 +2,8 @@
 
 One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
 
-1. the image is resized to the networks' input sizes (K rescaled with it);
+1. the image is resized to the networks' input sizes (K rescaled with it): a frame larger than ObjectNet's
+   input is shrunk to it once, and DepthNet's input from that (`objects_image`);
 2. DepthNet gives metric depth for the frame, PoseNet the camera motion T_t->s from this frame (t) to the
    previous one (s), ObjectNet the 3D cuboids (one after the other, or side by side on shares of the CPU
    threads: `parallel_networks`, runtime.parallel);
@@ -206,6 +207,11 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int], device: torch.devi
         image = cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
     t = torch.from_numpy(np.ascontiguousarray(image)).to(device)
     return t.permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
+
+
+def _covers(image: np.ndarray, size: tuple[int, int]) -> bool:
+    """True when `image` (H, W, 3) is at least `size` = (w, h) in both directions (resizing to it shrinks)."""
+    return image.shape[1] >= size[0] and image.shape[0] >= size[1]
 
 
 def check_input(image: Any, K: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -440,15 +446,19 @@ class Perception:
     # ---------------------------------------------------------------------------------------- networks
 
     def networks(self, x: torch.Tensor, previous: torch.Tensor | None, image: np.ndarray, K: np.ndarray,
-                 timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray | None, list[ObjectBox]]:
+                 timings: dict[str, float], image_size: tuple[int, int] | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray | None, list[ObjectBox]]:
         """One frame's network outputs: depth of `x`, T_t->s to `previous` (None without one), and the cuboids
-        of `image` (the camera image, K its intrinsics) when objects are on; one after the other, or side by
-        side in the lanes (parallel_networks). `timings` gets each network's milliseconds."""
+        of `image` when objects are on; one after the other, or side by side in the lanes (parallel_networks).
+        `image` is the camera image or its resize for ObjectNet (`objects_image`); K and `image_size` (width,
+        height; default `image`'s) are the camera image's, so that boxes come out in its pixels. `timings`
+        gets each network's milliseconds."""
+        image_size = image_size or (image.shape[1], image.shape[0])
         jobs: dict[str, Any] = {"depth": lambda: self._depth(x)}
         if previous is not None:
             jobs["pose"] = lambda: self._pose(previous, x)
         if self.config.objects:
-            jobs["objects"] = lambda: self._objects(image, K)
+            jobs["objects"] = lambda: self._objects(image, K, image_size)
         timings.update(depth=0.0, pose=0.0, objects=0.0)
         if self.parallel and self._lanes is not None:
             out = self._lanes.run(jobs, timings)
@@ -480,8 +490,9 @@ class Perception:
             )
         return T[0].double().cpu().numpy()
 
-    def _objects(self, image: np.ndarray, K: np.ndarray) -> list[ObjectBox]:
-        """Cuboids in the camera frame; box2d in pixels of `image` (the camera image as received)."""
+    def _objects(self, image: np.ndarray, K: np.ndarray, image_size: tuple[int, int]) -> list[ObjectBox]:
+        """Cuboids in the camera frame; box2d in pixels of the camera image (`image_size`, intrinsics K), of
+        which `image` is the camera image itself or its resize for ObjectNet."""
         x = image_to_tensor(image, self.objects_input_size, self.device)
         if self.engine is not None:
             cls, box2d, box3d = (torch.from_numpy(a) for a in self.engine.objects(x.cpu().numpy()))
@@ -490,9 +501,16 @@ class Perception:
         else:
             with inference(self.precision, self.device):
                 out = self.models.objects(prepare_input(x, self.channels_last))
-        size = (image.shape[1], image.shape[0])
-        objects = self.models.objects.decode(out, K, size, score_thresh=self.config.score_threshold)[0].objects
+        objects = self.models.objects.decode(out, K, image_size, score_thresh=self.config.score_threshold)[0].objects
         return self._valid_objects(objects)
+
+    def objects_image(self, image: np.ndarray) -> np.ndarray:
+        """The camera image resized once to ObjectNet's input when it is at least that large (objects on), else
+        the image itself. The depth input is resized from it when it covers that too, so a large frame is
+        shrunk once, not once per network (docs/node.md "Real image sizes" has the cost)."""
+        if not self.config.objects or not _covers(image, self.objects_input_size):
+            return image
+        return cv2.resize(image, tuple(self.objects_input_size), interpolation=cv2.INTER_AREA)
 
     def _valid_objects(self, objects: list[ObjectBox]) -> list[ObjectBox]:
         """Drop (and count) cuboids with non-finite or non-positive geometry: they would poison tracking."""
@@ -526,12 +544,14 @@ class Perception:
             timings[name] = (now - start) * 1e3
             return now
 
-        x = image_to_tensor(image, self.input_size, self.device)
+        objects_image = self.objects_image(image)
+        x = image_to_tensor(objects_image if _covers(objects_image, self.input_size) else image, self.input_size,
+                            self.device)
         K_net = scale_intrinsics(K, self.input_size[0] / size[0], self.input_size[1] / size[1])
         t = lap("prepare", t0)
         previous = self.window[-1] if self.window else None
-        depth, T_raw, objects = self.networks(x, previous.image if previous is not None else None, image, K,
-                                              timings)
+        depth, T_raw, objects = self.networks(x, previous.image if previous is not None else None, objects_image, K,
+                                              timings, size)
         t = time.perf_counter()
         net_depth = depth
         if previous is not None:
