@@ -3,7 +3,8 @@
 `objdepth_node` runs in its own process, as on a robot; this process is the independent camera client. It
 publishes frames (image + CameraInfo, sensor-data QoS, stamped with the wall clock at publish time) at
 `--rate` Hz, with bursts at `--burst-rate` Hz for `--burst-s` seconds every `--burst-every` seconds, and
-receives ~/odom and ~/depth/image (reliable, as RViz subscribes) and ~/status.
+receives ~/odom and ~/depth/image (reliable, as RViz subscribes) and ~/status; with `--view` it also
+subscribes to ~/depth_colormap and ~/objects/markers, which the node builds only while someone listens.
 
 Frames: synthetic 640x192 renders by default; `--kitti ROOT` plays a real KITTI raw drive
 (ROOT/YYYY_MM_DD/<drive>_sync/image_02, K from the day's calib_cam_to_cam.txt) forwards then backwards, so
@@ -203,6 +204,10 @@ def run_soak(args, frames: list[CameraFrame], checkpoint: Path, tmp: Path, trans
                                          on_out("depth"), RELIABLE)
             listener.create_subscription(message_class("std_msgs/msg/String"), "/objdepth/status",
                                          lambda m: statuses.append(json.loads(m.data)), RELIABLE)
+            if args.view:  # as RViz would: the node builds these only while someone subscribes
+                for topic, msgtype in (("depth_colormap", "sensor_msgs/msg/Image"),
+                                       ("objects/markers", "visualization_msgs/msg/MarkerArray")):
+                    listener.create_subscription(message_class(msgtype), f"/objdepth/{topic}", lambda m: None, RELIABLE)
             end = time.monotonic() + 180
             while not statuses:  # the node is up, warmed and its writers match ours
                 if node.poll() is not None or time.monotonic() > end:
@@ -260,7 +265,7 @@ def run_soak(args, frames: list[CameraFrame], checkpoint: Path, tmp: Path, trans
             processed = last["processed"] - statuses[first_status - 1]["processed"]
             result = {
                 "size": list(size), "transport": transport, "image_kB": round(image_bytes / 1e3, 1),
-                "frames": "kitti" if args.kitti else "synthetic", "online_finetune": args.online,
+                "frames": "kitti" if args.kitti else "synthetic", "online_finetune": args.online, "viewed": args.view,
                 "minutes": args.minutes, "rate_hz": args.rate,
                 "burst": [args.burst_rate, args.burst_s, args.burst_every],
                 "sent": len(sent), "received_odom": len(lat["odom"]), "received_depth": len(lat["depth"]),
@@ -315,6 +320,9 @@ def main() -> int:
     ap.add_argument("--transport", nargs="+", default=["raw"], choices=TRANSPORTS,
                     help="raw Image, or CompressedImage jpeg / png; one soak each")
     ap.add_argument("--online", action="store_true", help="the node fine-tunes online (online_finetune.enabled)")
+    ap.add_argument("--view", action="store_true",
+                    help="also subscribe to ~/depth_colormap and ~/objects/markers, as RViz would (the node builds "
+                         "them only for a subscriber)")
     ap.add_argument("--node-arg", action="append", default=[], metavar="-p NAME:=VALUE",
                     help="extra --ros-args for the node, e.g. --node-arg=-p --node-arg=output_reliability:=best_effort")
     ap.add_argument("--domain", type=int, default=(os.getpid() % 100) + 120)

@@ -140,6 +140,59 @@ def system(checkpoint):
             node.close()
 
 
+def test_views_are_built_only_while_someone_subscribes_to_them(checkpoint, drive):
+    """Colormap, markers and points are built lazily (as camera drivers publish): with only depth and odometry
+    subscribed, none is made; once a markers subscriber appears, markers arrive for the next frames."""
+    with RosSession(domain_id=DOMAIN, threads=4) as ros:
+        node = ros.add(PerceptionNode(context=ros.context, cli_args=REMAPS,
+                                      parameter_overrides=_overrides(checkpoint, **{"publish.points": True})))
+        try:
+            built = {"colormap": 0, "markers": 0, "points": 0}
+
+            def counting(name, real, counts=lambda *a: True):
+                def wrapper(*args, **kwargs):
+                    built[name] += bool(counts(*args))
+                    return real(*args, **kwargs)
+                return wrapper
+
+            node.build.marker_array = counting("markers", node.build.marker_array)
+            node.build.point_cloud2 = counting("points", node.build.point_cloud2)
+            node.build.image = counting("colormap", node.build.image, lambda arr, encoding, *rest: encoding == "rgb8")
+            listen = ros.node("listener")
+            got = {"depth/image": [], "odom": [], "objects/markers": []}
+            for key, msgtype in (("depth/image", "sensor_msgs/msg/Image"), ("odom", "nav_msgs/msg/Odometry")):
+                listen.create_subscription(message_class(msgtype), f"/objdepth/{key}", got[key].append, RELIABLE)
+            camera = Camera(ros.node("camera"))
+            camera.wait_matched()
+            for frame in drive[:3]:
+                camera.send(frame)
+                time.sleep(0.05)
+            _wait_counter(node, "processed", 3)
+            assert _wait_len(got["depth/image"], 3) and _wait_len(got["odom"], 3)
+            assert built == {"colormap": 0, "markers": 0, "points": 0}
+            listen.create_subscription(message_class("visualization_msgs/msg/MarkerArray"), "/objdepth/objects/markers",
+                                       got["objects/markers"].append, RELIABLE)
+            end = time.monotonic() + 20
+            while node.pubs["markers"].get_subscription_count() == 0:
+                assert time.monotonic() < end, "the markers subscriber was not matched"
+                time.sleep(0.02)
+            for frame in drive[3:6]:
+                camera.send(frame)
+                time.sleep(0.05)
+            _wait_counter(node, "processed", 6)
+            assert _wait_len(got["objects/markers"], 3)
+            assert built["markers"] == 3 and built["colormap"] == 0 and built["points"] == 0
+        finally:
+            node.close()
+
+
+def _wait_len(items, n, timeout=20.0):
+    end = time.monotonic() + timeout
+    while len(items) < n and time.monotonic() < end:
+        time.sleep(0.02)
+    return len(items) >= n
+
+
 def test_frames_in_give_depth_info_markers_and_odometry_with_the_input_header(system, drive):
     ros, make, camera, out = system
     node = make(**{"publish.points": True})

@@ -557,15 +557,15 @@ class PerceptionCore:
         pubs["depth"].publish(b.image(pred.depth, "32FC1", header))
         pubs["info"].publish(b.camera_info(pred.K, w, h, header))
         colormap = None
-        if pubs["colormap"] is not None:  # (recorded too, then)
+        if self._viewed("colormap") or (pubs["colormap"] is not None and self.recorder is not None):
             colormap = colorize_depth(pred.depth, self.perception.models.config.max_depth)
             pubs["colormap"].publish(b.image(colormap, "rgb8", header))
-        if pubs["markers"] is not None:
+        if self._viewed("markers"):
             pubs["markers"].publish(b.marker_array(pred.objects, header, speeds=result.speeds))
-        if pubs["objects"] is not None:
+        if self._viewed("objects"):
             pubs["objects"].publish(b.detection3d_array(pred.objects, header))
         self._publish_motion(result)
-        if pubs["points"] is not None:
+        if self._viewed("points"):
             pubs["points"].publish(self._points(pred.depth, pred.K, image, header))
         if self.recorder is not None:
             try:
@@ -574,6 +574,13 @@ class PerceptionCore:
             except ValueError as exc:  # stamps going backwards cannot go into one bag
                 self.counters["record_skipped"] += 1
                 self._warn("record", f"not recorded: {exc}")
+
+    def _viewed(self, name: str) -> bool:
+        """Whether the views of a frame (colormap, markers, detections, points) have a subscriber now: they are
+        only built then, as a camera driver publishes lazily, so that a robot without RViz attached does not
+        pay for them (about 2.5 ms a frame). Depth, its camera_info and the odometry always go out."""
+        pub = self.pubs[name]
+        return pub is not None and pub.get_subscription_count() > 0
 
     def _publish_motion(self, result: PerceptionResult) -> None:
         """~/odom of base_frame in odom_frame (REP 105), /tf odom -> base and the mount on /tf_static."""
