@@ -11,7 +11,8 @@ objdepth:
     checkpoint: ""                          # model checkpoint file (objdepth train output); required
     device: "cpu"                           # cpu | cuda | auto (cuda when available)
     precision: "auto"                       # auto | fp32 | bf16 | fp16 (GPU) (auto: bf16 only where native and faster); empty = the checkpoint's
-    backend: "torch"                        # torch | onnxruntime | openvino | auto (times the installed ones at start-up)
+    backend: "torch"                        # torch | onnxruntime | openvino | auto (times the installed ones at start-up;
+                                            # torch while online_finetune.enabled: docs/node.md)
     onnx_dir: ""                            # objdepth export output for the ONNX backends; empty = export into ~/.cache/objdepth_ros
     int8: false                             # ONNX backends: int8 DepthNet/PoseNet of objdepth export --int8
     parallel_networks: "auto"               # auto | on | off: networks side by side on shares of the threads (auto: off in the node: side by side stalled live frames)

@@ -503,3 +503,19 @@ def test_onnx_backend_runs_and_falls_back_to_torch_when_it_cannot(system, drive,
     _wait_counter(node, "processed", 3)
     d = np.frombuffer(bytes(out.wait("depth/image", 3)[0].data), np.float32)
     assert np.isfinite(d).all() and node.counters["errors"] == 0
+
+
+def test_auto_backend_runs_torch_while_fine_tuning_online_and_says_why(system, drive, tmp_path, monkeypatch):
+    """`backend: auto` times the backends on the networks alone at start-up, which cannot see the background
+    re-export that every fine-tuning weight swap costs an ONNX backend; with fine-tuning on it runs torch."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # should anything export, not into ~/.cache
+    ros, make, camera, out = system
+    node = make(backend="auto", **{"online_finetune.enabled": True,
+                                   "online_finetune.checkpoint_path": str(tmp_path / "ft.pt")})
+    choice = node.perception.backend_choice
+    assert choice.backend == "torch" and node.perception.engine is None
+    assert "fine-tuning" in choice.reason and "backend explicitly" in choice.reason
+    assert not (tmp_path / "cache").exists()  # nothing was exported or timed
+    camera.wait_matched()
+    camera.send(drive[0])
+    _wait_counter(node, "processed", 1)

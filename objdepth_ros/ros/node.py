@@ -51,7 +51,7 @@ from ..msgs.convert import (
     stamp_to_ns,
 )
 from ..runtime.adapter import OnlineAdapter
-from ..runtime.backends import BackendError
+from ..runtime.backends import BackendChoice, BackendError
 from ..runtime.perception import Perception, PerceptionResult
 from ..viz.colormaps import colorize_depth
 from .factory import can_publish_live, message_class, rclpy_builder
@@ -94,6 +94,10 @@ OUTPUTS: dict[str, tuple[str, str, str | None]] = {
 # stalled 1-2 % of the frames for 1-3.7 s (the same frames offline never over 112 ms) and gave fewer frames out
 LIVE_PARALLEL = ("auto in the live node: side by side stalled frames for seconds beside DDS and the camera "
                  "(docs/node.md, \"Real image sizes\"); parallel_networks: on to use it")
+FINETUNE_AUTO = ("auto with online fine-tuning: every weight swap re-exports the ONNX networks in the background, "
+                 "and beside the fine-tuning that cost 2.4x the output rate (2.75 against 6.64 Hz, 64 frames over 1 s "
+                 "against 0, at 1242x375 on 2 AVX2 cores; docs/node.md \"Backends beside online fine-tuning\"); set "
+                 "backend explicitly to use another")
 FASTDDS_DEFAULT_SEGMENT_BYTES = 512 * 1024  # Fast DDS's default shared-memory segment (SharedMemTransportDescriptor)
 FASTDDS_PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
@@ -232,6 +236,9 @@ class PerceptionCore:
         """The checkpoint's Perception on the configured backend; one that cannot run here (not installed, ONNX
         files of other weights or size) falls back to torch with a warning rather than not starting."""
         config = perception_config(p)
+        finetune_auto = config.backend == "auto" and bool(p["online_finetune.enabled"])
+        if finetune_auto:  # the start-up timing cannot see the re-exports that fine-tuning's swaps cost (FINETUNE_AUTO)
+            config.backend = "torch"
         live_auto = config.parallel_networks == "auto"
         if live_auto:  # the start-up timing runs the networks alone, not beside DDS and a camera (LIVE_PARALLEL)
             config.parallel_networks = "off"
@@ -245,6 +252,8 @@ class PerceptionCore:
             perception = Perception.from_checkpoint(p["checkpoint"], config)
         if live_auto:
             perception.parallel_reason = LIVE_PARALLEL
+        if finetune_auto:
+            perception.backend_choice = BackendChoice("torch", FINETUNE_AUTO)
         return perception
 
     def _activate(self, worker_thread: bool) -> None:

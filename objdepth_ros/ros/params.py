@@ -48,7 +48,8 @@ PARAMS: tuple[Param, ...] = (
           "natively and faster; empty = the checkpoint's setting"),
     Param("backend", "torch",
           "torch | onnxruntime | openvino | auto: what runs the networks; auto times the installed ones on a few "
-          "frames at start-up (cached per CPU model and weights) and logs its choice; a backend that cannot run "
+          "frames at start-up (cached per CPU model and weights) and logs its choice, and runs torch while "
+          "online_finetune.enabled (each weight swap re-exports an ONNX backend); a backend that cannot run "
           "falls back to torch with a warning"),
     Param("onnx_dir", "", "objdepth export output for the onnxruntime / openvino backends; empty = export into "
           "~/.cache/objdepth_ros/onnx at start-up"),
