@@ -508,7 +508,8 @@ class Perception:
         """The camera image resized once to ObjectNet's input when it is at least that large (objects on), else
         the image itself. The depth input is resized from it when it covers that too, so a large frame is
         shrunk once, not once per network (docs/node.md "Real image sizes" has the cost)."""
-        if not self.config.objects or not _covers(image, self.objects_input_size):
+        if not self.config.objects or not _covers(image, self.objects_input_size) \
+                or (image.shape[1], image.shape[0]) == tuple(self.objects_input_size):
             return image
         return cv2.resize(image, tuple(self.objects_input_size), interpolation=cv2.INTER_AREA)
 
