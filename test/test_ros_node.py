@@ -7,7 +7,6 @@ fine-tuning, the params file, recording and a clean Ctrl-C.
 
 from __future__ import annotations
 
-import array
 import dataclasses
 import json
 import os
@@ -264,45 +263,6 @@ def test_compressed_images_are_decoded_on_the_compressed_topic(system, drive, ho
     camera.info.publish(camera.b.camera_info(frame.K, *frame.size, header))
     (depth,) = out.wait("depth/image", 1)
     assert _ns(depth.header) == frame.stamp_ns and (depth.width, depth.height) == NET
-
-
-def test_a_compressed_frame_arriving_while_the_worker_is_busy_is_decoded_ahead_and_used(checkpoint, drive):
-    """The next frame's decode overlaps the current frame's networks: a compressed frame that arrives while the
-    worker is busy and nothing waits is decoded on arrival, and the worker uses that image (and reports the
-    decode as `decode_ahead`, not in its own `decode`); a frame behind another waits undecoded, as does one
-    arriving at an idle worker, and a frame that cannot be decoded is left to the worker to report."""
-    with RosSession(domain_id=DOMAIN, threads=2) as ros:
-        node = ros.add(PerceptionNode(context=ros.context, worker_thread=False, cli_args=REMAPS,
-                                      parameter_overrides=_overrides(checkpoint, image_transport="compressed")))
-        try:
-            b = rclpy_builder()
-
-            def pair(frame, data=None):
-                header = b.header(frame.stamp_ns, frame.frame_id)
-                msg = b.compressed_image(frame.image, header, "png")
-                if data is not None:
-                    msg.data = data
-                return Pair(frame.stamp_ns, msg, b.camera_info(frame.K, *frame.size, header), frame.stamp_ns)
-
-            first, second, idle = pair(drive[0]), pair(drive[1]), pair(drive[2])
-            with node._busy:  # the worker is running the networks on an earlier frame
-                node._enqueue([first])
-                node._enqueue([second])  # behind `first`: it may be dropped before its turn
-            node._enqueue([idle])  # the worker is idle: it decodes the frame itself, at once
-            (p1, t1, ahead1), (p2, _, ahead2), (_, _, ahead3) = node._queue
-            assert p1 is first and ahead1 is not None and ahead2 is None and ahead3 is None
-            image, K = node._decode(first)
-            np.testing.assert_array_equal(ahead1[0], image)
-            np.testing.assert_array_equal(ahead1[1], K)
-            node._queue.clear()
-            node._handle(p1, t1, ahead1)
-            stages = node.stage_ms[-1][1]
-            assert stages["decode_ahead"] == ahead1[2] > 0 and stages["decode"] < ahead1[2]
-            with node._busy:
-                node._enqueue([pair(drive[3], data=array.array("B", b"not an image"))])
-            assert node._queue[0][2] is None  # left to the worker, which counts it as bad input
-        finally:
-            node.close()
 
 
 @pytest.mark.parametrize("fmt, reduce, shape", [("jpeg", True, (96, 320, 3)), ("jpeg", False, (192, 640, 3)),

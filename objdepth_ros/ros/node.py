@@ -152,7 +152,7 @@ class PerceptionCore:
         self._busy = threading.Lock()  # held by the worker while it handles a frame
         self._cond = threading.Condition()
         self._stop = threading.Event()
-        self._queue: deque[tuple[Pair, float, tuple | None]] = deque()  # (pair, queued at, decoded ahead)
+        self._queue: deque[tuple[Pair, float]] = deque()
         self._input_subs: list = []
         self._own_timers: list = []
         self._missing: dict = {}
@@ -418,29 +418,13 @@ class PerceptionCore:
         if not pairs:
             return
         now = time.monotonic()
-        ahead = self._decode_ahead(pairs[-1])
         with self._cond:
             for pair in pairs:
                 if len(self._queue) >= self._queue_size:
                     self._queue.popleft()
                     self.counters["dropped_queue"] += 1
-                self._queue.append((pair, now, ahead if pair is pairs[-1] else None))
+                self._queue.append((pair, now))
             self._cond.notify()
-
-    def _decode_ahead(self, pair: Pair) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """(image, K, ms) of a compressed frame decoded here, in the subscription's thread, while the worker
-        runs the networks on the frame before: the decode then overlaps the networks instead of adding to the
-        frame (PNG at 1920x1080: 36 ms). Only when it will be the next frame the worker takes (the worker is
-        busy and nothing waits), so a burst that the queue drops from costs no decodes; a frame that fails
-        to decode is left to the worker, which reports it as before."""
-        if not self.compressed or not self._busy.locked() or self._queue:
-            return None
-        t0 = time.perf_counter()
-        try:
-            image, K = self._decode(pair)
-        except ValueError:
-            return None
-        return image, K, (time.perf_counter() - t0) * 1e3
 
     def _decode(self, pair: Pair) -> tuple[np.ndarray, np.ndarray]:
         """RGB uint8 image and K for it, or ValueError saying what is wrong with the messages."""
@@ -522,13 +506,13 @@ class PerceptionCore:
                     self._cond.wait(0.2)
                 if self._stop.is_set():
                     return
-                pair, queued_at, ahead = self._queue.popleft()
+                pair, queued_at = self._queue.popleft()
             with self._busy:
                 if self.perception is None or self.pubs["depth"] is None:  # deactivated while it waited
                     continue
                 try:
                     self._apply_pending()
-                    self._handle(pair, queued_at, ahead)
+                    self._handle(pair, queued_at)
                 except ValueError as exc:
                     self.counters["bad_input"] += 1
                     self._warn("bad-input", f"skipped frame {pair.stamp_ns}: {exc}")
@@ -536,13 +520,11 @@ class PerceptionCore:
                     self.counters["errors"] += 1
                     self._warn("error", f"frame {pair.stamp_ns} failed: {type(exc).__name__}: {exc}")
 
-    def _handle(self, pair: Pair, queued_at: float,
-                ahead: tuple[np.ndarray, np.ndarray, float] | None = None) -> None:
-        """One frame: decode (unless `_decode_ahead` did), the pipeline, publishing, the stage times."""
+    def _handle(self, pair: Pair, queued_at: float) -> None:
         cpu_before = CpuSample.take()
         t0 = time.perf_counter()
         start = time.monotonic()
-        image, K = self._decode(pair) if ahead is None else ahead[:2]
+        image, K = self._decode(pair)
         t_decoded = time.perf_counter()
         if self.adapter is not None:
             weights = self.adapter.take_weights()
@@ -559,8 +541,7 @@ class PerceptionCore:
         done = time.perf_counter()
         self.counters["processed"] += 1
         handled = (done - t0) * 1e3
-        stages = {**result.timings, "decode": (t_decoded - t0) * 1e3, "publish": (t_published - t_process) * 1e3,
-                  "decode_ahead": 0.0 if ahead is None else ahead[2]}
+        stages = {**result.timings, "decode": (t_decoded - t0) * 1e3, "publish": (t_published - t_process) * 1e3}
         stages["node"] = handled - result.timings["total"] + result.timings.get("prepare", 0.0)
         stages["frame"] = handled
         self.stage_ms.append((pair.stamp_ns, stages))
