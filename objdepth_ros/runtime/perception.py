@@ -508,11 +508,10 @@ class Perception:
         """The camera image resized once to ObjectNet's input when it is at least that large (objects on), else
         the image itself. The depth input is resized from it when it covers that too, so a large frame is
         shrunk once, not once per network (docs/node.md "Real image sizes" has the cost)."""
-        ow, oh = self.objects_input_size
-        h, w = image.shape[:2]
-        if not self.config.objects or w < ow or h < oh or (w, h) == (ow, oh):
+        size = tuple(self.objects_input_size)
+        if not self.config.objects or not _covers(image, size) or (image.shape[1], image.shape[0]) == size:
             return image
-        return cv2.resize(image, (ow, oh), interpolation=cv2.INTER_AREA)
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
     def _valid_objects(self, objects: list[ObjectBox]) -> list[ObjectBox]:
         """Drop (and count) cuboids with non-finite or non-positive geometry: they would poison tracking."""
