@@ -69,6 +69,9 @@ class ObjectsConfig:
     fg_fraction: float = 0.2  # share of those samples (and of the loss weight) given to foreground
     weight_2d: float = 1.0  # weight of the -log(IoU) 2D box loss
     weight_3d: float = 1.0  # weight of the smooth-L1 loss on the standardised 3D targets
+    depth_uncertainty: bool = False  # M3D-RPN: False. True: each anchor also predicts how far off its depth
+    # is (a Laplace scale b, as GUPNet / MonoFlex); dz is learnt by the Laplace likelihood, and a detection's
+    # score is p(class) * exp(-b in metres), so a box whose place is unsure ranks and publishes lower
     score_thresh: float = 0.75  # decode: keep detections scoring at least this
     nms_iou: float = 0.4  # decode: 2D non-maximum suppression IoU
     max_dets: int = 40  # decode: detections kept per image after NMS

@@ -72,17 +72,21 @@ class RowBinnedConv2d(nn.Module):
 
 
 class RPNHead(nn.Module):
-    """Per anchor: class logits (C + 1), 2D deltas (4), 3D targets (7), all standardised targets."""
+    """Per anchor: class logits (C + 1), 2D deltas (4), 3D targets (7), all standardised targets; with
+    `depth_uncertainty` an eighth 3D column, the log of the Laplace scale of dz (standardised units)."""
 
-    def __init__(self, in_ch: int, channels: int, bins: int, num_anchors: int, num_classes: int):
+    def __init__(
+        self, in_ch: int, channels: int, bins: int, num_anchors: int, num_classes: int, depth_uncertainty: bool = False
+    ):
         super().__init__()
         self.num_anchors, self.num_classes = num_anchors, num_classes
-        per_anchor = num_classes + 1 + NUM_TARGETS
+        regressed = NUM_TARGETS + int(depth_uncertainty)
+        per_anchor = num_classes + 1 + regressed
         self.glob_conv = nn.Conv2d(in_ch, channels, 3, padding=1)
         self.glob_out = nn.Conv2d(channels, num_anchors * per_anchor, 1)
         self.loc_conv = RowBinnedConv2d(in_ch, channels, 3, bins)
         self.loc_out = RowBinnedConv2d(channels, num_anchors * per_anchor, 1, bins)
-        self.blend = nn.Parameter(torch.full((1 + NUM_TARGETS,), 1e-4))  # class scores share one weight
+        self.blend = nn.Parameter(torch.full((1 + regressed,), 1e-4))  # class scores share one weight
 
     def _per_anchor(self, x: torch.Tensor) -> torch.Tensor:
         n, _, h, w = x.shape
@@ -103,7 +107,7 @@ class ObjectOutputs:
 
     cls_logits: torch.Tensor  # (N, L, C + 1), index 0 = background
     box2d: torch.Tensor  # (N, L, 4) standardised 2D targets
-    box3d: torch.Tensor  # (N, L, 7) standardised 3D targets
+    box3d: torch.Tensor  # (N, L, 7) standardised 3D targets; (N, L, 8) with depth_uncertainty: + log b of dz
     feature_size: tuple[int, int]  # (feat_h, feat_w)
     input_size: tuple[int, int]  # (width, height) of the network input
 
@@ -206,7 +210,10 @@ class ObjectNet(nn.Module):
         self.backbone = DenseNet(o.growth_rate, o.block_config, o.num_init_features, o.bn_size, stride16=True)
         self.anchors = Anchors(o, self.input_size)
         bins = min(o.bins, self.input_size[1] // STRIDE)  # as M3D-RPN: at most one band per feature row
-        self.head = RPNHead(self.backbone.out_channels, o.head_channels, bins, self.anchors.num_anchors, len(o.classes))
+        self.head = RPNHead(
+            self.backbone.out_channels, o.head_channels, bins, self.anchors.num_anchors, len(o.classes),
+            o.depth_uncertainty,
+        )
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -264,6 +271,8 @@ class ObjectNet(nn.Module):
         for b in range(n):
             probs = torch.softmax(outputs.cls_logits[b].float(), -1)
             score, cls = probs[:, 1:].max(-1)
+            if cfg.depth_uncertainty:
+                score = score * self.depth_confidence(outputs.box3d[b]).to(score.dtype)
             with torch.no_grad():
                 cand = torch.nonzero(score >= score_thresh).squeeze(1)
                 cand = cand[score[cand].argsort(descending=True)[: cfg.pre_nms]]
@@ -274,8 +283,14 @@ class ObjectNet(nn.Module):
             self._refine_all([g for _, _, _, g in kept], outputs.input_size)
         return [self._detections(outputs, keep, score, cls, g, (sx, sy)) for keep, score, cls, g in kept]
 
+    def depth_confidence(self, box3d: torch.Tensor) -> torch.Tensor:
+        """exp(-b) (...,) of box3d (..., 8): b is the predicted Laplace scale of the depth in metres, the
+        expected |z error| (GUPNet's depth score); it multiplies the class probability."""
+        b_metres = torch.exp(box3d[..., 7].double()) * self.anchors.target_std[6]
+        return torch.exp(-b_metres)
+
     def _decode_targets(self, outputs, b, idx, anchors, priors):
-        raw = torch.cat([outputs.box2d[b, idx], outputs.box3d[b, idx]], -1).to(torch.float64)
+        raw = torch.cat([outputs.box2d[b, idx], outputs.box3d[b, idx, :7]], -1).to(torch.float64)
         return self.anchors.decode(self.anchors.destandardise(raw), anchors[idx], priors[idx])
 
     def _geometry(self, outputs, b, keep, anchors, priors, K, scale) -> dict[str, torch.Tensor]:

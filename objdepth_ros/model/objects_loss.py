@@ -4,7 +4,10 @@ Classification is softmax cross-entropy over a sample of `box_samples` x L ancho
 anchors (at most a `fg_fraction` share, drawn at random) and the hardest background anchors (highest
 foreground probability) for the rest; foreground and background means are weighted fg_fraction and
 1 - fg_fraction. The box losses use every foreground anchor: -log IoU of the decoded 2D box with its
-label, and the sum over the 7 standardised 3D targets of smooth L1 (beta 1).
+label, and the sum over the 7 standardised 3D targets of smooth L1 (beta 1). With `depth_uncertainty`
+the depth target dz instead takes the Laplace negative log-likelihood |dz - dz*| / b + log b, b = exp of the
+eighth 3D output (standardised units): the network learns how far off each depth is, and confident anchors
+are pulled harder towards the exact depth (GUPNet, MonoFlex).
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from torch.nn import functional
 
 from .anchors import LabelTargets, aligned_iou, decode_2d
 from .objects import ObjectNet, ObjectOutputs
+
+DZ = 2  # the depth's column among the 3D targets (du, dv, dz, ...)
 
 
 def objects_loss(
@@ -59,7 +64,12 @@ def objects_loss(
             gt_boxes = labels[b].boxes.to(anchors)[match[fg]]
             l2d.append(-torch.log(aligned_iou(pred_boxes, gt_boxes).clamp(min=1e-4)))
             pred3d = outputs.box3d[b, fg].float()
-            l3d.append(functional.smooth_l1_loss(pred3d, target[:, 4:].float(), reduction="none").sum(-1))
+            per_target = functional.smooth_l1_loss(pred3d[:, :7], target[:, 4:].float(), reduction="none")
+            if cfg.depth_uncertainty:
+                log_b = pred3d[:, 7]
+                nll = (pred3d[:, DZ] - target[:, 4 + DZ].float()).abs() * torch.exp(-log_b) + log_b
+                per_target = torch.cat([per_target[:, :DZ], nll[:, None], per_target[:, DZ + 1 :]], 1)
+            l3d.append(per_target.sum(-1))
     ce_fg_all, ce_bg_all = torch.cat(ce_fg), torch.cat(ce_bg)
     zero = logits.sum() * 0
     loss_bg = ce_bg_all.mean() if ce_bg_all.numel() else zero

@@ -6,8 +6,8 @@
   pose.onnx      earlier, later (1, 3, H, W) each -> pose (1, 6): axis-angle (3) and translation (3) of the
                  later camera w.r.t. the earlier one (PoseNet.forward); the 4x4 matrix is built in Python
   objects.onnx   image (1, 3, h, w) at objects_input_size -> cls_logits (1, L, C + 1), box2d (1, L, 4),
-                 box3d (1, L, 7): ObjectNet's backbone + head; decoding, NMS and rotation refinement stay in
-                 Python (ObjectNet.decode with the checkpoint's anchors)
+                 box3d (1, L, 7; 8 with objects.depth_uncertainty): ObjectNet's backbone + head; decoding, NMS
+                 and rotation refinement stay in Python (ObjectNet.decode with the checkpoint's anchors)
   manifest.json  sizes, normalisation (inside the networks), min/max depth, opset, torch version, the
                  checkpoint's sha256 and a fingerprint of the weights themselves, each file's sha256
 
