@@ -46,7 +46,9 @@ setup(
             "ros-jazzy-common-interfaces",
             "ros-jazzy-rmw-fastrtps-cpp",
         ],
-        "test": ["pytest>=8", "ruff>=0.5", "onnx>=1.16", "onnxruntime>=1.18"],  # the export tests run in CI
+        # the export tests and both PNG decoders run in CI
+        "test": ["pytest>=8", "ruff>=0.5", "onnx>=1.16", "onnxruntime>=1.18", "pyspng>=0.1.4"],
+        "fast-png": ["pyspng>=0.1.4"],  # libspng decodes a CompressedImage png in about 0.65x OpenCV's time
         # optional inference backends (objdepth export, backend: onnxruntime | openvino | auto)
         "onnx": ["onnx>=1.16", "onnxruntime>=1.18"],
         "openvino": ["onnx>=1.16", "openvino>=2024.0"],

@@ -12,10 +12,6 @@ model_overrides:
   input_size: [192, 64]        # DepthNet and PoseNet input
   objects:
     input_size: [640, 192]     # ObjectNet's own input (frames are decoded at this size for it)
-    depth_uncertainty: true    # not M3D-RPN's: a Laplace depth scale per anchor, score = p(class) x exp(-b m). On
-                               # validation drives (seeds 23-25) 45.9 % of moderate cars within max(1 m, 5 %) and
-                               # 46.1 % of published cuboids right, against 41.4 % / 36.2 % (docs/demo.md, item 4)
-    score_thresh: 0.22         # the product's threshold that balances the two on those validation drives
 mode: full
 
 data:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import array
 import struct
+import zlib
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from objdepth_ros.msgs import convert
 from objdepth_ros.msgs.convert import (
     array_to_compressed_fields,
     array_to_image_fields,
@@ -123,6 +125,51 @@ def test_png_round_trip_is_lossless(arr):
     back = compressed_to_array(_msg(format=fields["format"], data=array.array("B", fields["data"].tobytes())))
     assert back.dtype == arr.dtype
     np.testing.assert_array_equal(back, arr)
+
+
+def _png_file(pixels: np.ndarray, colour_type: int, palette: bytes = b"") -> bytes:
+    """A PNG written by hand (PNG spec: IHDR, optional PLTE, one zlib IDAT of filter-0 rows, IEND), so that
+    each colour type is covered, also those OpenCV cannot write."""
+    h, w = pixels.shape[:2]
+    depth = 16 if pixels.dtype == np.uint16 else 8
+    rows = pixels.astype(">u2") if depth == 16 else pixels
+    raw = b"".join(b"\x00" + rows[y].tobytes() for y in range(h))
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    ihdr = struct.pack(">IIBBBBB", w, h, depth, colour_type, 0, 0, 0)
+    plte = chunk(b"PLTE", palette) if palette else b""
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + plte + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+PALETTE = RNG.integers(0, 256, (4, 3), dtype=np.uint8)
+INDICES = RNG.integers(0, 4, (5, 7), dtype=np.uint8)
+PNG_KINDS = {  # name: (file, the pixels compressed_to_array must return)
+    "rgb8": (_png_file(RGB := RNG.integers(0, 256, (5, 7, 3), dtype=np.uint8), 2), RGB),
+    "rgba8": (_png_file(RGBA := RNG.integers(0, 256, (5, 7, 4), dtype=np.uint8), 6), RGBA[..., :3]),
+    "rgb16": (_png_file(RGB16 := RNG.integers(0, 65536, (5, 7, 3), dtype=np.uint16), 2), RGB16),
+    "mono8": (_png_file(GREY := RNG.integers(0, 256, (5, 7), dtype=np.uint8), 0), GREY),
+    "mono16": (_png_file(GREY16 := RNG.integers(0, 65536, (5, 7), dtype=np.uint16), 0), GREY16),
+    "palette": (_png_file(INDICES, 3, PALETTE.tobytes()), PALETTE[INDICES]),
+    "grey+alpha": (_png_file(LA := RNG.integers(0, 256, (5, 7, 2), dtype=np.uint8), 4), np.repeat(LA[..., :1], 3, 2)),
+}
+
+
+@pytest.mark.parametrize("kind", list(PNG_KINDS))
+def test_both_png_decoders_give_the_same_pixels(kind, monkeypatch):
+    """libspng (pyspng, where installed) and OpenCV return the same array for every PNG colour type; grey +
+    alpha, which libspng refuses, falls back to OpenCV."""
+    pytest.importorskip("pyspng")
+    data, expected = PNG_KINDS[kind]
+    msg = _msg(format="png", data=array.array("B", data))
+    fast = compressed_to_array(msg)
+    assert convert.pyspng is not None
+    monkeypatch.setattr(convert, "pyspng", None)
+    plain = compressed_to_array(msg)
+    for got in (fast, plain):
+        assert got.dtype == expected.dtype and got.shape == expected.shape
+        np.testing.assert_array_equal(got, expected)
 
 
 def test_jpeg_round_trip_keeps_colour_order():

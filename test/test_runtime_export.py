@@ -137,6 +137,33 @@ def test_perception_on_onnxruntime_gives_torch_results(exported, models, drive):
         assert max(abs(x.score - y.score) for x, y in zip(a.prediction.objects, b.prediction.objects)) < TOL
 
 
+def test_an_objectnet_with_depth_uncertainty_exports_its_eighth_column_and_scores_alike(drive, tmp_path):
+    """objects.depth_uncertainty: box3d has 8 columns through ONNX, and the published scores (class x
+    exp(-b)) match torch's."""
+    torch.manual_seed(0)
+    config = dataclasses.replace(LITE, objects=dataclasses.replace(LITE.objects, depth_uncertainty=True))
+    m = build_models(config.validate())
+    m.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    m.eval()
+    ckpt = save_checkpoint(tmp_path / "model.pt", m)
+    assert main(["export", "--checkpoint", str(ckpt), "--out", str(tmp_path / "onnx")]) == 0
+    engine = OnnxEngine("onnxruntime", tmp_path / "onnx", read_manifest(tmp_path / "onnx"), threads=1)
+    x = image_to_tensor(drive[0].image, (160, 64), torch.device("cpu"))
+    with torch.no_grad():
+        ref = m.objects(x).box3d.numpy()
+    mine = engine.objects(x.numpy())[2]
+    assert mine.shape == ref.shape == (1, ref.shape[1], 8)
+    assert np.abs(mine - ref).max() <= TOL * max(1.0, np.abs(ref).max())
+    runs = {}
+    for backend in ("torch", "onnxruntime"):
+        cfg = PerceptionConfig(backend=backend, precision="fp32", onnx_dir=str(tmp_path / "onnx"), score_threshold=0.0)
+        p = Perception(copy.deepcopy(m), cfg)
+        runs[backend] = [p.process(f.stamp_ns, f.image, f.K, f.frame_id).prediction.objects for f in drive[:2]]
+    for a, b in zip(runs["torch"], runs["onnxruntime"]):
+        assert len(a) == len(b) > 0
+        assert max(abs(x.score - y.score) for x, y in zip(a, b)) < TOL
+
+
 def test_files_of_other_weights_or_size_are_refused_with_the_fix(exported, models):
     _, out = exported
     other = copy.deepcopy(models)

@@ -15,6 +15,12 @@ from typing import Any
 import cv2
 import numpy as np
 
+try:  # libspng: a PNG decodes in about 0.65x OpenCV's libpng time, straight to RGB (docs/node.md, "Real image sizes")
+    import pyspng
+except ImportError:  # optional (pip extra `fast-png`); OpenCV decodes the same pixels
+    pyspng = None
+PNG_GREY_ALPHA = 4  # the PNG colour type that libspng's automatic format does not decode
+
 from ..geometry.intrinsics import scale_intrinsics
 from ..records import ObjectBox
 
@@ -187,6 +193,10 @@ def compressed_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
     data = _bytes_of(msg.data)
     if data.size == 0:
         raise ValueError("CompressedImage.data is empty")
+    if pyspng is not None and not is_jpeg(msg):
+        pixels = _png_with_spng(data)
+        if pixels is not None:
+            return pixels
     flag = _JPEG_REDUCED[reduction] if reduction > 1 and is_jpeg(msg) else cv2.IMREAD_UNCHANGED
     pixels = cv2.imdecode(data, flag)
     if pixels is None:
@@ -196,6 +206,22 @@ def compressed_to_array(msg: Any, reduction: int = 1) -> np.ndarray:
     if pixels.ndim == 3:
         return cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB)
     return pixels
+
+
+def _png_with_spng(data: np.ndarray) -> np.ndarray | None:
+    """A PNG through libspng with OpenCV's results (colour -> RGB with the alpha dropped, grey -> (H, W), 8 or
+    16 bit); None where libspng does not take it (grey + alpha, broken data): OpenCV decides those."""
+    if data.size < 26 or data[25] == PNG_GREY_ALPHA:  # IHDR's colour type is byte 25 of the file
+        return None
+    try:
+        pixels = pyspng.load(data.tobytes())
+    except Exception:  # pyspng raises plain RuntimeErrors naming libspng's error
+        return None
+    if pixels.ndim == 3 and pixels.shape[2] == 2:  # 16-bit grey comes with a constant alpha
+        pixels = pixels[..., 0]
+    elif pixels.ndim == 3 and pixels.shape[2] == 4:
+        pixels = pixels[..., :3]
+    return np.ascontiguousarray(pixels)
 
 
 def array_to_compressed_fields(arr: np.ndarray, fmt: str = "png", *, jpeg_quality: int = 95) -> dict[str, Any]:
