@@ -48,7 +48,7 @@ setup(
         ],
         # the export tests and both PNG decoders run in CI
         "test": ["pytest>=8", "ruff>=0.5", "onnx>=1.16", "onnxruntime>=1.18", "pyspng>=0.1.4"],
-        "fast-png": ["pyspng>=0.1.4"],  # libspng decodes a CompressedImage png in about 0.65x OpenCV's time
+        "fast-png": ["pyspng>=0.1.4"],  # libspng decodes a CompressedImage png in 0.72-0.84x OpenCV's time
         # optional inference backends (objdepth export, backend: onnxruntime | openvino | auto)
         "onnx": ["onnx>=1.16", "onnxruntime>=1.18"],
         "openvino": ["onnx>=1.16", "openvino>=2024.0"],

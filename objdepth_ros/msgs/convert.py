@@ -15,14 +15,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-try:  # libspng: a PNG decodes in about 0.65x OpenCV's libpng time, straight to RGB (docs/node.md, "Real image sizes")
+from ..geometry.intrinsics import scale_intrinsics
+from ..records import ObjectBox
+
+try:  # libspng: a PNG decodes in 0.72-0.84x OpenCV's libpng time, straight to RGB (docs/node.md, "Real image sizes")
     import pyspng
 except ImportError:  # optional (pip extra `fast-png`); OpenCV decodes the same pixels
     pyspng = None
 PNG_GREY_ALPHA = 4  # the PNG colour type that libspng's automatic format does not decode
-
-from ..geometry.intrinsics import scale_intrinsics
-from ..records import ObjectBox
 
 # encoding -> (element dtype, channels). The ROS names of sensor_msgs/image_encodings.hpp.
 IMAGE_ENCODINGS: dict[str, tuple[str, int]] = {
