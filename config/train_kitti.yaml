@@ -106,6 +106,7 @@ loss:
   scale_objects: all           # scale_target depth only (unused here: pose uses the static objects, Eq. 12)
   object_warp: all             # Eq. 7 "applied to all the associated objects": parked cars too, which is how
                                # the joint stage's photometric loss reaches the head through every object
+  object_depth_weight: 0.0     # the paper has no box-depth term on the warped objects' pixels
 
 objects:
   source: objectnet            # detections of the pretrained ObjectNet (Sec. IV-A; gt: ground-truth boxes)

@@ -90,6 +90,9 @@ loss:                          # the CPU recipe's measured choices; config/train
                                # detection (all, the paper's) gave median-scaled 0.338 vs 0.288 (full) and, with
                                # camera candidates, 0.195 vs 0.177 abs rel (docs/training.md "Detections: what
                                # hurt the depth" and "Camera candidates")
+  object_depth_weight: 0.05    # not the paper's: the warped objects' pixels pulled toward their boxes' depth. On 8
+                               # validation drives (seeds 23-30) movers 0.202 against the baseline's 0.315 (-36 %),
+                               # without it 0.327 (+4 %); 0.2 broke the static depth (docs/training.md)
 
 objects:
   source: objectnet

@@ -1,5 +1,6 @@
 """The scale target from object depth: where each pixel's ray enters its detected cuboid (against the
-synthetic renderer's exact depth of its box-shaped cars, and by hand), and the median depth ratio."""
+synthetic renderer's exact depth of its box-shaped cars, and by hand), the median depth ratio, and the box-depth
+loss on the warped objects' pixels."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from objdepth_ros.selfsup.motion import (
     _ray_entry_depth,
     cuboid_depth,
     depth_scale_factor,
+    object_depth_loss,
     render_cuboids,
     select_slots,
 )
@@ -172,3 +174,25 @@ def test_render_cuboids_on_every_other_pixel_is_the_full_render_there():
     depth, slot = render_cuboids(poses, size, scale_intrinsics(K, 0.5, 0.5), 32, 64)
     assert torch.equal(slot, full_slot[::2, ::2]) and (slot > 0).sum() > 100
     torch.testing.assert_close(depth, full_depth[::2, ::2], rtol=1e-12, atol=0.0, equal_nan=True)
+
+
+def test_object_depth_loss_is_the_mean_log_error_on_the_box_pixels_only():
+    depth = torch.full((1, 1, 2, 3), 10.0, dtype=F64, requires_grad=True)
+    box = torch.full((1, 1, 2, 3), float("nan"), dtype=F64)
+    box[0, 0, 0, 0], box[0, 0, 1, 2] = 20.0, 5.0  # twice as far, half as far: |log 2| each
+    loss = object_depth_loss(depth, box, 0.3)
+    assert float(loss) == pytest.approx(0.3 * np.log(2.0))
+    loss.backward()
+    grad = depth.grad[0, 0]
+    # d/dD of 0.3 / 2 * |log D - log B| = 0.15 sign(log D - log B) / D, and nothing off the boxes
+    assert float(grad[0, 0]) == pytest.approx(-0.15 / 10.0) and float(grad[1, 2]) == pytest.approx(0.15 / 10.0)
+    assert int((grad != 0).sum()) == 2
+    none = object_depth_loss(depth, torch.full_like(box, float("nan")), 0.3)
+    assert float(none) == 0.0 and none.requires_grad
+
+
+def test_object_depth_weight_is_checked():
+    from objdepth_ros.train.config import TrainConfig
+
+    with pytest.raises(ValueError, match=r"loss.object_depth_weight must be >= 0 \(0: off, the paper\), got -1"):
+        TrainConfig.from_dict({"loss": {"object_depth_weight": -1.0}}).validate()

@@ -375,6 +375,19 @@ def depth_scale_loss(depth: torch.Tensor, translation: torch.Tensor, k: torch.Te
     return weight * loss
 
 
+def object_depth_loss(depth: torch.Tensor, box_depth: torch.Tensor, weight: float) -> torch.Tensor:
+    """weight * mean |log D - log D_box| over the pixels where D_box is finite (0 where there is none).
+
+    depth (B, 1, H, W) predicted, box_depth (B, 1, H, W) from `cuboid_depth` (NaN off the chosen boxes): the
+    detected cuboid's surface as a depth target for the pixels photometric warping cannot teach, a mover's.
+    """
+    on = torch.isfinite(box_depth)
+    if not bool(on.any()):
+        return (depth * 0.0).sum()
+    log_box = torch.log(box_depth[on].clamp(min=1e-3)).to(depth.dtype)
+    return weight * (torch.log(depth[on]) - log_box).abs().mean()
+
+
 def masked_median(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Median over dim -2 of `values` (..., N, C) where `mask` (..., N) is True; the mean of the middle two
     for an even count; 0 where the mask is empty."""

@@ -96,6 +96,10 @@ class LossConfig:
     object_warp: str = "moving"  # moving: only objects the static test finds moving take their own warp;
     # all: every associated object (the paper's Eq. 7 "applied to all the associated objects"; exact for exact
     # boxes, and the path by which the joint stage reaches the head through parked cars too)
+    object_depth_weight: float = 0.0  # not the paper's (0: no such term): weight of w |log D - log D_box| on the
+    # pixels of the objects that take their own warp, D_box where the pixel's ray enters the detected cuboid.
+    # A mover's depth is seen only through its motion relative to the camera, none for one at the ego speed;
+    # the box gives it (selfsup.motion.object_depth_loss, docs/training.md)
 
 
 @dataclass
@@ -231,6 +235,9 @@ class TrainConfig:
             raise ValueError(f"objects.scale must be in (0, 1] (the paper: 0.02), got {self.objects.scale}")
         if self.loss.object_warp not in ("moving", "all"):
             raise ValueError(f"loss.object_warp must be moving or all, got '{self.loss.object_warp}'")
+        if not self.loss.object_depth_weight >= 0:
+            raise ValueError(f"loss.object_depth_weight must be >= 0 (0: off, the paper), "
+                             f"got {self.loss.object_depth_weight}")
         if self.loss.scale_target not in (*SCALE_TARGETS, "depth"):
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
         if self.loss.scale_reduce not in SCALE_REDUCES:

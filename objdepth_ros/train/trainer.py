@@ -49,7 +49,15 @@ from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
-from ..selfsup.motion import cuboid_depth, depth_scale_factor, depth_scale_loss, scale_loss, select_slots, static_test
+from ..selfsup.motion import (
+    cuboid_depth,
+    depth_scale_factor,
+    depth_scale_loss,
+    object_depth_loss,
+    scale_loss,
+    select_slots,
+    static_test,
+)
 from . import distributed as dist_utils
 from .augment import flip_boxes2d, mirror_pose
 from .config import Schedule, TrainConfig
@@ -436,6 +444,12 @@ class Trainer(TrainingLoop):
             photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, warped, objs.slot_map,
                                      config=pcfg, disps=disps)
         total = photo.total
+        if objs is not None and cfg.loss.object_depth_weight > 0:  # the warped objects' pixels, toward their boxes
+            movers = select_slots(objs.slot_map, warped.any(1))
+            box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, movers)
+            od = object_depth_loss(depths[0], box_depth, cfg.loss.object_depth_weight)
+            total = total + od
+            logs["loss/object_depth"] = float(od.detach())
         logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
