@@ -1,0 +1,68 @@
+"""`loss.object_depth_weight` in the trainer: the box-depth term covers exactly the pixels of the objects that
+take their own warp, adds exactly its value to the loss, and is absent at weight 0 (the paper)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from test_train_helpers import one_thread, tiny_config, tiny_drive, tiny_objnet
+
+import objdepth_ros.train.trainer as trainer_module
+from objdepth_ros.train.config import TrainConfig
+from objdepth_ros.train.trainer import Trainer
+
+_threads = pytest.fixture(scope="module", autouse=True)(one_thread)
+drive = pytest.fixture(scope="module", name="drive")(tiny_drive)
+objnet = pytest.fixture(scope="module", name="objnet")(tiny_objnet)
+
+
+def test_the_box_depth_term_covers_the_warped_objects_and_adds_its_value(drive, objnet, tmp_path, monkeypatch):
+    seen: dict = {}
+    real_photo, real_depth_loss = trainer_module.photometric_loss, trainer_module.object_depth_loss
+    real_test = trainer_module.static_test
+
+    def static_test(*args, **kwargs):  # the first object of every sample is static, the others move
+        result = real_test(*args, **kwargs)
+        result.static = torch.zeros_like(args[7])
+        result.static[:, 0] = True
+        return result
+
+    def photometric_loss(*args, **kwargs):
+        seen["warped"], seen["slot_map"] = args[7].clone(), args[8].clone()
+        return real_photo(*args, **kwargs)
+
+    def object_depth_loss(depth, box_depth, weight):
+        seen["box_depth"] = box_depth.clone()
+        return real_depth_loss(depth, box_depth, weight)
+
+    monkeypatch.setattr(trainer_module, "static_test", static_test)
+    monkeypatch.setattr(trainer_module, "photometric_loss", photometric_loss)
+    monkeypatch.setattr(trainer_module, "object_depth_loss", object_depth_loss)
+    # every target detection with pixels takes a partner (the tiny ObjectNet's boxes are noise); all but the
+    # first of each sample take their own warp
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={"object_warp": "moving", "object_depth_weight": 0.5},
+                                            objects={"pretrained": objnet, "association": "best",
+                                                     "association_min_score": 0.0}))
+    trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
+    batch = trainer.to_device(next(iter(trainer.loader())))
+    trainer.before_step()
+    with torch.no_grad():
+        total, logs, _ = trainer.compute(batch, train=False)
+    warped_slots = seen["warped"].any(1)  # (B, N): the objects that take their own warp from some source
+    slot_map = seen["slot_map"]
+    on_warped = torch.zeros_like(slot_map, dtype=torch.bool)
+    for b in range(slot_map.shape[0]):
+        for i in torch.nonzero(warped_slots[b]).flatten().tolist():
+            on_warped[b] |= slot_map[b] == i + 1
+    finite = torch.isfinite(seen["box_depth"][:, 0])
+    assert bool(finite.any()), "no warped object with pixels: the test has nothing to check"
+    assert not bool((finite & ~on_warped).any())  # never off the warped objects' pixels
+    static_pixels = seen["slot_map"] == 1
+    assert bool(static_pixels.any()) and not bool(finite[static_pixels].any())  # the static object's are left out
+    assert logs["loss/object_depth"] > 0
+    trainer.cfg.loss.object_depth_weight = 0.0
+    seen.pop("box_depth")
+    with torch.no_grad():
+        without, logs0, _ = trainer.compute(batch, train=False)
+    assert "box_depth" not in seen and "loss/object_depth" not in logs0
+    assert float(total - without) == pytest.approx(logs["loss/object_depth"], rel=1e-5)
