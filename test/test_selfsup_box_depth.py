@@ -181,14 +181,14 @@ def test_object_depth_loss_is_the_mean_log_error_on_the_box_pixels_only():
     box = torch.full((1, 1, 2, 3), float("nan"), dtype=F64)
     box[0, 0, 0, 0], box[0, 0, 1, 2] = 20.0, 5.0  # twice as far, half as far: |log 2| each
     loss = object_depth_loss(depth, box, 0.3)
-    assert float(loss) == pytest.approx(0.3 * np.log(2.0))
+    assert float(loss.detach()) == pytest.approx(0.3 * np.log(2.0))
     loss.backward()
     grad = depth.grad[0, 0]
     # d/dD of 0.3 / 2 * |log D - log B| = 0.15 sign(log D - log B) / D, and nothing off the boxes
     assert float(grad[0, 0]) == pytest.approx(-0.15 / 10.0) and float(grad[1, 2]) == pytest.approx(0.15 / 10.0)
     assert int((grad != 0).sum()) == 2
     none = object_depth_loss(depth, torch.full_like(box, float("nan")), 0.3)
-    assert float(none) == 0.0 and none.requires_grad
+    assert float(none.detach()) == 0.0 and none.requires_grad
 
 
 def test_object_depth_weight_is_checked():
