@@ -184,22 +184,7 @@ def test_encode_standardise_decode_gives_back_the_labelled_cuboids():
         make_car(np.array([0.5, 1.0, 25.0]), (3.9, 1.6, 1.7), -0.7, track_id=2),
         make_car(np.array([4.0, 1.4, 14.0]), (4.4, 1.45, 1.75), -3.0, track_id=3),
     ]
-    fh, fw = 64 // 16, 128 // 16
-    anchors, priors = net.anchors.grid(fh, fw)
-    lab = label_targets(cars, K_IMAGE, (256, 128), (128, 64), net.classes)
-    best = iou_2d(anchors, lab.boxes).argmax(0)  # one anchor per car
-    assert len(set(best.tolist())) == 3
-    match = torch.full((anchors.shape[0],), -1, dtype=torch.long)
-    match[best] = torch.arange(3)
-    targets = net.anchors.standardise(net.anchors.encode(anchors, priors, lab, match))
-    L = anchors.shape[0]
-    logits = torch.full((1, L, 3), -20.0, dtype=torch.float64)
-    logits[0, :, 0] = 20.0
-    logits[0, best, 0], logits[0, best, 1] = -20.0, 20.0
-    box2d = torch.zeros(1, L, 4, dtype=torch.float64)
-    box3d = torch.zeros(1, L, 7, dtype=torch.float64)
-    box2d[0, match >= 0], box3d[0, match >= 0] = targets[:, :4], targets[:, 4:]
-    outputs = ObjectOutputs(logits, box2d, box3d, (fh, fw), (128, 64))
+    outputs, _ = label_outputs(net, cars)
     dets = net.decode(outputs, K_IMAGE, (256, 128), score_thresh=0.5, nms_iou=0.99)[0]
     assert len(dets.objects) == 3
     found = set()
@@ -215,6 +200,28 @@ def test_encode_standardise_decode_gives_back_the_labelled_cuboids():
     assert all(c.box2d[0] >= 0 and c.box2d[2] <= 256 for c in cars)  # inside the image: no clipping
     # the returned tensors are the same numbers
     np.testing.assert_allclose(dets.center.numpy(), np.stack([o.center for o in dets.objects]))
+
+
+def label_outputs(net: ObjectNet, cars: list[ObjectBox], extra_columns: int = 0) -> tuple[ObjectOutputs, torch.Tensor]:
+    """ObjectNet outputs for one 256x128 image (network input 128x64) whose best anchor per car regresses that
+    car exactly, as a Car of probability ~1, and whose other anchors are background; box3d has
+    7 + `extra_columns` columns (the extra ones 0). Returns (outputs, the best anchor of each car)."""
+    fh, fw = 64 // 16, 128 // 16
+    anchors, priors = net.anchors.grid(fh, fw)
+    lab = label_targets(cars, K_IMAGE, (256, 128), (128, 64), net.classes)
+    best = iou_2d(anchors, lab.boxes).argmax(0)  # one anchor per car
+    assert len(set(best.tolist())) == len(cars)
+    match = torch.full((anchors.shape[0],), -1, dtype=torch.long)
+    match[best] = torch.arange(len(cars))
+    targets = net.anchors.standardise(net.anchors.encode(anchors, priors, lab, match))
+    L = anchors.shape[0]
+    logits = torch.full((1, L, 3), -20.0, dtype=torch.float64)
+    logits[0, :, 0] = 20.0
+    logits[0, best, 0], logits[0, best, 1] = -20.0, 20.0
+    box2d = torch.zeros(1, L, 4, dtype=torch.float64)
+    box3d = torch.zeros(1, L, 7 + extra_columns, dtype=torch.float64)
+    box2d[0, match >= 0], box3d[0, match >= 0, :7] = targets[:, :4], targets[:, 4:]
+    return ObjectOutputs(logits, box2d, box3d, (fh, fw), (128, 64)), best
 
 
 def test_decode_needs_fitted_anchors():

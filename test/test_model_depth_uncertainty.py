@@ -8,9 +8,8 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_model_anchors import K_IMAGE, make_car, random_cars, tiny_config
+from test_model_anchors import K_IMAGE, label_outputs, make_car, random_cars, tiny_config
 
-from objdepth_ros.geometry.iou import iou_2d
 from objdepth_ros.model.anchors import label_targets
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.objects import ObjectNet, ObjectOutputs
@@ -34,26 +33,12 @@ CARS = [
 
 
 def exact_outputs(net: ObjectNet, class_prob: list[float], log_b: list[float]):
-    """Outputs whose best anchor per car regresses that car exactly, with the given class probability
-    and predicted log b; every other anchor is background. Returns (outputs, best anchor per car)."""
-    fh, fw = 64 // 16, 128 // 16
-    anchors, priors = net.anchors.grid(fh, fw)
-    lab = label_targets(CARS, K_IMAGE, (256, 128), (128, 64), net.classes)
-    best = iou_2d(anchors, lab.boxes).argmax(0)
-    assert len(set(best.tolist())) == 3
-    match = torch.full((anchors.shape[0],), -1, dtype=torch.long)
-    match[best] = torch.arange(3)
-    targets = net.anchors.standardise(net.anchors.encode(anchors, priors, lab, match))
-    L = anchors.shape[0]
-    logits = torch.full((1, L, 3), -30.0, dtype=torch.float64)
-    logits[0, :, 0] = 30.0
+    """`label_outputs` of CARS with the given class probability and predicted log b per car."""
+    outputs, best = label_outputs(net, CARS, extra_columns=1)
     p = torch.tensor(class_prob, dtype=torch.float64)
-    logits[0, best, 0], logits[0, best, 1] = torch.log(1 - p), torch.log(p)  # softmax gives p for Car
-    box2d = torch.zeros(1, L, 4, dtype=torch.float64)
-    box3d = torch.zeros(1, L, 8, dtype=torch.float64)
-    box2d[0, match >= 0], box3d[0, match >= 0, :7] = targets[:, :4], targets[:, 4:]
-    box3d[0, best, 7] = torch.tensor(log_b, dtype=torch.float64)
-    return ObjectOutputs(logits, box2d, box3d, (fh, fw), (128, 64)), best
+    outputs.cls_logits[0, best, 0], outputs.cls_logits[0, best, 1] = torch.log(1 - p), torch.log(p)
+    outputs.box3d[0, best, 7] = torch.tensor(log_b, dtype=torch.float64)
+    return outputs, best
 
 
 def test_the_head_regresses_an_eighth_value_only_with_the_key():
