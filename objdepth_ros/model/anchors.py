@@ -38,6 +38,7 @@ from .config import ObjectsConfig
 STRIDE = 16
 NUM_TARGETS = 11
 TARGET_NAMES = ("dx", "dy", "dw", "dh", "du", "dv", "dz", "dw3d", "dh3d", "dl3d", "dalpha")
+DEPTH_TARGET = TARGET_NAMES.index("dz")  # the depth's index among the 11 targets (its 3D column: this - 4)
 MIN_Z = 0.5  # metres: labels whose centre is nearer (or behind the camera) are ignore regions
 MIN_STD = 1e-2  # floor of a target's std (a constant target, e.g. identical car sizes, has std 0)
 

@@ -25,7 +25,7 @@ from ..geometry.camera import scale_intrinsics
 from ..geometry.cuboid import box_corners, project_points
 from ..geometry.iou import iou_2d
 from ..records import ObjectBox
-from .anchors import NUM_TARGETS, STRIDE, Anchors
+from .anchors import DEPTH_TARGET, NUM_TARGETS, STRIDE, Anchors
 from .backbones import DenseNet
 from .config import ModelConfig
 from .depth import check_input_size
@@ -35,6 +35,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 REFINE_STEP = 0.3 * math.pi  # M3D-RPN's first step of the rotation search (rad)
 REFINE_MIN_STEP = 0.01  # the search ends once the step is halved to this or below (rad)
 REFINE_MAX_ROUNDS = 100  # a bound on the search rounds (it ends after about 10 on real boxes)
+DEPTH_LOG_SCALE = NUM_TARGETS - 4  # with depth_uncertainty: box3d's eighth column, log b of the depth
 
 
 class RowBinnedConv2d(nn.Module):
@@ -286,7 +287,7 @@ class ObjectNet(nn.Module):
     def depth_confidence(self, box3d: torch.Tensor) -> torch.Tensor:
         """exp(-b) (...,) of box3d (..., 8): b is the predicted Laplace scale of the depth in metres, the
         expected |z error| (GUPNet's depth score); it multiplies the class probability."""
-        b_metres = torch.exp(box3d[..., 7].double()) * self.anchors.target_std[6]
+        b_metres = torch.exp(box3d[..., DEPTH_LOG_SCALE].double()) * self.anchors.target_std[DEPTH_TARGET]
         return torch.exp(-b_metres)
 
     def _decode_targets(self, outputs, b, idx, anchors, priors):

@@ -17,10 +17,10 @@ from collections.abc import Sequence
 import torch
 from torch.nn import functional
 
-from .anchors import LabelTargets, aligned_iou, decode_2d
-from .objects import ObjectNet, ObjectOutputs
+from .anchors import DEPTH_TARGET, LabelTargets, aligned_iou, decode_2d
+from .objects import DEPTH_LOG_SCALE, ObjectNet, ObjectOutputs
 
-DZ = 2  # the depth's column among the 3D targets (du, dv, dz, ...)
+DZ = DEPTH_TARGET - 4  # the depth's column among the 3D targets (du, dv, dz, ...)
 
 
 def objects_loss(
@@ -66,7 +66,7 @@ def objects_loss(
             pred3d = outputs.box3d[b, fg].float()
             per_target = functional.smooth_l1_loss(pred3d[:, :7], target[:, 4:].float(), reduction="none")
             if cfg.depth_uncertainty:
-                log_b = pred3d[:, 7]
+                log_b = pred3d[:, DEPTH_LOG_SCALE]
                 nll = (pred3d[:, DZ] - target[:, 4 + DZ].float()).abs() * torch.exp(-log_b) + log_b
                 per_target = torch.cat([per_target[:, :DZ], nll[:, None], per_target[:, DZ + 1 :]], 1)
             l3d.append(per_target.sum(-1))

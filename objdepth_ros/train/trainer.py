@@ -444,10 +444,14 @@ class Trainer(TrainingLoop):
             photo = photometric_loss(target, sources, depths, K, T, objs.L_t, objs.L_s, warped, objs.slot_map,
                                      config=pcfg, disps=disps)
         total = photo.total
+        box_depth = None  # where each object pixel's ray enters its box: once, for the scale loss and the movers
+        if objs is not None and (cfg.loss.object_depth_weight > 0 or
+                                 (cfg.uses_scale_loss and cfg.loss.scale_target == "depth")):
+            box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
         if objs is not None and cfg.loss.object_depth_weight > 0:  # the warped objects' pixels, toward their boxes
-            movers = select_slots(objs.slot_map, warped.any(1))
-            box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, movers)
-            od = object_depth_loss(depths[0], box_depth, cfg.loss.object_depth_weight)
+            on_movers = (select_slots(objs.slot_map, warped.any(1)) > 0)[:, None]
+            od = object_depth_loss(depths[0], torch.where(on_movers, box_depth, torch.nan),
+                                   cfg.loss.object_depth_weight)
             total = total + od
             logs["loss/object_depth"] = float(od.detach())
         logs.update(depth_spread(disps[0], depths[0]))
@@ -456,7 +460,6 @@ class Trainer(TrainingLoop):
         if objs is not None and cfg.uses_scale_loss:
             weight = cfg.loss.scale_weight * cfg.objects.scale
             if cfg.loss.scale_target == "depth":
-                box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
                 slots = objs.slot_map if cfg.loss.scale_objects == "all" else select_slots(objs.slot_map,
                                                                                             static.all(1))
                 k, n = depth_scale_factor(depths[0], box_depth, slots, objs.L_t.shape[1],
