@@ -65,6 +65,7 @@ objdepth:
       camera_height: 1.65                   # scale_source ground: the camera's height above the road (m; the camera mount's z)
       min_object_pixels: 20                 # scale_source depth: depth pixels a box must cover to count
       scale_objects: static                 # scale_source depth: boxes of static (tracked slower than static_speed; every box while none is) | all
+      scale_in_view: true                   # scale_source depth: only boxes the image border does not cut give the scale (ObjectNet puts cut ones far)
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)

@@ -265,6 +265,27 @@ def test_the_scale_from_the_boxes_on_every_other_pixel_is_the_scale_from_every_p
     assert scales[0] == pytest.approx(1 / 0.8, rel=0.01) and scales[1] == pytest.approx(scales[0], rel=0.01)
 
 
+def test_boxes_cut_by_the_image_border_and_placed_too_far_do_not_pull_the_scale(models, drive):
+    """perception.scale_in_view: on a frame with two boxes the border cuts, both placed 1.5x too far (ObjectNet
+    put cut boxes 6.6 % too far, the nearest 47 %: docs/training.md), and one box in view, all exact otherwise,
+    the scale from every box is the cut boxes' (their median), the scale from the boxes in view is metric."""
+    cur = drive[9]
+    depth = np.nan_to_num(cur.depth, nan=80.0).astype(np.float32)  # exact depth at the frame's own size
+    w_in, h_in = models.config.input_size
+    K_net = scale_intrinsics(cur.K, w_in / cur.size[0], h_in / cur.size[1])
+    cut = [o for o in visible(cur.objects) if o.truncation > 0]
+    inside = [o for o in visible(cur.objects) if o.truncation == 0 and o.center[2] < 20]
+    assert len(cut) == 2 and inside, "the drive changed: pick a frame with two cut boxes"
+    objects = [dataclasses.replace(o, center=o.center * 1.5) for o in cut] + inside[:1]
+    scales = {}
+    for in_view in (False, True):
+        p = Perception(models, PerceptionConfig(scale_source="depth", scale_in_view=in_view))
+        p._scale_from_depth(depth, K_net, objects, np.ones(len(objects), bool))
+        assert p.counters["scale_updates"] == 1
+        scales[in_view] = p.scale
+    assert scales[False] > 1.3 and scales[True] == pytest.approx(1.0, abs=0.02), scales
+
+
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):
     p = Oracle(models, PerceptionConfig(max_gap_s=0.5, scale_source="motion"))
     for frame in drive[:5]:

@@ -1,6 +1,6 @@
 """The scale target from object depth: where each pixel's ray enters its detected cuboid (against the
-synthetic renderer's exact depth of its box-shaped cars, and by hand), the median depth ratio, and the box-depth
-loss on the warped objects' pixels."""
+synthetic renderer's exact depth of its box-shaped cars, and by hand), the median depth ratio, the box-depth
+loss on the warped objects' pixels, and which boxes the image border cuts."""
 
 from __future__ import annotations
 
@@ -14,12 +14,13 @@ from objdepth_ros.selfsup.motion import (
     _pixel_rays,
     _ray_entry_depth,
     cuboid_depth,
+    cuboids_in_view,
     depth_scale_factor,
     object_depth_loss,
     render_cuboids,
     select_slots,
 )
-from objdepth_ros.synth.config import SynthConfig
+from objdepth_ros.synth.config import SynthConfig, config_from_dict
 from objdepth_ros.synth.world import generate_drive
 
 F64 = torch.float64
@@ -196,3 +197,47 @@ def test_object_depth_weight_is_checked():
 
     with pytest.raises(ValueError, match=r"loss.object_depth_weight must be >= 0 \(0: off, the paper\), got -1"):
         TrainConfig.from_dict({"loss": {"object_depth_weight": -1.0}}).validate()
+
+
+def _pose(x, z, ry=0.0):
+    return object_pose(torch.tensor([x, 0.0, z], dtype=F64), torch.tensor(ry, dtype=F64))
+
+
+def test_cuboids_in_view_by_hand_at_the_border_and_behind_the_camera():
+    # 128 x 64 image, f 100, c (64, 32); a 4 x 1.5 x 2 box at z 10, ry 0: its near right corner (x + 2, z 9)
+    # projects to u = 64 + 100 (x + 2) / 9, which meets the image's right edge u = 127.5 at x = 3.715; its near
+    # left one meets the left edge u = -0.5 at x = -3.805 (pixel centres 0..127: the edges are not symmetric)
+    size = torch.tensor([4.0, 1.5, 2.0], dtype=F64)
+    L = torch.stack([_pose(0.0, 10.0), _pose(3.70, 10.0), _pose(3.73, 10.0), _pose(-3.79, 10.0), _pose(-3.82, 10.0),
+                     _pose(0.0, 1.0), _pose(0.0, -10.0)])
+    got = cuboids_in_view(L, size.expand(7, 3), K, 64, 128)
+    assert got.tolist() == [True, True, False, True, False, False, False]  # z = 0 and behind the camera: cut
+    # below the image: the bottom face at y 0.75 projects to v = 32 + 75 / 9; a box lowered until it passes 63.5
+    low = object_pose(torch.tensor([0.0, 3.0, 10.0], dtype=F64), torch.tensor(0.0, dtype=F64))
+    assert cuboids_in_view(low[None], size[None], K, 64, 128).tolist() == [False]  # 32 + 100 * 3.75 / 9 = 73.7
+
+
+def test_cuboids_in_view_takes_one_intrinsics_per_sample():
+    size = torch.tensor([4.0, 1.5, 2.0], dtype=F64).expand(2, 2, 3)
+    L = torch.stack([torch.stack([_pose(0.0, 10.0), _pose(3.70, 10.0)])] * 2)  # (B 2, N 2)
+    wide = K.clone()
+    wide[0, 0] = 50.0  # half the focal length: the second box is inside in sample 1
+    narrow = K.clone()
+    narrow[0, 0] = 200.0  # twice: it leaves the image
+    got = cuboids_in_view(L, size, torch.stack([wide, narrow]), 64, 128)
+    assert got.tolist() == [[True, True], [True, False]]
+
+
+def test_cuboids_in_view_are_the_synthetic_world_s_untruncated_cars():
+    """Against the renderer's own truncation (the share of a car's projection outside the image): in view
+    exactly where it is 0, over every car of a drive in front of the camera."""
+    frames = list(generate_drive(config_from_dict({"frames": 16, "camera": {"width": 320, "height": 96}}), 3))
+    n_cut = 0
+    for f in frames:
+        cars = [o for o in f.objects if 2.0 < o.center[2] < 60.0]
+        L = torch.from_numpy(np.stack([o.pose() for o in cars]))
+        size = torch.from_numpy(np.stack([o.size for o in cars]))
+        got = cuboids_in_view(L, size, torch.from_numpy(f.K), 96, 320)
+        assert got.tolist() == [o.truncation == 0 for o in cars]
+        n_cut += int((~got).sum())
+    assert n_cut >= 10  # the drive has cut cars to tell apart

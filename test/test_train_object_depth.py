@@ -66,3 +66,56 @@ def test_the_box_depth_term_covers_the_warped_objects_and_adds_its_value(drive, 
         without, logs0, _ = trainer.compute(batch, train=False)
     assert "box_depth" not in seen and "loss/object_depth" not in logs0
     assert float(total - without) == pytest.approx(logs["loss/object_depth"], rel=1e-5)
+
+
+def test_boxes_cut_by_the_border_give_no_depth_target_with_box_depth_in_view(drive, objnet, tmp_path, monkeypatch):
+    """`loss.box_depth_in_view`: the pixels of a box `cuboids_in_view` calls cut get no target, neither in the
+    movers' term nor in the scale factor of `scale_target: depth`; the boxes in view keep theirs exactly."""
+    seen: dict = {}
+    real_depth_loss, real_factor = trainer_module.object_depth_loss, trainer_module.depth_scale_factor
+    real_cuboid_depth, real_in_view = trainer_module.cuboid_depth, trainer_module.cuboids_in_view
+
+    def cuboid_depth(*args):
+        seen["all_boxes"] = real_cuboid_depth(*args)
+        seen["slot_map"] = args[3].clone()
+        return seen["all_boxes"]
+
+    def cuboids_in_view(L, size, K, H, W):  # the real test on the real boxes, then every second box called cut
+        assert real_in_view(L, size, K, H, W).shape == L.shape[:2]
+        keep = torch.zeros(L.shape[:2], dtype=torch.bool)
+        keep[:, ::2] = True
+        seen["in_view"] = keep
+        return keep
+
+    def object_depth_loss(depth, box_depth, weight):
+        seen["movers"] = box_depth.clone()
+        return real_depth_loss(depth, box_depth, weight)
+
+    def depth_scale_factor(depth, box_depth, *args):
+        seen["scale"] = box_depth.clone()
+        return real_factor(depth, box_depth, *args)
+
+    for name, f in (("cuboid_depth", cuboid_depth), ("cuboids_in_view", cuboids_in_view),
+                    ("object_depth_loss", object_depth_loss), ("depth_scale_factor", depth_scale_factor)):
+        monkeypatch.setattr(trainer_module, name, f)
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={
+        "object_warp": "all", "object_depth_weight": 0.5, "box_depth_in_view": True, "scale_target": "depth"},
+        objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0}))
+    trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
+    batch = trainer.to_device(next(iter(trainer.loader())))
+    trainer.before_step()
+    with torch.no_grad():
+        trainer.compute(batch, train=False)
+    slot_map, every = seen["slot_map"], seen["all_boxes"][:, 0]
+    kept = torch.zeros_like(slot_map, dtype=torch.bool)
+    for b in range(slot_map.shape[0]):
+        for i in torch.nonzero(seen["in_view"][b]).flatten().tolist():
+            kept[b] |= slot_map[b] == i + 1
+    cut = (slot_map > 0) & ~kept & torch.isfinite(every)
+    assert bool(cut.any()) and bool((kept & torch.isfinite(every)).any()), "the test needs boxes of both kinds"
+    scale, movers = seen["scale"][:, 0], seen["movers"][:, 0]
+    assert not bool(torch.isfinite(scale[cut]).any())  # the scale factor: every box in view, none cut
+    torch.testing.assert_close(scale[kept], every[kept], rtol=0, atol=0, equal_nan=True)
+    on = torch.isfinite(movers)  # the movers' term: the warped boxes among those in view
+    assert bool(on.any()) and not bool((on & ~kept).any())
+    assert torch.equal(movers[on], every[on])

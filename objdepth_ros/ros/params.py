@@ -130,6 +130,8 @@ PARAMS: tuple[Param, ...] = (
           "scale_source depth: depth pixels a box must cover to count"),
     Param("perception.scale_objects", _P.scale_objects,
           "scale_source depth: boxes of static (tracked slower than static_speed; every box while none is) | all"),
+    Param("perception.scale_in_view", _P.scale_in_view,
+          "scale_source depth: only boxes the image border does not cut give the scale (ObjectNet puts cut ones far)"),
     Param("perception.scale_filter", _P.scale_filter, "weight of one frame's scale estimate in the filter (0..1]"),
     Param("perception.max_scale_step", _P.max_scale_step, "a frame's scale estimate must be within this factor"),
     Param("perception.min_translation", _P.min_translation, "camera translation below which scale is not updated (m)"),

@@ -65,7 +65,14 @@ from ..model.objects import ObjectOutputs
 from ..model.precision import inference, prepare_input, prepare_module, resolve_precision
 from ..records import ObjectBox, Prediction
 from ..selfsup.association import MIN_SCORE, associate
-from ..selfsup.motion import depth_scale_factor, motion_magnitude, object_motion, render_cuboids, select_slots
+from ..selfsup.motion import (
+    cuboids_in_view,
+    depth_scale_factor,
+    motion_magnitude,
+    object_motion,
+    render_cuboids,
+    select_slots,
+)
 from .backends import BACKENDS, BackendChoice, OnnxEngine
 from .ground_scale import ground_scale
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
@@ -96,6 +103,9 @@ class PerceptionConfig:
     # scale_source depth: whose boxes give the scale. static: objects tracked slower than static_speed (else every
     # box, as at start-up, when a scale far off makes every object look moving); all: every box
     scale_objects: str = "static"
+    # scale_source depth: only boxes the image border does not cut give the scale (ObjectNet places cut boxes too
+    # far: selfsup.motion.cuboids_in_view); false: every box of scale_objects
+    scale_in_view: bool = True
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
@@ -709,6 +719,10 @@ class Perception:
         h, w = depth.shape
         L = torch.from_numpy(np.stack([o.pose() for o in objects]))
         size = torch.from_numpy(np.stack([np.asarray(o.size, dtype=np.float64) for o in objects]))
+        if cfg.scale_in_view:
+            use = use & cuboids_in_view(L, size, torch.from_numpy(K_d), h, w).numpy()
+            if not use.any():
+                return
         box_depth, slot = render_cuboids(L, size, torch.from_numpy(K_d), h, w)
         slot = select_slots(slot[None], torch.from_numpy(use)[None])[0]
         k, n = depth_scale_factor(torch.from_numpy(depth.astype(np.float64))[None, None], box_depth[None, None],

@@ -326,6 +326,26 @@ def _ray_windows(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: i
             else (0, 0, width, height) for a, b, ok in zip(lo, hi, bounded.tolist())]
 
 
+def cuboids_in_view(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """True (...,) for each cuboid whose eight corners all lie in front of the camera and inside the
+    (height, width) image (pixel centres at integers, so the image spans [-0.5, width - 0.5]): a box the image
+    border does not cut. The boxes' depth is a metric reference only for those: on 8 validation drives
+    ObjectNet's cut boxes were placed 6.6 % too far (median; 47 % for the nearest ones, cut on two sides)
+    against -0.3 % for the boxes in view (docs/training.md "Boxes cut by the image border").
+
+    L (..., 4, 4) box poses (camera from box), size (..., 3) l, h, w as `cuboid_depth`, K (3, 3) or one per
+    leading batch index, (B, 3, 3) for L (B, N, 4, 4)."""
+    signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=L.dtype, device=L.device)
+    corners = (signs * size[..., None, :].to(L.dtype) / 2) @ L[..., :3, :3].transpose(-1, -2) + L[..., None, :3, 3]
+    K = K.to(L.dtype)
+    if K.dim() == 3 and L.dim() == 4:  # one K per batch item, N boxes each
+        K = K[:, None]
+    uv = project_points(corners, K)
+    inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= width - 0.5) &
+              (uv[..., 1] >= -0.5) & (uv[..., 1] <= height - 0.5))
+    return ((corners[..., 2] > 1e-6) & inside).all(-1)
+
+
 def select_slots(slot_map: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """`slot_map` (B, H, W; i + 1 = object i, 0 = none) with the pixels of the objects not in `keep` (B, N)
     bool set to 0: those objects no longer count, while the pixels they hide stay theirs, not the box behind."""

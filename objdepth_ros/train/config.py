@@ -100,6 +100,9 @@ class LossConfig:
     # pixels of the objects that take their own warp, D_box where the pixel's ray enters the detected cuboid.
     # A mover's depth is seen only through its motion relative to the camera, none for one at the ego speed;
     # the box gives it (selfsup.motion.object_depth_loss, docs/training.md)
+    box_depth_in_view: bool = False  # not the paper's (false: every box): only boxes the image border does not
+    # cut give depth targets, to the scale factor of `scale_target: depth` and to object_depth_weight's term.
+    # ObjectNet places cut boxes too far (selfsup.motion.cuboids_in_view, docs/training.md)
 
 
 @dataclass

@@ -51,6 +51,7 @@ from ..model.precision import autocast
 from ..selfsup.losses import photometric_loss
 from ..selfsup.motion import (
     cuboid_depth,
+    cuboids_in_view,
     depth_scale_factor,
     depth_scale_loss,
     object_depth_loss,
@@ -448,6 +449,10 @@ class Trainer(TrainingLoop):
         if objs is not None and (cfg.loss.object_depth_weight > 0 or
                                  (cfg.uses_scale_loss and cfg.loss.scale_target == "depth")):
             box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
+            if cfg.loss.box_depth_in_view:  # boxes the image border cuts give no depth target
+                H, W = objs.slot_map.shape[-2:]
+                in_view = cuboids_in_view(objs.L_t.detach(), objs.size, K, H, W)
+                box_depth = torch.where(select_slots(objs.slot_map, in_view)[:, None] > 0, box_depth, torch.nan)
         if objs is not None and cfg.loss.object_depth_weight > 0:  # the warped objects' pixels, toward their boxes
             on_movers = (select_slots(objs.slot_map, warped.any(1)) > 0)[:, None]
             od = object_depth_loss(depths[0], torch.where(on_movers, box_depth, torch.nan),
