@@ -60,12 +60,12 @@ objdepth:
       max_gap_s: 1.0                        # a longer gap between frames resets the window and tracks (s)
       min_association_score: 1.75           # association score (paper, max 3.5) below which an object starts a new track
       static_speed: 1.5                     # objects slower than this w.r.t. the ground are static (m/s)
-      scale_correction: true                # rescale depth and PoseNet translation from the objects (live)
-      scale_source: depth                   # scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | ground (the road ahead at camera_height)
+      scale_correction: true                # rescale depth and PoseNet translation by scale_source's factor (live)
+      scale_source: ground                  # scale from: ground (the road ahead at camera_height) | depth (the boxes' depth on their pixels) | motion (static objects' pose changes)
       camera_height: 1.65                   # scale_source ground: the camera's height above the road (m; the camera mount's z)
       min_object_pixels: 20                 # scale_source depth: depth pixels a box must cover to count
       scale_objects: static                 # scale_source depth: boxes of static (tracked slower than static_speed; every box while none is) | all
-      scale_in_view: true                   # scale_source depth: only boxes the image border does not cut give the scale (ObjectNet puts cut ones far)
+      scale_in_view: false                  # scale_source depth: only boxes the image border does not cut give the scale (ObjectNet puts cut ones far)
       scale_filter: 0.3                     # weight of one frame's scale estimate in the filter (0..1]
       max_scale_step: 2.0                   # a frame's scale estimate must be within this factor
       min_translation: 0.05                 # camera translation below which scale is not updated (m)

@@ -120,10 +120,10 @@ PARAMS: tuple[Param, ...] = (
           "association score (paper, max 3.5) below which an object starts a new track"),
     Param("perception.static_speed", _P.static_speed, "objects slower than this w.r.t. the ground are static (m/s)"),
     Param("perception.scale_correction", _P.scale_correction,
-          "rescale depth and PoseNet translation from the objects (off: the networks' own scale)", live=True),
+          "rescale depth and PoseNet translation by scale_source's factor (off: the networks' own scale)", live=True),
     Param("perception.scale_source", _P.scale_source,
-          "scale from: depth (the boxes' depth on their pixels) | motion (static objects' pose changes) | "
-          "ground (the road ahead at camera_height)"),
+          "scale from: ground (the road ahead at camera_height) | depth (the boxes' depth on their pixels) | "
+          "motion (static objects' pose changes)"),
     Param("perception.camera_height", _P.camera_height,
           "scale_source ground: the camera's height above the road (m; the camera mount's z)"),
     Param("perception.min_object_pixels", _P.min_object_pixels,

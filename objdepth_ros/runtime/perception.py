@@ -96,16 +96,19 @@ class PerceptionConfig:
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
     static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
     scale_correction: bool = True  # correct the depth and PoseNet's translation scale from the objects
-    scale_source: str = "depth"  # depth: the boxes' depth on their pixels; motion: static objects' pose changes;
-    # ground: the road just ahead at camera_height below the camera (runtime.ground_scale; needs no detection)
+    scale_source: str = "ground"  # ground: the road just ahead at camera_height below the camera (runtime.ground_scale;
+    # needs no detection; on 8 validation drives depth 1.009 and odometry 1.015 of metric against 1.061 / 1.069
+    # with depth, docs/node.md "One scale"); depth: the boxes' depth on their pixels; motion: static objects' pose
+    # changes
     camera_height: float = 1.65  # m above the road (the camera mount's height; KITTI's 1.65 m), for ground
     min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
     # scale_source depth: whose boxes give the scale. static: objects tracked slower than static_speed (else every
     # box, as at start-up, when a scale far off makes every object look moving); all: every box
     scale_objects: str = "static"
     # scale_source depth: only boxes the image border does not cut give the scale (ObjectNet places cut boxes too
-    # far: selfsup.motion.cuboids_in_view); false: every box of scale_objects
-    scale_in_view: bool = True
+    # far, but DepthNet puts them farther still: on 8 validation drives depth scale 1.080 with it against 1.066
+    # without, docs/node.md "One scale"); false: every box of scale_objects
+    scale_in_view: bool = False
     scale_filter: float = 0.3  # weight of one frame's scale estimate in the log-space filter (0..1]
     max_scale_step: float = 2.0  # a frame's scale estimate must be within [s / this, s * this] of the filter
     min_translation: float = 0.05  # m: below this camera translation a frame carries no scale information
