@@ -159,17 +159,19 @@ def _odometry_and_depth_scale(p, drive):
     return odom["scale_ratio"], float(np.median(ratios))
 
 
-def test_published_odometry_and_depth_share_one_scale_on_a_drive_with_known_motion(models, drive):
+@pytest.mark.parametrize("source", ["ground", "depth"])
+def test_published_odometry_and_depth_share_one_scale_on_a_drive_with_known_motion(models, drive, source):
     """Depth and odometry both within 5 % of metric and of each other, though PoseNet's translation disagrees
-    with DepthNet's depth by 15 %: the translation is fitted to the depth, then the one scale applies."""
-    p = InconsistentOracle(models, PerceptionConfig(scale_source="depth"))
+    with DepthNet's depth by 15 %: the translation is fitted to the depth, then the one scale applies, from
+    the road (the default) or from the boxes."""
+    p = InconsistentOracle(models, PerceptionConfig(scale_source=source))
     odom, depth = _odometry_and_depth_scale(p, drive)
     assert abs(depth - 1) <= 0.05 and abs(odom - 1) <= 0.05, (odom, depth)
     assert abs(odom / depth - 1) <= 0.05, (odom, depth)
     assert p.translation_factor == pytest.approx(1 / 0.85, rel=0.03)
     assert p.counters["translation_updates"] == len(drive) - 1
     # the same drive without the fit: one factor on both leaves the odometry 15 % short, and the check sees it
-    p = InconsistentOracle(models, PerceptionConfig(scale_source="depth", consistent_translation=False))
+    p = InconsistentOracle(models, PerceptionConfig(scale_source=source, consistent_translation=False))
     odom, depth = _odometry_and_depth_scale(p, drive)
     assert abs(depth - 1) <= 0.05 and odom / depth == pytest.approx(0.85, rel=0.01)
 
@@ -269,21 +271,22 @@ def test_boxes_cut_by_the_image_border_and_placed_too_far_do_not_pull_the_scale(
     """perception.scale_in_view: on a frame with two boxes the border cuts, both placed 1.5x too far (ObjectNet
     put cut boxes 6.6 % too far, the nearest 47 %: docs/training.md), and one box in view, all exact otherwise,
     the scale from every box is the cut boxes' (their median), the scale from the boxes in view is metric."""
-    cur = drive[9]
+    cur = drive[15]  # two cars cut at the image's left and right edges, each on hundreds of pixels
     depth = np.nan_to_num(cur.depth, nan=80.0).astype(np.float32)  # exact depth at the frame's own size
     w_in, h_in = models.config.input_size
     K_net = scale_intrinsics(cur.K, w_in / cur.size[0], h_in / cur.size[1])
     cut = [o for o in visible(cur.objects) if o.truncation > 0]
     inside = [o for o in visible(cur.objects) if o.truncation == 0 and o.center[2] < 20]
     assert len(cut) == 2 and inside, "the drive changed: pick a frame with two cut boxes"
-    objects = [dataclasses.replace(o, center=o.center * 1.5) for o in cut] + inside[:1]
+    # 1.5x as far and 1.5x as large: the same silhouette on the same pixels, each ray entering 1.5x as deep
+    objects = [dataclasses.replace(o, center=o.center * 1.5, size=o.size * 1.5) for o in cut] + inside[:1]
     scales = {}
     for in_view in (False, True):
         p = Perception(models, PerceptionConfig(scale_source="depth", scale_in_view=in_view))
         p._scale_from_depth(depth, K_net, objects, np.ones(len(objects), bool))
         assert p.counters["scale_updates"] == 1
         scales[in_view] = p.scale
-    assert scales[False] > 1.3 and scales[True] == pytest.approx(1.0, abs=0.02), scales
+    assert scales[False] == pytest.approx(1.5, rel=0.02) and scales[True] == pytest.approx(1.0, rel=0.02), scales
 
 
 def test_time_backwards_resets_and_a_gap_keeps_odometry(models, drive):

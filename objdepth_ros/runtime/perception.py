@@ -16,23 +16,29 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
    previous frame (training's SSIM + L1 on the grey images, outside the cuboids' 2D boxes, automasked; a 1-D
    search, `translation_consistency`), folded into a log-space filter like the scale's
    (`consistent_translation`);
-5. scale correction: a static object's pose change L_s L_t^-1 equals the camera motion, so each
-   associated object implies a camera translation t_i. The scale s that makes most objects agree with the
-   (consistent) PoseNet translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over
-   those inliers give this frame's scale; a filter in log space smooths it over time (a running mean over
-   the first frames, then exponential with weight `scale_filter`) on top of PoseNet's own metric scale. With
-   `scale_source: depth` the frame's estimate is instead the cuboids' depth against DepthNet's on the pixels
-   each box covers (median over objects of the median ratio; the objects tracked as static, or every box
-   while none is, as on the first frame: `scale_objects`), the measurement of training's
-   `scale_target: depth`. Objects whose smoothed speed w.r.t. the ground (from V under the corrected
-   motion) exceeds `static_speed` are moving;
+5. scale correction, one estimate per frame from `scale_source`, smoothed by a filter in log space (a running
+   mean over the first frames, then exponential with weight `scale_filter`) on top of the networks' own
+   metric scale:
+   - ground (the default): the road band just ahead lies `camera_height` below the camera, so DepthNet's
+     depth there, back-projected, gives the factor (runtime.ground_scale). It measures the static scene the
+     translation follows; the boxes measure the cars, whose depth DepthNet gets wrong by more than the
+     scene's (docs/node.md "One scale: the road against the boxes");
+   - depth: the cuboids' depth against DepthNet's on the pixels each box covers (median over objects of the
+     median ratio; the objects tracked as static, or every box while none is, as on the first frame:
+     `scale_objects`), the measurement of training's `scale_target: depth`;
+   - motion: a static object's pose change L_s L_t^-1 equals the camera motion, so each associated object
+     implies a camera translation t_i; the scale s that makes most objects agree with the (consistent)
+     PoseNet translation (s * t_T ~ t_i, consensus over the objects) and the least-squares fit over those
+     inliers give the estimate.
+   Objects whose smoothed speed w.r.t. the ground (from V under the corrected motion) exceeds `static_speed`
+   are moving;
 6. the scale-corrected motion is accumulated into the odometry T_odom_camera (odom = first frame);
 7. one scale for every output: after step 4 depth and translation are one pair up to one factor, so the
-   factor that makes the depth agree with the boxes (or the translation with the static objects) corrects
-   both. The published depth (and so any point cloud made from it) is DepthNet's times the filtered scale,
-   the published translation PoseNet's times the consistency factor and the same scale, while the cuboids
-   are ObjectNet's own metric boxes, the reference the scale was fitted to: depth, points, cuboids and
-   odometry agree. With `scale_correction` off both factors are 1 (the estimates are kept, not updated, and
+   factor that makes the depth agree with the road (or the boxes, or the translation with the static
+   objects) corrects both. The published depth (and so any point cloud made from it) is DepthNet's times the
+   filtered scale, the published translation PoseNet's times the consistency factor and the same scale, while
+   the cuboids are ObjectNet's own metric boxes: depth, points, cuboids and odometry agree. With
+   `scale_correction` off both factors are 1 (the estimates are kept, not updated, and
    apply again when it is turned back on).
 
 Time going backwards (a bag loop, a restarted driver) resets the window, tracks and odometry; a gap longer
