@@ -329,9 +329,10 @@ def _ray_windows(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: i
 def cuboids_in_view(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """True (...,) for each cuboid whose eight corners all lie in front of the camera and inside the
     (height, width) image (pixel centres at integers, so the image spans [-0.5, width - 0.5]): a box the image
-    border does not cut. The boxes' depth is a metric reference only for those: on 8 validation drives
-    ObjectNet's cut boxes were placed 6.6 % too far (median; 47 % for the nearest ones, cut on two sides)
-    against -0.3 % for the boxes in view (docs/training.md "Boxes cut by the image border").
+    border does not cut. On 8 validation drives ObjectNet placed the cut boxes 6.6 % too far (median; 47 %
+    for the nearest, cut on two sides) and those in view 0.3 % too near; leaving the cut ones out of the depth
+    targets still made the depth worse, as DepthNet puts them farther still (docs/training.md "Boxes cut by
+    the image border").
 
     L (..., 4, 4) box poses (camera from box), size (..., 3) l, h, w as `cuboid_depth`, K (3, 3) or one per
     leading batch index, (B, 3, 3) for L (B, N, 4, 4)."""

@@ -102,7 +102,8 @@ class LossConfig:
     # the box gives it (selfsup.motion.object_depth_loss, docs/training.md)
     box_depth_in_view: bool = False  # not the paper's (false: every box): only boxes the image border does not
     # cut give depth targets, to the scale factor of `scale_target: depth` and to object_depth_weight's term.
-    # ObjectNet places cut boxes too far (selfsup.motion.cuboids_in_view, docs/training.md)
+    # ObjectNet places cut boxes too far, but DepthNet farther still: on validation drives worse (median-scaled
+    # 0.162 against 0.138; selfsup.motion.cuboids_in_view, docs/training.md "Boxes cut by the image border")
 
 
 @dataclass
