@@ -50,11 +50,12 @@ def random_cars(rng: np.random.Generator, n: int) -> list[ObjectBox]:
     return cars
 
 
-def tiny_config() -> ModelConfig:
+def tiny_config(**objects) -> ModelConfig:
     return ModelConfig.from_dict(
         {
             "input_size": [128, 64],
             "objects": {
+                **objects,
                 "growth_rate": 4,
                 "block_config": [1, 1, 1, 1],
                 "num_init_features": 8,
@@ -170,10 +171,28 @@ def test_assignment_foreground_best_anchor_and_ignore():
     assert cls.tolist() == [0, 0, 1, 0, 0] and match.tolist() == [-1, -1, 0, -1, -1]
 
 
-def test_encode_standardise_decode_gives_back_the_labelled_cuboids():
-    """Outputs built from the encoded, standardised labels decode to exactly the labelled ObjectBoxes."""
+def test_log_depth_target_by_hand_and_inverse():
+    """`objects.depth_encoding: log`: dz = log(z / z_a), the other targets unchanged, and decode inverts it."""
+    f64 = torch.float64
+    anchors = torch.tensor([[0.0, 0.0, 10.0, 20.0]], dtype=f64)
+    priors = torch.tensor([[20.0, 1.6, 1.5, 3.9, 0.3]], dtype=f64)
+    values = torch.tensor([[7.0, 12.0, 30.0, 1.8, 1.4, 4.2, -0.2]], dtype=f64)
+    linear, log = encode_3d(values, anchors, priors), encode_3d(values, anchors, priors, log_depth=True)
+    assert linear[0, 2].item() == pytest.approx(10.0) and log[0, 2].item() == pytest.approx(math.log(1.5))
+    torch.testing.assert_close(torch.cat([log[:, :2], log[:, 3:]], 1), torch.cat([linear[:, :2], linear[:, 3:]], 1))
+    torch.testing.assert_close(decode_3d(log, anchors, priors, log_depth=True), values, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="objects.depth_encoding"):
+        tiny_config(depth_encoding="inverse")
+    with pytest.raises(ValueError, match="depth_uncertainty needs objects.depth_encoding linear"):
+        tiny_config(depth_encoding="log", depth_uncertainty=True)
+
+
+@pytest.mark.parametrize("encoding", ["linear", "log"])
+def test_encode_standardise_decode_gives_back_the_labelled_cuboids(encoding):
+    """Outputs built from the encoded, standardised labels decode to exactly the labelled ObjectBoxes, with
+    either depth target."""
     rng = np.random.default_rng(3)
-    net = ObjectNet(tiny_config()).eval()
+    net = ObjectNet(tiny_config(depth_encoding=encoding)).eval()
     train = [(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)]
     info = net.anchors.fit_anchors(train)
     assert info["foreground_anchors"] > 0 and bool(net.anchors.fitted)

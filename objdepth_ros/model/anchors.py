@@ -11,6 +11,7 @@ the training set (`fit_anchors`), as M3D-RPN:
   2D  dx = (cx - ax) / aw, dy = (cy - ay) / ah, dw = log(w / aw), dh = log(h / ah)   (Faster R-CNN)
   3D  du = (u - ax) / aw, dv = (v - ay) / ah   (u, v: projected 3D centre)
       dz = z - z_a, log(w3 / w_a), log(h3 / h_a), log(l3 / l_a), dalpha = wrap(alpha - alpha_a)
+      (dz = log(z / z_a) with `objects.depth_encoding: log`)
 where [z_a, w_a, h_a, l_a, alpha_a] is the anchor's prior: the mean over the labels whose centred 2D box
 matches that anchor best (IoU > prior_iou), alpha_a their circular mean; wrap() maps angles to [-pi, pi),
 so that alphas near +-pi (KITTI's cars seen from behind) neither average to 0 nor give targets near 2 pi.
@@ -98,21 +99,26 @@ def decode_2d(deltas: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     return torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], -1)
 
 
-def encode_3d(values: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor) -> torch.Tensor:
-    """3D targets (..., 7) from values (..., 7) = [u, v, z, w3, h3, l3, alpha], anchors and priors (..., 5)."""
+def encode_3d(values: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor,
+              log_depth: bool = False) -> torch.Tensor:
+    """3D targets (..., 7) from values (..., 7) = [u, v, z, w3, h3, l3, alpha], anchors and priors (..., 5).
+    dz is z - z_a (M3D-RPN), or log(z / z_a) with `log_depth` (`objects.depth_encoding: log`)."""
     ax, ay, aw, ah = _centre_size(anchors)
     u, v, z, w, h, l, alpha = values.unbind(-1)
     za, wa, ha, la, alpha_a = priors.unbind(-1)
-    d = [(u - ax) / aw, (v - ay) / ah, z - za, torch.log(w / wa), torch.log(h / ha), torch.log(l / la)]
+    dz = torch.log(z / za) if log_depth else z - za
+    d = [(u - ax) / aw, (v - ay) / ah, dz, torch.log(w / wa), torch.log(h / ha), torch.log(l / la)]
     return torch.stack(d + [wrap_angle(alpha - alpha_a)], -1)
 
 
-def decode_3d(targets: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor) -> torch.Tensor:
+def decode_3d(targets: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor,
+              log_depth: bool = False) -> torch.Tensor:
     """[u, v, z, w3, h3, l3, alpha] (..., 7) from 3D targets (inverse of `encode_3d`; alpha in [-pi, pi))."""
     ax, ay, aw, ah = _centre_size(anchors)
     du, dv, dz, dw, dh, dl, dalpha = targets.unbind(-1)
     za, wa, ha, la, alpha_a = priors.unbind(-1)
-    out = [ax + du * aw, ay + dv * ah, za + dz, wa * torch.exp(dw), ha * torch.exp(dh), la * torch.exp(dl)]
+    z = za * torch.exp(dz) if log_depth else za + dz
+    out = [ax + du * aw, ay + dv * ah, z, wa * torch.exp(dw), ha * torch.exp(dh), la * torch.exp(dl)]
     return torch.stack(out + [wrap_angle(alpha_a + dalpha)], -1)
 
 
@@ -185,6 +191,11 @@ class Anchors(nn.Module):
         self.register_buffer("fitted", torch.tensor(False))
 
     @property
+    def log_depth(self) -> bool:
+        """Whether dz is log(z / z_a) (`objects.depth_encoding: log`) rather than M3D-RPN's z - z_a."""
+        return self.config.depth_encoding == "log"
+
+    @property
     def num_anchors(self) -> int:
         return int(self.shapes.shape[0])
 
@@ -240,11 +251,11 @@ class Anchors(nn.Module):
         fg = match >= 0
         a, p = anchors[fg], priors[fg]
         boxes, values = labels.boxes.to(a)[match[fg]], labels.values.to(a)[match[fg]]
-        return torch.cat([encode_2d(boxes, a), encode_3d(values, a, p)], -1)
+        return torch.cat([encode_2d(boxes, a), encode_3d(values, a, p, self.log_depth)], -1)
 
     def decode(self, targets: torch.Tensor, anchors: torch.Tensor, priors: torch.Tensor):
         """(boxes (.., 4), values (.., 7)) from raw targets (.., 11): the exact inverse of `encode`."""
-        return decode_2d(targets[..., :4], anchors), decode_3d(targets[..., 4:], anchors, priors)
+        return decode_2d(targets[..., :4], anchors), decode_3d(targets[..., 4:], anchors, priors, self.log_depth)
 
     def compute_priors(
         self, samples: Iterable[Sample], ignore: IgnoreRule | None = None

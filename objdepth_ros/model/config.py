@@ -22,6 +22,7 @@ PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a config may say; auto: see mo
 INFERENCE_PRECISIONS = (*PRECISIONS, "fp16")
 INFERENCE_PRECISION_CHOICES = ("auto", *INFERENCE_PRECISIONS)
 ENCODERS = ("resnet18", "resnet34")
+DEPTH_ENCODINGS = ("linear", "log")  # ObjectNet's depth target: z - z_a (M3D-RPN) or log(z / z_a)
 
 
 @dataclass
@@ -72,6 +73,8 @@ class ObjectsConfig:
     depth_uncertainty: bool = False  # M3D-RPN: False. True: each anchor also predicts how far off its depth
     # is (a Laplace scale b, as GUPNet / MonoFlex); dz is learnt by the Laplace likelihood, and a detection's
     # score is p(class) * exp(-b in metres), so a box whose place is unsure ranks and publishes lower
+    depth_encoding: str = "linear"  # M3D-RPN: linear, the depth target dz = z - z_a in metres. log: dz =
+    # log(z / z_a), so that the loss weighs a depth's relative error alike near and far (docs/models.md)
     score_thresh: float = 0.75  # decode: keep detections scoring at least this
     nms_iou: float = 0.4  # decode: 2D non-maximum suppression IoU
     max_dets: int = 40  # decode: detections kept per image after NMS
@@ -129,6 +132,11 @@ class ModelConfig:
                              f"{self.pose.forward_init}")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
+        if o.depth_encoding not in DEPTH_ENCODINGS:
+            raise ValueError(f"objects.depth_encoding must be one of {DEPTH_ENCODINGS}, got '{o.depth_encoding}'")
+        if o.depth_encoding == "log" and o.depth_uncertainty:
+            raise ValueError("objects.depth_uncertainty needs objects.depth_encoding linear (its scale b is in "
+                             "metres); turn one of them off")
         return self
 
     def to_dict(self) -> dict[str, Any]:
