@@ -31,6 +31,18 @@ def test_a_minority_of_object_pixels_in_the_band_barely_moves_it():
     assert ground_scale(depth, K, 1.65) == pytest.approx(1.0, abs=0.03)
 
 
+def test_a_car_stopped_ahead_is_left_out_by_its_detected_box():
+    """A car's rear across most of the band, 4 m ahead: as road it would read 0.5x too low and the scale 2x
+    too high; its detected 2D box takes it out, and the road beside it gives the exact factor."""
+    depth = flat_road(1.65)
+    depth[44:, 64:125] = 4.0  # the band is rows 54-63, columns 57-133: the car covers 61 of its 77 columns
+    assert ground_scale(depth, K, 1.65) > 1.9
+    beside = ground_scale(depth, K, 1.65, exclude=np.array([[63.5, 43.5, 124.5, 63.5]]))
+    assert beside == pytest.approx(1.0, rel=1e-12)
+    # a box over the whole band leaves no road: no estimate rather than a wrong one
+    assert ground_scale(depth, K, 1.65, exclude=np.array([[0.0, 0.0, 191.0, 63.0]])) is None
+
+
 def test_no_road_below_the_horizon_gives_none():
     depth = np.full((64, 192), 10.0)
     K_high = K.copy()
@@ -91,3 +103,49 @@ def test_perception_with_the_ground_source_makes_a_shrunk_depth_and_translation_
         np.testing.assert_allclose(r.prediction.T_odom_camera[:3, 3], T_gt[:3, 3], atol=0.03 * max(k, 1))
     with pytest.raises(ValueError, match="camera_height"):
         PerceptionConfig(scale_source="ground", camera_height=0.0).validate()
+
+
+def test_perception_leaves_the_detected_car_ahead_out_of_the_road_band():
+    """The node's ground source passes ObjectNet's 2D boxes (pixels of the image as received) to the band in
+    DepthNet's pixels: a car stopped right ahead, detected, leaves the scale metric; undetected, it pulls it."""
+    import dataclasses
+
+    import torch
+
+    from objdepth_ros.geometry.camera import scale_intrinsics
+    from objdepth_ros.model.config import ModelConfig
+    from objdepth_ros.model.networks import build_models
+    from objdepth_ros.records import ObjectBox
+    from objdepth_ros.runtime.perception import Perception, PerceptionConfig
+    from objdepth_ros.synth.world import generate_drive
+
+    drive = list(generate_drive(config_from_dict({"frames": 2, "camera": {"width": 320, "height": 96}}), 3))
+    lite = dataclasses.replace(ModelConfig.from_yaml("config/model_lite.yaml"), input_size=(160, 64)).validate()
+    torch.manual_seed(0)
+    models = build_models(lite)
+    models.objects.anchors.fit_anchors([(f.objects, f.K, f.size) for f in drive])
+    car_image = np.array([120.0, 60.0, 220.0, 95.0])  # the car's 2D box in the 320x96 image
+
+    class CarAhead(Perception):
+        detected = True
+
+        def _depth(self, x):  # a level road 1.65 m down at DepthNet's 160x64, with the car's rear 4 m ahead
+            K_d = scale_intrinsics(drive[0].K, 160 / 320, 64 / 96)
+            v = np.arange(64, dtype=np.float64)[:, None] - K_d[1, 2]
+            road = np.where(v > 0, 1.65 * K_d[1, 1] / np.where(v > 0, v, 1.0), 80.0)
+            depth = np.repeat(road, 160, axis=1).astype(np.float32)
+            depth[30:, 60:110] = 4.0  # car_image's box at half the width and 2/3 the height
+            return depth
+
+        def _pose(self, previous, current):
+            return np.eye(4)
+
+        def _objects(self, image, K, image_size):
+            car = ObjectBox("Car", -1, np.array([0.0, 0.8, 6.0]), np.array([4.0, 1.5, 1.8]), 0.0, car_image.copy())
+            return [car] if self.detected else []
+
+    p = CarAhead(models, PerceptionConfig(scale_source="ground", consistent_translation=False))
+    assert p.process(drive[0].stamp_ns, drive[0].image, drive[0].K, "cam").scale == pytest.approx(1.0, rel=1e-6)
+    p = CarAhead(models, PerceptionConfig(scale_source="ground", consistent_translation=False))
+    p.detected = False
+    assert p.process(drive[0].stamp_ns, drive[0].image, drive[0].K, "cam").scale > 1.3

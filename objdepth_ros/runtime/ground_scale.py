@@ -23,11 +23,14 @@ MIN_PIXELS = 50  # fewer valid band pixels than this give no estimate
 
 
 def road_height(depth: np.ndarray, K: np.ndarray, rows: tuple[float, float] = BAND_ROWS,
-                cols: tuple[float, float] = BAND_COLS) -> float | None:
+                cols: tuple[float, float] = BAND_COLS, exclude: np.ndarray | None = None) -> float | None:
     """Median height below the optical centre (metres, as DepthNet's depth scales it) of the road band.
 
-    `depth` is (h, w) camera z, NaN or <= 0 invalid; `K` its intrinsics. None when the band has fewer than
-    `MIN_PIXELS` valid pixels below the principal point (a band above the horizon is not road).
+    `depth` is (h, w) camera z, NaN or <= 0 invalid; `K` its intrinsics; `exclude` (n, 4) boxes (left, top,
+    right, bottom) in `depth`'s pixels whose pixels are not road: the detected objects, so that a car
+    stopped right ahead (its rear filling the band, predicted at a few metres) does not pass for the road
+    and pull the scale up to `max_scale_step`. None when the band has fewer than `MIN_PIXELS` valid pixels
+    below the principal point (a band above the horizon is not road) outside those boxes.
     """
     depth = np.asarray(depth, dtype=np.float64)
     if depth.ndim != 2:
@@ -39,17 +42,23 @@ def road_height(depth: np.ndarray, K: np.ndarray, rows: tuple[float, float] = BA
     z = depth[r0:r1, c0:c1]
     below = (v - K[1, 2]) > 0.5  # at least half a pixel below the principal point
     valid = np.isfinite(z) & (z > 0) & below
+    if exclude is not None and len(exclude):
+        u = np.arange(c0, c1, dtype=np.float64)[None, :]
+        for left, top, right, bottom in np.asarray(exclude, dtype=np.float64).reshape(-1, 4):
+            valid &= ~((u >= left) & (u <= right) & (v >= top) & (v <= bottom))
     if int(valid.sum()) < MIN_PIXELS:
         return None
     y = (v - K[1, 2]) * z / K[1, 1]
     return float(np.median(y[valid]))
 
 
-def ground_scale(depth: np.ndarray, K: np.ndarray, camera_height: float) -> float | None:
-    """The factor that puts the road band at `camera_height` metres below the camera, or None (no band)."""
+def ground_scale(depth: np.ndarray, K: np.ndarray, camera_height: float,
+                 exclude: np.ndarray | None = None) -> float | None:
+    """The factor that puts the road band (outside the `exclude` boxes, as `road_height`) at `camera_height`
+    metres below the camera, or None (no band)."""
     if camera_height <= 0:
         raise ValueError(f"camera height must be positive, got {camera_height}")
-    y = road_height(depth, K)
+    y = road_height(depth, K, exclude=exclude)
     if y is None or y <= 0:
         return None
     return camera_height / y

@@ -581,7 +581,11 @@ class Perception:
         if self.config.scale_source == "depth":
             self._scale_from_depth(depth, K_net, objects, self._scale_objects(objects, previous, matches))
         elif self.config.scale_source == "ground" and self.config.scale_correction:
-            s_ground = ground_scale(depth, self._depth_intrinsics(depth, K_net), self.config.camera_height)
+            h, w = depth.shape  # the detected objects' 2D boxes, in the depth map's pixels, are not road
+            boxes = np.array([o.box2d for o in objects], dtype=np.float64).reshape(-1, 4)
+            boxes *= [w / size[0], h / size[1], w / size[0], h / size[1]]
+            s_ground = ground_scale(depth, self._depth_intrinsics(depth, K_net), self.config.camera_height,
+                                    exclude=boxes)
             if s_ground is not None:
                 self._update_scale(s_ground)
 
