@@ -8,9 +8,10 @@ off by the factor `height / median(Y)`. Unlike the cuboid sources this needs no 
 a scale where ObjectNet sees nothing or invents cars (real frames the synthetic model has never met).
 
 It assumes a camera looking roughly along the road (pitch within a few degrees: each degree of pitch moves a
-road pixel 20 m ahead by about 6 % in Y) and that the band is road: a vehicle right in front of the camera
-(closer than about 5 m for KITTI's band) pulls the median down and the scale up, which `max_scale_step` and
-the filter of `Perception` bound. The band is a fraction of the image, so it holds at any input size.
+road pixel 20 m ahead by about 6 % in Y) and that the band is road. A vehicle right in front of the camera
+(closer than about 5 m for KITTI's band) would pull the median down and the scale up, so `Perception` passes
+the detected objects' 2D boxes, whose pixels are left out; an undetected one is bounded only by
+`max_scale_step` and the filter. The band is a fraction of the image, so it holds at any input size.
 """
 
 from __future__ import annotations

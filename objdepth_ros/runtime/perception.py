@@ -19,8 +19,9 @@ One call per camera frame, `Perception.process(stamp_ns, image, K, frame_id)`:
 5. scale correction, one estimate per frame from `scale_source`, smoothed by a filter in log space (a running
    mean over the first frames, then exponential with weight `scale_filter`) on top of the networks' own
    metric scale:
-   - ground (the default): the road band just ahead lies `camera_height` below the camera, so DepthNet's
-     depth there, back-projected, gives the factor (runtime.ground_scale). It measures the static scene the
+   - ground (the default): the road band just ahead, less the detected objects' 2D boxes, lies
+     `camera_height` below the camera, so DepthNet's depth there, back-projected, gives the factor
+     (runtime.ground_scale). It measures the static scene the
      translation follows; the boxes measure the cars, whose depth DepthNet gets wrong by more than the
      scene's (docs/node.md "One scale: the road against the boxes");
    - depth: the cuboids' depth against DepthNet's on the pixels each box covers (median over objects of the
