@@ -102,11 +102,11 @@ class PerceptionConfig:
     max_gap_s: float = 1.0  # a longer gap between frames resets the window and tracks
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
     static_speed: float = 1.5  # m/s: an object moving slower than this w.r.t. the ground is static
-    scale_correction: bool = True  # correct the depth and PoseNet's translation scale from the objects
-    scale_source: str = "ground"  # ground: the road just ahead at camera_height below the camera (runtime.ground_scale;
-    # needs no detection; on 8 validation drives depth 1.009 and odometry 1.015 of metric against 1.061 / 1.069
-    # with depth, docs/node.md "One scale"); depth: the boxes' depth on their pixels; motion: static objects' pose
-    # changes
+    scale_correction: bool = True  # correct the depth and PoseNet's translation scale by scale_source's factor
+    scale_source: str = "ground"  # ground: the road just ahead at camera_height below the camera, less the detected
+    # objects' 2D boxes (runtime.ground_scale; on 8 validation drives depth 1.003 and odometry 1.008 of metric
+    # against 1.066 / 1.076 with depth, docs/node.md "One scale"); depth: the boxes' depth on their pixels;
+    # motion: static objects' pose changes
     camera_height: float = 1.65  # m above the road (the camera mount's height; KITTI's 1.65 m), for ground
     min_object_pixels: int = 20  # scale_source depth: an object's box must meet at least this many depth pixels
     # scale_source depth: whose boxes give the scale. static: objects tracked slower than static_speed (else every

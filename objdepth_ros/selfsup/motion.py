@@ -312,13 +312,19 @@ def render_cuboids(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height:
     return torch.where(torch.isfinite(depth), depth, torch.full_like(depth, float("nan"))), slot
 
 
+def _pose_corners(L: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
+    """Camera-frame corners (..., 8, 3) of boxes with full poses L (..., 4, 4), any rotation, and sizes
+    (..., 3) l, h, w, in `BOX_CORNER_SIGNS` order."""
+    signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=L.dtype, device=L.device)
+    return (signs * size[..., None, :].to(L.dtype) / 2) @ L[..., :3, :3].transpose(-1, -2) + L[..., None, :3, 3]
+
+
 def _ray_windows(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height: int,
                  width: int) -> list[tuple[int, int, int, int]]:
     """Per box, the pixel rectangle (u0, v0, u1, v1), end-exclusive and clipped to the image, outside which no
     ray meets it: the bounding rectangle of its projected corners, one pixel wider on each side; the whole
     image when a corner is not in front of the camera. Corners from the full pose L, any rotation."""
-    signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=L.dtype, device=L.device)
-    corners = (signs * size[:, None] / 2) @ L[:, :3, :3].transpose(-1, -2) + L[:, None, :3, 3]  # (N, 8, 3)
+    corners = _pose_corners(L, size)  # (N, 8, 3)
     uv = project_points(corners, K)
     bounded = (corners[..., 2] > 1e-6).all(-1) & torch.isfinite(uv).all(-1).all(-1)
     lo, hi = (uv.amin(1).floor() - 1).tolist(), (uv.amax(1).ceil() + 2).tolist()
@@ -336,8 +342,7 @@ def cuboids_in_view(L: torch.Tensor, size: torch.Tensor, K: torch.Tensor, height
 
     L (..., 4, 4) box poses (camera from box), size (..., 3) l, h, w as `cuboid_depth`, K (3, 3) or one per
     leading batch index, (B, 3, 3) for L (B, N, 4, 4)."""
-    signs = torch.as_tensor(BOX_CORNER_SIGNS, dtype=L.dtype, device=L.device)
-    corners = (signs * size[..., None, :].to(L.dtype) / 2) @ L[..., :3, :3].transpose(-1, -2) + L[..., None, :3, 3]
+    corners = _pose_corners(L, size)
     K = K.to(L.dtype)
     if K.dim() == 3 and L.dim() == 4:  # one K per batch item, N boxes each
         K = K[:, None]
