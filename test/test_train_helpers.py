@@ -80,3 +80,14 @@ def test_tiny_drive_has_what_the_trainer_needs(tmp_path):
     store = load_bag_store(write_drive(tmp_path / "d", 4), (128, 64))
     ds = WindowDataset([store], WindowConfig(size=(128, 64)))
     assert len(ds) == 2 and ds.has_objects and ds.has_depth and store.poses is not None
+
+
+def test_collapse_warning_names_the_kind_of_collapse():
+    from objdepth_ros.train.trainer import collapse_warning
+
+    assert collapse_warning({"depth/log_std": 0.01, "depth/saturated": 0.0}, 40, 1000) is None  # the start
+    constant = collapse_warning({"depth/log_std": 0.01, "depth/saturated": 0.0}, 200, 1000)
+    assert "nearly constant" in constant and "step 200" in constant
+    saturated = collapse_warning({"depth/log_std": 2.6, "depth/saturated": 0.56}, 200, 1000)
+    assert "56 % of disparities sit at the ends" in saturated and "nearly constant" not in saturated
+    assert collapse_warning({"depth/log_std": 2.2, "depth/saturated": 0.15}, 200, 1000) is None  # sky at max depth

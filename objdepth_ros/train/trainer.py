@@ -84,16 +84,19 @@ def depth_spread(disp: torch.Tensor, depth: torch.Tensor) -> dict[str, float]:
 
 
 def collapse_warning(logs: dict[str, float], step: int, total: int) -> str | None:
-    """A console warning when the prediction is nearly constant, after the first 5 % of training (every
-    network starts nearly constant)."""
+    """A console warning when the prediction is nearly constant, or mostly at min_depth / max_depth (a run
+    that digs everything far), after the first 5 % of training (every network starts nearly constant)."""
     if step < max(50, total // 20):
         return None
     std, sat = logs.get("depth/log_std", 1.0), logs.get("depth/saturated", 0.0)
-    if std < COLLAPSE_LOG_STD or sat > COLLAPSE_SATURATED:
-        return (f"step {step}: the depth prediction is nearly constant (std of log depth {std:.3f}, "
-                f"{100 * sat:.0f} % of disparities saturated): the depth network has collapsed; "
-                "see docs/training.md 'Collapse'")
-    return None
+    if std < COLLAPSE_LOG_STD:
+        what = f"the depth prediction is nearly constant (std of log depth {std:.3f})"
+    elif sat > COLLAPSE_SATURATED:
+        what = (f"{100 * sat:.0f} % of disparities sit at the ends of the depth range (std of log depth "
+                f"{std:.3f})")
+    else:
+        return None
+    return f"step {step}: {what}: the depth network has collapsed; see docs/training.md 'Collapse'"
 
 
 def depth_errors(depth: torch.Tensor, gt: torch.Tensor) -> dict[str, float]:
