@@ -1,5 +1,6 @@
 """`loss.object_depth_weight` in the trainer: the box-depth term covers exactly the pixels of the objects that
-take their own warp, adds exactly its value to the loss, and is absent at weight 0 (the paper)."""
+take their own warp, adds exactly its value to the loss, is absent at weight 0 (the paper), and from scratch
+waits for the joint stage (`loss.object_depth_from`)."""
 
 from __future__ import annotations
 
@@ -40,7 +41,8 @@ def test_the_box_depth_term_covers_the_warped_objects_and_adds_its_value(drive, 
     monkeypatch.setattr(trainer_module, "object_depth_loss", object_depth_loss)
     # every target detection with pixels takes a partner (the tiny ObjectNet's boxes are noise); all but the
     # first of each sample take their own warp
-    cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={"object_warp": "moving", "object_depth_weight": 0.5},
+    cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={"object_warp": "moving", "object_depth_weight": 0.5,
+                                                                        "object_depth_from": "start"},
                                             objects={"pretrained": objnet, "association": "best",
                                                      "association_min_score": 0.0}))
     trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
@@ -99,7 +101,8 @@ def test_boxes_cut_by_the_border_give_no_depth_target_with_box_depth_in_view(dri
                     ("object_depth_loss", object_depth_loss), ("depth_scale_factor", depth_scale_factor)):
         monkeypatch.setattr(trainer_module, name, f)
     cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={
-        "object_warp": "all", "object_depth_weight": 0.5, "box_depth_in_view": True, "scale_target": "depth"},
+        "object_warp": "all", "object_depth_weight": 0.5, "box_depth_in_view": True, "scale_target": "depth",
+        "object_depth_from": "start"},
         objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0}))
     trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
     batch = trainer.to_device(next(iter(trainer.loader())))
@@ -119,3 +122,36 @@ def test_boxes_cut_by_the_border_give_no_depth_target_with_box_depth_in_view(dri
     on = torch.isfinite(movers)  # the movers' term: the warped boxes among those in view
     assert bool(on.any()) and not bool((on & ~kept).any())
     assert torch.equal(movers[on], every[on])
+
+
+def test_from_scratch_the_box_depth_term_waits_for_the_joint_stage(drive, objnet, tmp_path):
+    """auto: from the joint stage from scratch, from step 0 when DepthNet starts from a trained run (--init)."""
+    from objdepth_ros.model.checkpoint import save_checkpoint
+
+    def trainer_for(out, **loss):
+        cfg = tiny_config("full", steps=4, loss={"object_warp": "all", "object_depth_weight": 0.5, **loss},
+                          objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0},
+                          schedule={"joint_start": 2})
+        return Trainer(TrainConfig.from_dict(cfg), [drive], tmp_path / out, show_progress=False)
+
+    scratch = trainer_for("scratch")
+    assert scratch.object_depth_start == scratch.schedule.joint_start == 2
+    batch = scratch.to_device(next(iter(scratch.loader())))
+    scratch.before_step()
+    with torch.no_grad():
+        _, logs, _ = scratch.compute(batch, train=False)
+    assert "loss/object_depth" not in logs
+    scratch.step = 2
+    scratch.before_step()
+    with torch.no_grad():
+        _, logs, _ = scratch.compute(batch, train=False)
+    assert logs["loss/object_depth"] > 0
+    assert trainer_for("start", object_depth_from="start").object_depth_start == 0
+    assert trainer_for("joint", object_depth_from="joint").object_depth_start == 2
+    init = save_checkpoint(tmp_path / "baseline.pt", scratch.models)
+    cfg = tiny_config("full", steps=4, loss={"object_warp": "all", "object_depth_weight": 0.5},
+                      objects={"pretrained": objnet}, schedule={"joint_start": 2})
+    cfg["init"] = str(init)
+    assert Trainer(TrainConfig.from_dict(cfg), [drive], tmp_path / "init", show_progress=False).object_depth_start == 0
+    with pytest.raises(ValueError, match="object_depth_from"):
+        TrainConfig.from_dict(tiny_config("full", loss={"object_depth_from": "later"}))
