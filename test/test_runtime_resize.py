@@ -53,27 +53,26 @@ def _count_resizes(monkeypatch) -> list[tuple[int, int]]:
     return calls
 
 
-def test_a_large_frame_to_a_small_input_is_resized_in_two_halves(monkeypatch, two_opencv_threads):
+def test_a_large_frame_is_resized_in_two_halves(monkeypatch, two_opencv_threads):
     calls = _count_resizes(monkeypatch)
-    area_resize(np.zeros((1080, 1920, 3), np.uint8), (192, 64))
-    assert sorted(calls) == [(1920, 540), (1920, 540)]  # rows 0-31 and 32-63 of the output
+    area_resize(np.zeros((1080, 1920, 3), np.uint8), (640, 192))
+    assert sorted(calls) == [(1920, 540), (1920, 540)]  # rows 0-95 and 96-191 of the output
     calls.clear()
-    area_resize(np.zeros((375, 1242, 3), np.uint8), (320, 96))
-    assert sorted(calls) == [(621, 375), (621, 375)]  # columns: halves; rows: a third at best
+    area_resize(np.zeros((375, 1242, 3), np.uint8), (640, 192))
+    assert sorted(calls) == [(621, 375), (621, 375)]  # the columns balance better than rows 64 / 128
 
 
 def test_small_frames_upscaling_no_cut_or_one_thread_take_the_plain_call(monkeypatch, two_opencv_threads):
     calls = _count_resizes(monkeypatch)
     for image, size in ((np.zeros((480, 640, 3), np.uint8), (320, 96)),  # below MIN_SPLIT_PIXELS
-                        (np.zeros((377, 1241, 3), np.uint8), (192, 64)),  # no whole cut
-                        (np.zeros((1080, 1920, 3), np.uint8), (640, 192)),  # OpenCV threads this one itself
+                        (np.zeros((377, 1241, 3), np.uint8), (640, 192)),  # no whole cut
                         (np.zeros((720, 1280, 3), np.uint8), (2560, 1440))):  # upscaling
         calls.clear()
         area_resize(image, size)
         assert calls == [(image.shape[1], image.shape[0])]
     cv2.setNumThreads(1)
     calls.clear()
-    area_resize(np.zeros((1080, 1920, 3), np.uint8), (192, 64))
+    area_resize(np.zeros((1080, 1920, 3), np.uint8), (640, 192))
     assert calls == [(1920, 1080)]
 
 

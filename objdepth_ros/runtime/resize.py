@@ -1,13 +1,11 @@
-"""Area resize of a large camera frame to a small network input, in two halves at once.
+"""Area resize of a large camera frame, in two halves at once.
 
-OpenCV's INTER_AREA at a non-integer ratio splits its work into one stripe per 65536 output pixels, so a
-small output (a depth-only node's 192x64 or 320x96 input) is computed on one thread however large the frame:
-1920x1080 -> 192x64 takes 6.8-9.3 ms on a 2-core AVX2 CPU. Each output pixel averages a fixed window of the
-input, so cutting the output where a window boundary falls on a whole input row (or column) gives two
-independent resizes of the same pixels; OpenCV releases the GIL inside `cv2.resize`, so the two run at once
-(4.8 ms). The result is OpenCV's own, bit for bit (test/test_runtime_resize.py). Outputs of 65536 pixels or
-more (ObjectNet's 640x192) OpenCV already shares out, and halves gain nothing there (docs/node.md "Real image
-sizes" has both); small frames, or frames without such a cut, take the plain call too.
+OpenCV's INTER_AREA at a non-integer ratio (1920x1080 -> 640x192 is 3 x 5.625) runs on one thread: about 7 ms
+on a 2-core AVX2 CPU, most of the node's own time at that size (docs/node.md "Real image sizes"). Each output
+pixel averages a fixed window of the input, so cutting the output where a window boundary falls on a whole
+input row (or column) gives two independent resizes of the same pixels; OpenCV releases the GIL inside
+`cv2.resize`, so the two run at once. The result is OpenCV's own, bit for bit
+(test/test_runtime_resize.py); frames too small to gain, or without such a cut, take the plain call.
 """
 
 from __future__ import annotations
@@ -18,8 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-MIN_SPLIT_PIXELS = 400_000  # input pixels; below it (640x480 and smaller) the hand-off costs what it saves
-OPENCV_STRIPE_PIXELS = 65_536  # output pixels per stripe of OpenCV's area resize: larger outputs run threaded
+MIN_SPLIT_PIXELS = 400_000  # below it (640x480 and smaller) the second thread's hand-off costs what it saves
 
 _HELPER = ThreadPoolExecutor(1, thread_name_prefix="objdepth-resize")  # its thread starts on the first split
 
@@ -36,16 +33,14 @@ def whole_cut(n_in: int, n_out: int) -> int | None:
 
 def area_resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """`cv2.resize(image, size, interpolation=cv2.INTER_AREA)` (size = (w, h)); a large frame that shrinks in
-    both directions to fewer than OPENCV_STRIPE_PIXELS is done as two halves at once when OpenCV may use more
-    than one thread."""
+    both directions is done as two halves at once when OpenCV may use more than one thread."""
     out_w, out_h = int(size[0]), int(size[1])
     in_h, in_w = image.shape[:2]
     if (in_w, in_h) == (out_w, out_h):
         return image
     shrinks = in_w >= out_w and in_h >= out_h
     rows, cols = (whole_cut(in_h, out_h), whole_cut(in_w, out_w)) if shrinks else (None, None)
-    if (in_w * in_h < MIN_SPLIT_PIXELS or out_w * out_h >= OPENCV_STRIPE_PIXELS or cv2.getNumThreads() < 2
-            or (rows is None and cols is None)):
+    if in_w * in_h < MIN_SPLIT_PIXELS or cv2.getNumThreads() < 2 or (rows is None and cols is None):
         return cv2.resize(image, (out_w, out_h), interpolation=cv2.INTER_AREA)
     out = np.empty((out_h, out_w) + image.shape[2:], dtype=image.dtype)
     by_rows = rows is not None and (cols is None or min(rows, out_h - rows) / out_h >= min(cols, out_w - cols) / out_w)
