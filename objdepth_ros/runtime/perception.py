@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch.nn import functional
@@ -82,7 +83,6 @@ from ..selfsup.motion import (
 from .backends import BACKENDS, BackendChoice, OnnxEngine
 from .ground_scale import ground_scale
 from .parallel import PARALLEL_CHOICES, Lanes, plan_lanes, resolve_parallel
-from .resize import area_resize
 
 DEVICES = ("cpu", "cuda", "auto")
 SCALE_OBJECTS = ("static", "all")  # whose boxes the depth scale comes from (PerceptionConfig.scale_objects)
@@ -224,7 +224,7 @@ def resolve_device(name: str) -> torch.device:
 def image_to_tensor(image: np.ndarray, size: tuple[int, int], device: torch.device) -> torch.Tensor:
     """(1, 3, h, w) float [0, 1] RGB tensor of `image` (H, W, 3) uint8 resized to `size` = (w, h)."""
     if (image.shape[1], image.shape[0]) != tuple(size):
-        image = area_resize(image, tuple(size))
+        image = cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
     t = torch.from_numpy(np.ascontiguousarray(image)).to(device)
     return t.permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
@@ -531,7 +531,7 @@ class Perception:
         size = tuple(self.objects_input_size)
         if not self.config.objects or not _covers(image, size) or (image.shape[1], image.shape[0]) == size:
             return image
-        return area_resize(image, size)
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
     def _valid_objects(self, objects: list[ObjectBox]) -> list[ObjectBox]:
         """Drop (and count) cuboids with non-finite or non-positive geometry: they would poison tracking."""
