@@ -107,7 +107,7 @@ loss:
   object_warp: all             # Eq. 7 "applied to all the associated objects": parked cars too, which is how
                                # the joint stage's photometric loss reaches the head through every object
   object_depth_weight: 0.0     # the paper has no box-depth term on the warped objects' pixels
-  object_depth_from: auto      # when that term would start (unused at weight 0): auto | start | joint
+  object_depth_from_scratch: false  # (unused at weight 0) the term also in runs that start from scratch
   box_depth_in_view: false     # the paper takes every box's depth (unused here: scale_target pose, no box-depth term)
 
 objects:

@@ -93,8 +93,8 @@ loss:                          # the CPU recipe's measured choices; config/train
   object_depth_weight: 0.05    # not the paper's: the warped objects' pixels pulled toward their boxes' depth. On 8
                                # validation drives (seeds 23-30) movers 0.202 against the baseline's 0.315 (-36 %),
                                # without it 0.327 (+4 %); 0.2 broke the static depth (docs/training.md)
-  object_depth_from: auto      # from step 0 after --init (the demo), else from the joint stage: from scratch on
-                               # detections the term from step 0 dug the depth far on 2 of 2 seeds (docs/training.md)
+  object_depth_from_scratch: false  # the term only after --init (the demo): from scratch on detections it made
+                               # the depth run away on 4 of 4 runs, from step 0 and from the joint stage (docs/training.md)
   box_depth_in_view: false     # true: boxes the image border cuts give no depth target. ObjectNet puts them far,
                                # DepthNet farther: validation 0.162 against 0.138 median-scaled (docs/training.md)
 

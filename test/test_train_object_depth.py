@@ -1,6 +1,6 @@
 """`loss.object_depth_weight` in the trainer: the box-depth term covers exactly the pixels of the objects that
 take their own warp, adds exactly its value to the loss, is absent at weight 0 (the paper), and from scratch
-waits for the joint stage (`loss.object_depth_from`)."""
+is off unless `loss.object_depth_from_scratch` says otherwise."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def test_the_box_depth_term_covers_the_warped_objects_and_adds_its_value(drive, 
     # every target detection with pixels takes a partner (the tiny ObjectNet's boxes are noise); all but the
     # first of each sample take their own warp
     cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={"object_warp": "moving", "object_depth_weight": 0.5,
-                                                                        "object_depth_from": "start"},
+                                                                        "object_depth_from_scratch": True},
                                             objects={"pretrained": objnet, "association": "best",
                                                      "association_min_score": 0.0}))
     trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
@@ -102,7 +102,7 @@ def test_boxes_cut_by_the_border_give_no_depth_target_with_box_depth_in_view(dri
         monkeypatch.setattr(trainer_module, name, f)
     cfg = TrainConfig.from_dict(tiny_config("full", steps=2, loss={
         "object_warp": "all", "object_depth_weight": 0.5, "box_depth_in_view": True, "scale_target": "depth",
-        "object_depth_from": "start"},
+        "object_depth_from_scratch": True},
         objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0}))
     trainer = Trainer(cfg, [drive], tmp_path, show_progress=False)
     batch = trainer.to_device(next(iter(trainer.loader())))
@@ -124,34 +124,26 @@ def test_boxes_cut_by_the_border_give_no_depth_target_with_box_depth_in_view(dri
     assert torch.equal(movers[on], every[on])
 
 
-def test_from_scratch_the_box_depth_term_waits_for_the_joint_stage(drive, objnet, tmp_path):
-    """auto: from the joint stage from scratch, from step 0 when DepthNet starts from a trained run (--init)."""
+def test_from_scratch_the_box_depth_term_is_off_unless_asked(drive, objnet, tmp_path):
+    """The term applies after --init (the demo's fine-tuning); from scratch only with object_depth_from_scratch."""
     from objdepth_ros.model.checkpoint import save_checkpoint
 
-    def trainer_for(out, **loss):
-        cfg = tiny_config("full", steps=4, loss={"object_warp": "all", "object_depth_weight": 0.5, **loss},
-                          objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0},
-                          schedule={"joint_start": 2})
-        return Trainer(TrainConfig.from_dict(cfg), [drive], tmp_path / out, show_progress=False)
+    def config(**loss):
+        return tiny_config("full", steps=2, loss={"object_warp": "all", "object_depth_weight": 0.5, **loss},
+                           objects={"pretrained": objnet, "association": "best", "association_min_score": 0.0})
 
-    scratch = trainer_for("scratch")
-    assert scratch.object_depth_start == scratch.schedule.joint_start == 2
-    batch = scratch.to_device(next(iter(scratch.loader())))
-    scratch.before_step()
-    with torch.no_grad():
-        _, logs, _ = scratch.compute(batch, train=False)
-    assert "loss/object_depth" not in logs
-    scratch.step = 2
-    scratch.before_step()
-    with torch.no_grad():
-        _, logs, _ = scratch.compute(batch, train=False)
-    assert logs["loss/object_depth"] > 0
-    assert trainer_for("start", object_depth_from="start").object_depth_start == 0
-    assert trainer_for("joint", object_depth_from="joint").object_depth_start == 2
-    init = save_checkpoint(tmp_path / "baseline.pt", scratch.models)
-    cfg = tiny_config("full", steps=4, loss={"object_warp": "all", "object_depth_weight": 0.5},
-                      objects={"pretrained": objnet}, schedule={"joint_start": 2})
-    cfg["init"] = str(init)
-    assert Trainer(TrainConfig.from_dict(cfg), [drive], tmp_path / "init", show_progress=False).object_depth_start == 0
-    with pytest.raises(ValueError, match="object_depth_from"):
-        TrainConfig.from_dict(tiny_config("full", loss={"object_depth_from": "later"}))
+    def logs_of(trainer):
+        batch = trainer.to_device(next(iter(trainer.loader())))
+        trainer.before_step()
+        with torch.no_grad():
+            return trainer.compute(batch, train=False)[1]
+
+    scratch = Trainer(TrainConfig.from_dict(config()), [drive], tmp_path / "scratch", show_progress=False)
+    assert not scratch.object_depth_on and "loss/object_depth" not in logs_of(scratch)
+    asked = Trainer(TrainConfig.from_dict(config(object_depth_from_scratch=True)), [drive], tmp_path / "asked",
+                    show_progress=False)
+    assert asked.object_depth_on and logs_of(asked)["loss/object_depth"] > 0
+    init = config()
+    init["init"] = str(save_checkpoint(tmp_path / "baseline.pt", scratch.models))
+    fine_tuned = Trainer(TrainConfig.from_dict(init), [drive], tmp_path / "init", show_progress=False)
+    assert fine_tuned.object_depth_on and logs_of(fine_tuned)["loss/object_depth"] > 0

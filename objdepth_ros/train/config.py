@@ -38,7 +38,6 @@ from .windows import WindowConfig
 
 PRETRAIN_IGNORE = (*reversed(DIFFICULTIES), "none")  # KITTI difficulties (evaluation.detection), or none
 UNITS = ("epoch", "step")
-OBJECT_DEPTH_FROM = ("auto", "start", "joint")  # when loss.object_depth_weight's term starts (LossConfig)
 
 
 @dataclass
@@ -101,10 +100,9 @@ class LossConfig:
     # pixels of the objects that take their own warp, D_box where the pixel's ray enters the detected cuboid.
     # A mover's depth is seen only through its motion relative to the camera, none for one at the ego speed;
     # the box gives it (selfsup.motion.object_depth_loss, docs/training.md)
-    object_depth_from: str = "auto"  # when that term starts: start (step 0) | joint (schedule.joint_start) |
-    # auto: start when DepthNet begins from a trained run (`init`, the demo's fine-tuning), else joint. From
-    # scratch, on detections, the term from step 0 dug the depth far on 2 of 2 seeds (56-82 % of disparities
-    # saturated by step 110-300; docs/training.md "Table II's full runs at today's defaults")
+    object_depth_from_scratch: bool = False  # false: that term only in runs whose DepthNet starts from a trained
+    # run (`init`, the demo's fine-tuning). From scratch on detections it made the depth run away on 4 of 4 runs
+    # (from step 0 and from the joint stage; docs/training.md "Table II's full runs at today's defaults")
     box_depth_in_view: bool = False  # not the paper's (false: every box): only boxes the image border does not
     # cut give depth targets, to the scale factor of `scale_target: depth` and to object_depth_weight's term.
     # ObjectNet places cut boxes too far, but DepthNet farther still: on validation drives worse (median-scaled
@@ -247,9 +245,6 @@ class TrainConfig:
         if not self.loss.object_depth_weight >= 0:
             raise ValueError(f"loss.object_depth_weight must be >= 0 (0: off, the paper), "
                              f"got {self.loss.object_depth_weight}")
-        if self.loss.object_depth_from not in OBJECT_DEPTH_FROM:
-            raise ValueError(f"loss.object_depth_from must be one of {OBJECT_DEPTH_FROM}, "
-                             f"got '{self.loss.object_depth_from}'")
         if self.loss.scale_target not in (*SCALE_TARGETS, "depth"):
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
         if self.loss.scale_reduce not in SCALE_REDUCES:

@@ -263,7 +263,7 @@ class Trainer(TrainingLoop):
         self.models = self.build_networks()
         if config.init and not resume:
             self._load_init(config.init)
-        self.object_depth_start = self._object_depth_start()
+        self.object_depth_on = self._object_depth_on()
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -289,22 +289,19 @@ class Trainer(TrainingLoop):
         load_weights(self.models, read_checkpoint(path), ("depth", "pose"))
         self.warn(f"DepthNet and PoseNet start from {path}")
 
-    def _object_depth_start(self) -> int:
-        """The step from which loss.object_depth_weight's term (the warped objects' pixels toward their boxes)
-        applies: 0, or the joint stage's start (`loss.object_depth_from`; auto: 0 when DepthNet begins from a
-        trained run, whose depth already has the scene's shape for the boxes to correct). Said once."""
+    def _object_depth_on(self) -> bool:
+        """Whether loss.object_depth_weight's term (the warped objects' pixels toward their boxes) applies: with a
+        weight, and when DepthNet starts from a trained run or `loss.object_depth_from_scratch` says so. Said
+        once when a weight is set and the term is off."""
         cfg = self.cfg
         if not (cfg.uses_objects and cfg.loss.object_depth_weight > 0):
-            return 0
-        start = cfg.loss.object_depth_from
-        if start == "auto":
-            start = "start" if cfg.init else "joint"
-        step = 0 if start == "start" else self.schedule.joint_start
-        if step > 0:
-            self.warn(f"box depth on the movers (loss.object_depth_weight {cfg.loss.object_depth_weight:g}) from step "
-                      f"{step}, the joint stage (loss.object_depth_from: {cfg.loss.object_depth_from}; from scratch "
-                      "it dug the depth far from step 0, docs/training.md)")
-        return step
+            return False
+        if cfg.init or cfg.loss.object_depth_from_scratch:
+            return True
+        self.warn(f"loss.object_depth_weight {cfg.loss.object_depth_weight:g} is off: this run starts from scratch, "
+                  "where the box depth on the movers made the depth run away (loss.object_depth_from_scratch: true "
+                  "applies it anyway; docs/training.md)")
+        return False
 
     def _load_pretrained_objects(self) -> None:
         path = self.cfg.objects.pretrained
@@ -467,14 +464,15 @@ class Trainer(TrainingLoop):
                                      config=pcfg, disps=disps)
         total = photo.total
         box_depth = None  # where each object pixel's ray enters its box: once, for the scale loss and the movers
-        if objs is not None and ((cfg.loss.object_depth_weight > 0 and self.step >= self.object_depth_start) or
+        movers_depth = self.object_depth_on and cfg.loss.object_depth_weight > 0
+        if objs is not None and (movers_depth or
                                  (cfg.uses_scale_loss and cfg.loss.scale_target == "depth")):
             box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
             if cfg.loss.box_depth_in_view:  # boxes the image border cuts give no depth target
                 H, W = objs.slot_map.shape[-2:]
                 in_view = cuboids_in_view(objs.L_t.detach(), objs.size, K, H, W)
                 box_depth = torch.where(select_slots(objs.slot_map, in_view)[:, None] > 0, box_depth, torch.nan)
-        if objs is not None and cfg.loss.object_depth_weight > 0 and self.step >= self.object_depth_start:
+        if objs is not None and movers_depth:  # the warped objects' pixels, toward their boxes
             on_movers = (select_slots(objs.slot_map, warped.any(1)) > 0)[:, None]
             od = object_depth_loss(depths[0], torch.where(on_movers, box_depth, torch.nan),
                                    cfg.loss.object_depth_weight)
