@@ -14,7 +14,7 @@ import multiprocessing
 import os
 from collections import deque
 from collections.abc import Iterator
-from multiprocessing.pool import AsyncResult
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -58,17 +58,23 @@ def render_in_workers(world: SynthWorld, workers: int, in_flight: int = 2) -> It
     """Frames 0 .. len(world) - 1 of `world`, rendered by `workers` processes, yielded in order.
 
     At most `in_flight` frames per worker are rendered ahead of the consumer. Closing the generator early
-    terminates the workers.
+    cancels the frames not started, waits for the few being rendered and stops the workers. A
+    `multiprocessing.Pool` would terminate them instead, and its terminate can hang for good when its task
+    thread is mid-send (it did once in CI, in test_closing_a_parallel_drive_early_stops_its_workers).
     """
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     context = multiprocessing.get_context(method)
-    with context.Pool(workers, initializer=_start, initargs=(world,)) as pool:
-        pending: deque[AsyncResult] = deque()
-        for k in range(len(world)):
-            pending.append(pool.apply_async(_render, (k,)))
-            if len(pending) >= in_flight * workers:
-                yield pending.popleft().get()
-        while pending:
-            yield pending.popleft().get()
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_start, initargs=(world,)) as pool:
+        pending: deque[Future] = deque()
+        try:
+            for k in range(len(world)):
+                pending.append(pool.submit(_render, k))
+                if len(pending) >= in_flight * workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for future in pending:
+                future.cancel()
