@@ -263,7 +263,10 @@ class Trainer(TrainingLoop):
         self.models = self.build_networks()
         if config.init and not resume:
             self._load_init(config.init)
-        self.object_depth_on = self._object_depth_on()
+        if config.uses_objects and config.loss.object_depth_weight > 0 and not self.object_depth_on:
+            self.warn(f"loss.object_depth_weight {config.loss.object_depth_weight:g} is off: this run starts from "
+                      "scratch, where the box depth on the movers made the depth run away "
+                      "(loss.object_depth_from_scratch: true applies it anyway; docs/training.md)")
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -289,19 +292,12 @@ class Trainer(TrainingLoop):
         load_weights(self.models, read_checkpoint(path), ("depth", "pose"))
         self.warn(f"DepthNet and PoseNet start from {path}")
 
-    def _object_depth_on(self) -> bool:
+    @property
+    def object_depth_on(self) -> bool:
         """Whether loss.object_depth_weight's term (the warped objects' pixels toward their boxes) applies: with a
-        weight, and when DepthNet starts from a trained run or `loss.object_depth_from_scratch` says so. Said
-        once when a weight is set and the term is off."""
-        cfg = self.cfg
-        if not (cfg.uses_objects and cfg.loss.object_depth_weight > 0):
-            return False
-        if cfg.init or cfg.loss.object_depth_from_scratch:
-            return True
-        self.warn(f"loss.object_depth_weight {cfg.loss.object_depth_weight:g} is off: this run starts from scratch, "
-                  "where the box depth on the movers made the depth run away (loss.object_depth_from_scratch: true "
-                  "applies it anyway; docs/training.md)")
-        return False
+        weight, and when DepthNet starts from a trained run (`init`) or `loss.object_depth_from_scratch` says so."""
+        loss = self.cfg.loss
+        return loss.object_depth_weight > 0 and bool(self.cfg.init or loss.object_depth_from_scratch)
 
     def _load_pretrained_objects(self) -> None:
         path = self.cfg.objects.pretrained
@@ -464,7 +460,7 @@ class Trainer(TrainingLoop):
                                      config=pcfg, disps=disps)
         total = photo.total
         box_depth = None  # where each object pixel's ray enters its box: once, for the scale loss and the movers
-        movers_depth = self.object_depth_on and cfg.loss.object_depth_weight > 0
+        movers_depth = self.object_depth_on
         if objs is not None and (movers_depth or
                                  (cfg.uses_scale_loss and cfg.loss.scale_target == "depth")):
             box_depth = cuboid_depth(objs.L_t.detach(), objs.size, K, objs.slot_map)
