@@ -70,27 +70,32 @@ def test_project_points_pinhole():
     assert isinstance(uv, torch.Tensor) and uv.shape == (1, 1, 2)
 
 
-def test_marker_array_clears_then_draws_each_cuboid_and_label():
+def test_marker_array_clears_then_draws_each_class_cuboids_and_each_label():
     header = B.header(5_000_000_123, "camera")
-    msg = _cdr_round_trip(B.marker_array([CAR, PED, ODD], header, speeds={3: 4.25}))
+    car2 = ObjectBox("Car", 5, np.array([-4.0, 1.4, 30.0]), np.array([4.2, 1.6, 1.8]), -0.4,
+                     np.array([1.0, 2.0, 3.0, 4.0]), score=0.6)
+    objects = [CAR, PED, car2, ODD]
+    msg = _cdr_round_trip(B.marker_array(objects, header, speeds={3: 4.25}))
     markers = msg.markers
-    assert len(markers) == 1 + 2 * 3
     assert markers[0].action == MARKER_DELETEALL
-    for i, obj in enumerate([CAR, PED, ODD]):
-        cuboid, label = markers[1 + 2 * i], markers[2 + 2 * i]
-        assert cuboid.type == MARKER_LINE_LIST and len(cuboid.points) == 24
+    cuboids = [m for m in markers if m.type == MARKER_LINE_LIST]
+    labels = [m for m in markers if m.type == MARKER_TEXT_VIEW_FACING]
+    assert len(markers) == 1 + 3 + 4 and len(cuboids) == 3 and len(labels) == 4  # 3 classes, 4 objects
+    # one line list per class, in name order, each with 24 points (12 edges) per box of its class, in object order
+    by_class = {"Car": [CAR, car2], "Misc": [ODD], "Pedestrian": [PED]}
+    for rank, (cuboid, (name, members)) in enumerate(zip(cuboids, sorted(by_class.items()))):
+        assert cuboid.id == rank and len(cuboid.points) == 24 * len(members)
         assert cuboid.header.frame_id == "camera" and cuboid.header.stamp.nanosec == 123
-        pts = np.array([[p.x, p.y, p.z] for p in cuboid.points])
-        corners = box_corners(obj.center, obj.size, obj.rotation_y)
-        np.testing.assert_allclose(pts, corners[BOX_EDGES.reshape(-1)], atol=1e-12)
         assert cuboid.pose.orientation.w == 1.0
-        assert label.type == MARKER_TEXT_VIEW_FACING
+        pts = np.array([[p.x, p.y, p.z] for p in cuboid.points])
+        want = np.concatenate([box_corners(o.center, o.size, o.rotation_y)[BOX_EDGES.reshape(-1)] for o in members])
+        np.testing.assert_allclose(pts, want, atol=1e-12)
+        # RViz shows each class in the colour the pictures (viz) draw it in
+        assert tuple(round(c * 255) for c in (cuboid.color.r, cuboid.color.g, cuboid.color.b)) == class_colour(name)
+    for i, (label, obj) in enumerate(zip(labels, objects)):
+        assert label.id == i and label.ns != cuboids[0].ns
         assert label.pose.position.y < obj.center[1] - obj.size[1] / 2  # above the box (y points down)
-    for i, obj in enumerate([CAR, PED, ODD]):  # RViz shows each class in the colour the pictures (viz) draw it in
-        m = markers[1 + 2 * i]
-        assert tuple(round(c * 255) for c in (m.color.r, m.color.g, m.color.b)) == class_colour(obj.class_name)
-    assert (markers[1].id, markers[3].id) == (0, 1) and markers[1].ns != markers[2].ns
-    assert [markers[i].text for i in (2, 4, 6)] == ["Car #3 moving 4.2 m/s", "Pedestrian #11 static", "Misc #0"]
+    assert [m.text for m in labels] == ["Car #3 moving 4.2 m/s", "Pedestrian #11 static", "Car #5", "Misc #0"]
 
 
 def test_empty_marker_array_still_clears():

@@ -221,7 +221,9 @@ def test_frames_in_give_depth_info_markers_and_odometry_with_the_input_header(sy
     assert [_ns(m.markers[0].header) for m in markers] == stamps
     assert all(m.markers[0].action == 3 for m in markers)  # DELETEALL first
     assert any(len(m.markers) > 1 for m in markers)
-    assert all(mk.type == 5 and len(mk.points) == 24 for m in markers for mk in m.markers[1::2])
+    # per frame: one line list per class with 24 points a box, and one label a box
+    assert all(sum(len(mk.points) for mk in m.markers if mk.type == 5) == 24 * sum(mk.type == 9 for mk in m.markers)
+               for m in markers)
     odom = out.got["odom"]
     assert [_ns(m.header) for m in odom] == stamps
     assert all(m.header.frame_id == "odom" and m.child_frame_id == "base_link" for m in odom)  # REP 105

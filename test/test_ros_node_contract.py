@@ -173,7 +173,8 @@ def test_one_scale_depth_points_markers_and_odometry_agree(system, drive, models
     sx, sy = NET[0] / SIZE[0], NET[1] / SIZE[1]
     l, t, r, b = car.box2d
     patch = xyz[int(t * sy) + 1 : int(b * sy), int(l * sx) + 1 : int(r * sx)].reshape(-1, 3)
-    cuboids = [np.array([[p.x, p.y, p.z] for p in m.points]) for m in markers[k].markers if m.type == 5]
+    lines = np.concatenate([[[p.x, p.y, p.z] for p in m.points] for m in markers[k].markers if m.type == 5])
+    cuboids = list(lines.reshape(-1, 24, 3))  # each class's line list holds 24 points a box
     corners = min(cuboids, key=lambda c: np.linalg.norm(c.mean(0) - car.center))
     inside = np.all((patch >= corners.min(0) - 0.3) & (patch <= corners.max(0) + 0.3), axis=1)
     assert inside.mean() > 0.5, (inside.mean(), corners.min(0), corners.max(0))

@@ -19,7 +19,13 @@ from objdepth_ros.geometry.camera import scale_intrinsics
 from objdepth_ros.model.checkpoint import save_checkpoint
 from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.networks import build_models
-from objdepth_ros.runtime.perception import Perception, PerceptionConfig, image_to_tensor, translation_consistency
+from objdepth_ros.runtime.perception import (
+    Perception,
+    PerceptionConfig,
+    image_to_tensor,
+    shrink,
+    translation_consistency,
+)
 from objdepth_ros.synth.config import config_from_dict
 from objdepth_ros.synth.world import generate_drive
 from objdepth_ros.viz.colormaps import colorize_depth
@@ -328,10 +334,29 @@ def test_real_networks_give_depth_in_range_at_the_network_size_with_scaled_K(mod
     assert r.T_t_to_s is not None and p.counters["size_changes"] == 1
 
 
+def test_shrink_halves_in_exact_2x2_means_while_half_still_covers_then_area_resizes():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (40, 64, 3), dtype=np.uint8)
+    # to exactly half: each output pixel is the mean of its 2x2 block (OpenCV rounds half up)
+    half = shrink(image, (32, 20))
+    blocks = image.reshape(20, 2, 32, 2, 3).astype(np.float64).mean(axis=(1, 3))
+    np.testing.assert_array_equal(half, np.floor(blocks + 0.5).astype(np.uint8))
+    # 64x40 -> 30x9: halved once (32x20; 16x10 would not cover 30 wide), then area-resized
+    want = cv2.resize(cv2.resize(image, (32, 20), interpolation=cv2.INTER_AREA), (30, 9), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(shrink(image, (30, 9)), want)
+    # 64x40 -> 12x9: halved twice (16x10 covers it), then area-resized
+    area = lambda im, size: cv2.resize(im, size, interpolation=cv2.INTER_AREA)  # noqa: E731
+    np.testing.assert_array_equal(shrink(image, (12, 9)), area(area(area(image, (32, 20)), (16, 10)), (12, 9)))
+    # an odd side is never halved: the direct area resize
+    odd = image[:39]
+    np.testing.assert_array_equal(shrink(odd, (30, 9)), cv2.resize(odd, (30, 9), interpolation=cv2.INTER_AREA))
+
+
 def test_a_large_frame_is_shrunk_once_so_it_gives_its_shrunk_copys_prediction_in_its_own_pixels(drive):
-    """A frame 2.5 times ObjectNet's input is resized to that input once and DepthNet's input from it, so it
-    predicts exactly what the pre-shrunk frame (K scaled) does: the same depth, odometry and cuboids, with the
-    2D boxes in the large frame's pixels. (Resized straight to DepthNet's input, its depth would differ.)"""
+    """A frame 2.5 times ObjectNet's input is shrunk to that input once (`shrink`) and DepthNet's input resized
+    from it, so it predicts exactly what the pre-shrunk frame (K scaled) does: the same depth, odometry and
+    cuboids, with the 2D boxes in the large frame's pixels. (Resized straight to DepthNet's input, its depth
+    would differ.)"""
     config = dataclasses.replace(LITE, objects=dataclasses.replace(LITE.objects, input_size=(320, 96))).validate()
     torch.manual_seed(0)
     two_sizes = build_models(config)  # ObjectNet at twice DepthNet's 160x64, as in the demo's models
@@ -345,7 +370,7 @@ def test_a_large_frame_is_shrunk_once_so_it_gives_its_shrunk_copys_prediction_in
             image = cv2.resize(frame.image, large_size, interpolation=cv2.INTER_CUBIC)
             K = scale_intrinsics(frame.K, 2.5, 2.5)
             if name == "shrunk":
-                image = cv2.resize(image, tuple(objects_size), interpolation=cv2.INTER_AREA)
+                image = shrink(image, tuple(objects_size))
                 K = frame.K
             r = p.process(frame.stamp_ns, image, K, "cam")
         runs[name] = r.prediction

@@ -96,6 +96,22 @@ def test_depth_colormap_near_is_warm_and_legend_runs_far_to_near():
     assert lut[-1].sum() > lut[0].sum() + 300 and lut[-1][0] > lut[-1][2]
 
 
+def test_depth_colormap_spans_max_depth_to_the_95th_percentile_of_inverse_depth():
+    # pixels at 1..100 m with three invalid ones (NaN, negative, infinite) at 1, 2 and 100 m: 97 valid
+    # inverse depths 1/99..1/3. Their 95th percentile (rank 0.95 * 96 = 91.2 in ascending order) lies between
+    # 1/8 and 1/7 m^-1, so 7 m and nearer get the colormap's top colour, 8 m not; max_depth its bottom one
+    depth = np.arange(1.0, 101.0, dtype=np.float32).reshape(10, 10)
+    depth[0, 0], depth[0, 1], depth[9, 9] = np.nan, -2.0, np.inf
+    rgb = colorize_depth(depth, max_depth=97.0)
+    top, bottom = depth_lut(97.0)[-1], depth_lut(97.0)[0]
+    assert (rgb[0, 0] == 0).all() and (rgb[0, 1] == 0).all() and (rgb[9, 9] == 0).all()
+    valid = np.isfinite(depth) & (depth > 0)
+    assert (rgb[valid & (depth <= 7.0)] == top).all()
+    assert not (rgb[valid & (depth >= 8.0)] == top).all(-1).any()
+    assert (rgb[9, 6] == bottom).all()  # 97 m: 1 / max_depth
+    assert rgb.dtype == np.uint8 and rgb.flags.c_contiguous
+
+
 def test_error_map_is_signed_relative_error_with_a_diverging_map():
     gt = np.full((8, 12), 10.0, np.float32)
     gt[0, 0] = np.nan

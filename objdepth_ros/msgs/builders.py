@@ -225,11 +225,15 @@ class MessageBuilder:
         text_height: float = 0.5,
         ns: str = "objdepth",
     ) -> Any:
-        """visualization_msgs/MarkerArray: DELETEALL (clears stale boxes), then per object a 12-edge LINE_LIST
-        cuboid (24 points at the box corners, coloured by class) and a TEXT_VIEW_FACING label above it.
+        """visualization_msgs/MarkerArray: DELETEALL (clears stale boxes), then per class one 12-edge LINE_LIST
+        of all its cuboids (24 points at each box's corners, in the class's colour; ns "<ns>/cuboids", id =
+        the class's rank in name order), then per object a TEXT_VIEW_FACING label above it (ns "<ns>/labels",
+        id = the object's index).
 
-        The label reads "<class> #<track id>", plus "moving"/"static" when known and "<v> m/s" when
-        `speeds` (track id -> metres per second) has the object.
+        One line list per class rather than per box: RViz draws the same lines, and the array has a few
+        markers instead of one per box, which halves its build and serialisation (the node publishes it
+        every frame someone views it). The label reads "<class> #<track id>", plus "moving"/"static" when
+        known and "<v> m/s" when `speeds` (track id -> metres per second) has the object.
         """
         from ..geometry.cuboid import BOX_EDGES, box_corners
 
@@ -239,22 +243,28 @@ class MessageBuilder:
                              pose=identity)]
         if not objects:
             return self.make("visualization_msgs/msg/MarkerArray", markers=markers)
-        # One template per marker kind, shallow-copied per object with only its own fields replaced: a message
-        # constructor builds every default sub-message first (about 20 us a Marker in rclpy), a copy does not.
-        # The shared sub-messages (header, identity pose, scale, white) are never modified.
+        # One template per marker kind, shallow-copied with only its own fields replaced: a message constructor
+        # builds every default sub-message first (about 20 us a Marker in rclpy), a copy does not. The shared
+        # sub-messages (header, identity pose, scale, white) are never modified.
         cuboid = self.make("visualization_msgs/msg/Marker", header=header, ns=f"{ns}/cuboids", type=MARKER_LINE_LIST,
                            action=MARKER_ADD, pose=identity, scale=self._vector3((line_width, 0.0, 0.0)))
         text = self.make("visualization_msgs/msg/Marker", header=header, ns=f"{ns}/labels",
                          type=MARKER_TEXT_VIEW_FACING, action=MARKER_ADD, scale=self._vector3((0.0, 0.0, text_height)),
                          color=self.make("std_msgs/msg/ColorRGBA", r=1.0, g=1.0, b=1.0, a=1.0))
-        order = [c for edge in BOX_EDGES for c in edge]
+        # every box's corners in one call; each corner's point message is made once and listed by its 3 edges
+        order = BOX_EDGES.reshape(-1).tolist()
         every_corner = box_corners(np.stack([o.center for o in objects]), np.stack([o.size for o in objects]),
                                    np.array([o.rotation_y for o in objects], dtype=np.float64)).tolist()
+        edge_points = []
+        for corners in every_corner:
+            points = [self.point(c) for c in corners]
+            edge_points.append([points[c] for c in order])
+        for rank, name in enumerate(sorted({o.class_name for o in objects})):
+            r, g, b = class_colour_unit(name)  # the pictures' colours (class_colours)
+            points = [p for i, o in enumerate(objects) if o.class_name == name for p in edge_points[i]]
+            markers.append(_variant(cuboid, id=rank, color=self.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0),
+                                    points=points))
         for i, obj in enumerate(objects):
-            r, g, b = class_colour_unit(obj.class_name)  # the pictures' colours (class_colours)
-            corners = [self.point(c) for c in every_corner[i]]
-            markers.append(_variant(cuboid, id=i, color=self.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0),
-                                    points=[corners[c] for c in order]))
             label = f"{obj.class_name} #{int(obj.track_id)}"
             if obj.moving is not None:
                 label += " moving" if obj.moving else " static"

@@ -587,7 +587,7 @@ class PerceptionCore:
     def _viewed(self, name: str) -> bool:
         """Whether the views of a frame (colormap, markers, detections, points) have a subscriber now: they are
         only built then, as a camera driver publishes lazily, so that a robot without RViz attached does not
-        pay for them (about 2.5 ms a frame). Depth, its camera_info and the odometry always go out."""
+        pay for them (3-4 ms a frame with a dozen cuboids). Depth, its camera_info and the odometry always go out."""
         pub = self.pubs[name]
         return pub is not None and pub.get_subscription_count() > 0
 

@@ -229,6 +229,24 @@ def image_to_tensor(image: np.ndarray, size: tuple[int, int], device: torch.devi
     return t.permute(2, 0, 1).unsqueeze(0).float().div_(255.0)
 
 
+def shrink(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`image` (H, W, ...) area-resized to `size` = (w, h), which it covers.
+
+    While both sides are even and half the image still covers `size`, it is first averaged over 2x2 blocks
+    (OpenCV's vectorised integer area path), then area-resized the rest of the way. OpenCV's general area
+    resize runs on one thread: 1920x1080 -> 640x192 took 6.3 ms on a 2-core AVX2 CPU, halving first 3.2 ms
+    (1280x720: 3.2 -> 1.4 ms; docs/node.md "Real image sizes"). The result is a box filter of a box filter, a
+    little softer than the direct area resize at sharp edges (mean 0.5 grey levels apart on a KITTI frame).
+    """
+    width, height = image.shape[1], image.shape[0]
+    while width % 2 == 0 and height % 2 == 0 and width // 2 >= size[0] and height // 2 >= size[1]:
+        width, height = width // 2, height // 2
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    if (width, height) == tuple(size):
+        return image
+    return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+
+
 def _covers(image: np.ndarray, size: tuple[int, int]) -> bool:
     """True when `image` (H, W, 3) is at least `size` = (w, h) in both directions (resizing to it shrinks)."""
     return image.shape[1] >= size[0] and image.shape[0] >= size[1]
@@ -531,7 +549,7 @@ class Perception:
         size = tuple(self.objects_input_size)
         if not self.config.objects or not _covers(image, size) or (image.shape[1], image.shape[0]) == size:
             return image
-        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        return shrink(image, size)
 
     def _valid_objects(self, objects: list[ObjectBox]) -> list[ObjectBox]:
         """Drop (and count) cuboids with non-finite or non-positive geometry: they would poison tracking."""

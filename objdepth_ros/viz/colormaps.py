@@ -12,18 +12,35 @@ import numpy as np
 def colorize_depth(depth: np.ndarray, max_depth: float = 80.0) -> np.ndarray:
     """(h, w, 3) uint8 RGB rendering of metric depth: inverse depth on the magma colormap (near = warm).
 
-    NaN and non-positive depth render black.
+    The inverse depth runs from 1 / max_depth (black end) to its 95th percentile in the frame (interpolated
+    between the two neighbouring ranks, as `np.percentile` does by default). NaN, infinite and non-positive
+    depth render black. The node publishes this every frame someone views it, so it is kept to a few passes
+    over the image: one partition for the percentile (np.percentile's own overhead was 0.1 ms at 192x64) and a
+    cached lookup table for the colours (cv2.applyColorMap rebuilds its table on every call, 0.4 ms).
     """
     depth = np.asarray(depth, dtype=np.float32)
     valid = np.isfinite(depth) & (depth > 0)
     inv = np.zeros_like(depth)
-    inv[valid] = 1.0 / np.maximum(depth[valid], 1e-3)
+    np.divide(1.0, np.maximum(depth, 1e-3), out=inv, where=valid)
     lo = 1.0 / max_depth
-    hi = float(np.percentile(inv[valid], 95)) if valid.any() else 1.0
-    scaled = np.clip((inv - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    rgb = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
+    hi = 1.0
+    if valid.any():
+        values = inv[valid]
+        rank = 0.95 * (values.size - 1)
+        below = int(rank)
+        above = min(below + 1, values.size - 1)
+        ordered = np.partition(values, (below, above))
+        hi = float(ordered[below] + (rank - below) * (ordered[above] - ordered[below]))
+    scaled = np.clip((inv - lo) * (255.0 / max(hi - lo, 1e-6)), 0.0, 255.0).astype(np.uint8)
+    rgb = np.take(_magma_rgb(), scaled, axis=0)
     rgb[~valid] = 0
-    return np.ascontiguousarray(rgb)
+    return rgb
+
+
+@cache
+def _magma_rgb() -> np.ndarray:
+    """(256, 3) uint8 RGB of OpenCV's magma colormap, entry i for the 8-bit value i."""
+    return np.ascontiguousarray(cv2.applyColorMap(np.arange(256, dtype=np.uint8)[None], cv2.COLORMAP_MAGMA)[0, :, ::-1])
 
 
 @cache
