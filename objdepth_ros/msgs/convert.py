@@ -354,7 +354,9 @@ def matrix_to_translation_quaternion(T: np.ndarray) -> tuple[np.ndarray, np.ndar
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise ValueError(f"a pose must be a finite 4x4 matrix, got shape {T.shape}")
     R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+    eye = np.eye(3)
+    # np.allclose(R @ R.T, eye, atol=1e-6) written out: the function call costs 70 us, twice a frame in the node
+    if (np.abs(R @ R.T - eye) > 1e-6 + 1e-5 * eye).any() or np.linalg.det(R) < 0:
         raise ValueError("the pose's rotation block is not a proper rotation (R R^T != I or det < 0)")
     return T[:3, 3].copy(), np.asarray(matrix_to_quaternion(R), dtype=np.float64)
 
