@@ -91,3 +91,5 @@ def test_collapse_warning_names_the_kind_of_collapse():
     saturated = collapse_warning({"depth/log_std": 2.6, "depth/saturated": 0.56}, 200, 1000)
     assert "56 % of disparities sit at the ends" in saturated and "nearly constant" not in saturated
     assert collapse_warning({"depth/log_std": 2.2, "depth/saturated": 0.15}, 200, 1000) is None  # sky at max depth
+    dug = collapse_warning({"depth/log_std": 2.9, "depth/saturated": 0.44}, 200, 1000)  # facades as far as the sky
+    assert dug is not None and "44 % of disparities" in dug

@@ -70,7 +70,10 @@ from .visual import sample_panel
 from .windows import WindowDataset, collate_windows, object_net_inputs
 
 COLLAPSE_LOG_STD = 0.05  # a batch whose log depth varies less than this is (nearly) one constant depth
-COLLAPSE_SATURATED = 0.5  # ... or one whose disparities sit at the sigmoid's ends for more than this share
+# ... or one whose disparities sit at the sigmoid's ends for more than this share. The demo's healthy full stage
+# sits at 12-19 % (its sky, at max_depth); a joint stage that dug the facades as far as the sky reached 44 %, which
+# the earlier 0.5 missed (docs/demo.md, the ObjectNet learning-rate trial)
+COLLAPSE_SATURATED = 0.3
 
 
 def depth_spread(disp: torch.Tensor, depth: torch.Tensor) -> dict[str, float]:
