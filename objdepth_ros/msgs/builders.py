@@ -255,15 +255,14 @@ class MessageBuilder:
         order = BOX_EDGES.reshape(-1).tolist()
         every_corner = box_corners(np.stack([o.center for o in objects]), np.stack([o.size for o in objects]),
                                    np.array([o.rotation_y for o in objects], dtype=np.float64)).tolist()
-        edge_points = []
-        for corners in every_corner:
+        edges_by_class: dict[str, list] = {}  # class -> its boxes' edge endpoints, in the objects' order
+        for obj, corners in zip(objects, every_corner):
             points = [self.point(c) for c in corners]
-            edge_points.append([points[c] for c in order])
-        for rank, name in enumerate(sorted({o.class_name for o in objects})):
+            edges_by_class.setdefault(obj.class_name, []).extend(points[c] for c in order)
+        for rank, name in enumerate(sorted(edges_by_class)):
             r, g, b = class_colour_unit(name)  # the pictures' colours (class_colours)
-            points = [p for i, o in enumerate(objects) if o.class_name == name for p in edge_points[i]]
             markers.append(_variant(cuboid, id=rank, color=self.make("std_msgs/msg/ColorRGBA", r=r, g=g, b=b, a=1.0),
-                                    points=points))
+                                    points=edges_by_class[name]))
         for i, obj in enumerate(objects):
             label = f"{obj.class_name} #{int(obj.track_id)}"
             if obj.moving is not None:
