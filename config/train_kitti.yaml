@@ -108,6 +108,8 @@ loss:
                                # the joint stage's photometric loss reaches the head through every object
   object_depth_weight: 0.0     # the paper has no box-depth term on the warped objects' pixels
   object_depth_from_scratch: false  # (unused at weight 0) the term also in runs that start from scratch
+  init_anchor_weight: 0.0      # the paper has no hold on the depth of the run a fine-tuning starts from
+  init_anchor_margin: 0.25     # (unused at weight 0) the free band of that hinge, in log depth
   box_depth_in_view: false     # the paper takes every box's depth (unused here: scale_target pose, no box-depth term)
 
 objects:

@@ -95,6 +95,12 @@ loss:                          # the CPU recipe's measured choices; config/train
                                # without it 0.327 (+4 %); 0.2 broke the static depth (docs/training.md)
   object_depth_from_scratch: false  # the term only after --init (the demo): from scratch on detections it made
                                # the depth run away on 4 of 4 runs, from step 0 and from the joint stage (docs/training.md)
+  init_anchor_weight: 0.1      # not the paper's: after --init, every pixel without a box target is held within
+                               # init_anchor_margin (log) of the starting run's depth. Without it the box-depth term
+                               # drove the sky and facades to max_depth with one of three ObjectNets (validation
+                               # median-scaled 0.320) and partly with another (0.161); with it 0.133-0.140 for all
+                               # three (docs/training.md "The box-depth run-away and the anchor to the starting run")
+  init_anchor_margin: 0.25     # the free band: a pixel may move within 28 % of the starting depth at no cost
   box_depth_in_view: false     # true: boxes the image border cuts give no depth target. ObjectNet puts them far,
                                # DepthNet farther: validation 0.162 against 0.138 median-scaled (docs/training.md)
 

@@ -137,6 +137,9 @@ def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_
     assert f"synthetic ObjectNet-only drive, seed {QUICK.object_seeds[0]}" in steps
     depth = [argv for name, argv in steps.items() if name.startswith(("depth + pose", "mode full"))]
     assert len(depth) == 2 and all(extra not in argv and str(lay.train[0]) in argv for argv in depth)
+    # ObjectNet's short pretraining at its own learning rate; the depth stages keep the config's
+    assert objnet[objnet.index("--lr") + 1] == f"{QUICK.objects_lr:g}" and DemoSettings().objects_lr == 0.006
+    assert all("--lr" not in argv for argv in depth)
     with pytest.raises(ValueError, match=r"test seeds \[15\] are also training seeds"):
         DemoSettings(test_seeds=(15, 101))
 

@@ -26,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="tiny drives, a tiny model and 2 training steps: the whole pipeline in well under a minute "
                    "(what the test suite runs); the numbers mean nothing")
     p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 650)")
+    p.add_argument("--objects-lr", type=float, metavar="LR",
+                   help="ObjectNet pretraining's learning rate (default 0.006, twice the recipe's for 5000 steps)")
     p.add_argument("--depth-steps", type=int, metavar="N",
                    help="training steps of the baseline (default 1300; docs/training.md measures what longer "
                    "schedules give)")
@@ -72,6 +74,11 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
             return 2
         if value is not None:
             settings = replace(settings, **{name: value})
+    if args.objects_lr is not None:
+        if not args.objects_lr > 0:
+            print(f"objdepth demo: --objects-lr must be > 0, got {args.objects_lr:g}", file=sys.stderr)
+            return 2
+        settings = replace(settings, objects_lr=args.objects_lr)
     if args.object_drives is not None:
         if args.object_drives < 0:
             print(f"objdepth demo: --object-drives must be 0 or more, got {args.object_drives}", file=sys.stderr)

@@ -27,6 +27,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                    " loss; train-objects: BEV AP|R40 moderate at IoU 0.5)")
     p.add_argument("--resume", action="store_true", help="continue RUN_DIR exactly from checkpoints/last.pt")
     p.add_argument("--steps", type=int, help="override the schedule's length in steps (stages scale with it)")
+    p.add_argument("--lr", type=float, help="override the learning rate (train: optim.lr; train-objects: "
+                   "pretrain.lr); a short schedule may want a higher one")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--precision", choices=("auto", "fp32", "bf16"),
                    help="override run.precision (auto: bf16 only where the hardware computes it natively, faster)")
@@ -63,7 +65,12 @@ def register(subparsers) -> None:
 
 
 def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
-    """Apply --mode, --objects-checkpoint, --objects-source and --init (train only)."""
+    """Apply --lr, and --mode, --objects-checkpoint, --objects-source and --init (train only)."""
+    if getattr(args, "lr", None) is not None:
+        if args.command == "train-objects":
+            cfg = replace(cfg, pretrain=replace(cfg.pretrain, lr=args.lr))
+        else:
+            cfg = replace(cfg, optim=replace(cfg.optim, lr=args.lr))
     if getattr(args, "mode", None):
         cfg = replace(cfg, mode=args.mode)
     if getattr(args, "objects_checkpoint", None):
@@ -93,6 +100,11 @@ def _config(args: argparse.Namespace) -> TrainConfig:
             _check_same(_overrides(TrainConfig.from_yaml(args.config), args), cfg, saved)
         elif getattr(args, "mode", None) and args.mode != cfg.mode:
             raise ValueError(f"{args.out} was trained in mode '{cfg.mode}'; it cannot resume as '{args.mode}'")
+        elif getattr(args, "lr", None) is not None:
+            saved_lr = cfg.pretrain.lr if args.command == "train-objects" else cfg.optim.lr
+            if args.lr != saved_lr:
+                raise ValueError(f"{args.out} was trained at lr {saved_lr:g}; it cannot resume at --lr {args.lr:g} "
+                                 "(resume without --lr, or start a new run folder)")
     elif args.config:
         cfg = _overrides(TrainConfig.from_yaml(args.config), args)
     else:

@@ -65,6 +65,9 @@ class DemoSettings:
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
     objects_steps: int = 650  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    # its learning rate at that short schedule: twice the recipe's pretrain.lr (0.003, set for 5000 steps) found
+    # more cars on 8 validation drives, 51.6 % / 43.4 % against 47.6 % / 41.0 % (two seeds each; docs/demo.md)
+    objects_lr: float = 0.006
     depth_steps: int = 1300  # the baseline (Monodepth2), from scratch
     finetune_steps: int = 600  # full: the baseline's DepthNet and PoseNet fine-tuned with objects (docs/demo.md)
     viz_every: int = 5
@@ -229,7 +232,7 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     beside = ", beside the baseline" if lanes else ""
     steps.append(Step(f"ObjectNet pretraining (supervised, ground-truth boxes){beside}",
                       ["train-objects", *common(object_bags), "--out", str(lay.objnet),
-                       "--steps", str(s.objects_steps), *threads(0)],
+                       "--steps", str(s.objects_steps), "--lr", f"{s.objects_lr:g}", *threads(0)],
                       [lay.checkpoint(lay.objnet)], object_bags, background=lanes is not None))
     steps += drives("test", lay.test, s.test_seeds, s.test_frames)
     objnet = lay.checkpoint(lay.objnet)

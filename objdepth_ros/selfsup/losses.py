@@ -218,3 +218,21 @@ def photometric_loss(
     out.parts = {"appearance": torch.stack(appearance).mean(), "smoothness": torch.stack(smoothness).mean()}
     out.total = out.parts["appearance"] + out.parts["smoothness"]
     return out
+
+
+def init_anchor_loss(depth: torch.Tensor, reference: torch.Tensor, mask: torch.Tensor, margin: float,
+                     weight: float) -> torch.Tensor:
+    """weight * mean over `mask` of max(0, |log D - log D_ref| - margin): a hinge that lets a fine-tuning move
+    each pixel's depth freely within a factor exp(margin) of where the run it started from put it, and pulls
+    back only beyond that.
+
+    depth (B, 1, H, W) predicted, reference (B, 1, H, W) the frozen starting DepthNet's on the same input, mask
+    (B, 1, H, W) bool, the pixels it holds (0 where there is none). Why: where the photometric loss has no grip
+    (the sky, and facades near infinity, where the warp equals the identity and automasking drops them), a
+    pull elsewhere (the box depth on the movers) moves the shared weights and the depth drifts to the
+    sigmoid's far end, where no gradient brings it back (docs/training.md "The box-depth run-away").
+    """
+    if not bool(mask.any()):
+        return (depth * 0.0).sum()
+    deviation = (torch.log(depth[mask]) - torch.log(reference[mask]).to(depth.dtype)).abs()
+    return weight * torch.relu(deviation - margin).mean()

@@ -103,6 +103,12 @@ class LossConfig:
     object_depth_from_scratch: bool = False  # false: that term only in runs whose DepthNet starts from a trained
     # run (`init`, the demo's fine-tuning). From scratch on detections it made the depth run away on 4 of 4 runs
     # (from step 0 and from the joint stage; docs/training.md "Table II's full runs at today's defaults")
+    init_anchor_weight: float = 0.0  # not the paper's (0: no such term): runs that start from another (`init`)
+    # add w mean max(0, |log D - log D_init| - init_anchor_margin) over the pixels without a box-depth target,
+    # D_init the starting DepthNet's (frozen) depth of the same input. It holds the depth where the photometric
+    # loss cannot (the sky, facades near infinity): with the box-depth term the fine-tuning's depth ran there to
+    # max_depth (selfsup.losses.init_anchor_loss, docs/training.md "The box-depth run-away")
+    init_anchor_margin: float = 0.25  # the free band of that hinge, in log depth (0.25: within 28 % of D_init)
     box_depth_in_view: bool = False  # not the paper's (false: every box): only boxes the image border does not
     # cut give depth targets, to the scale factor of `scale_target: depth` and to object_depth_weight's term.
     # ObjectNet places cut boxes too far, but DepthNet farther still: on validation drives worse (median-scaled
@@ -245,6 +251,11 @@ class TrainConfig:
         if not self.loss.object_depth_weight >= 0:
             raise ValueError(f"loss.object_depth_weight must be >= 0 (0: off, the paper), "
                              f"got {self.loss.object_depth_weight}")
+        if not self.loss.init_anchor_weight >= 0:
+            raise ValueError(f"loss.init_anchor_weight must be >= 0 (0: off, the paper), "
+                             f"got {self.loss.init_anchor_weight}")
+        if not self.loss.init_anchor_margin >= 0:
+            raise ValueError(f"loss.init_anchor_margin must be >= 0 (log depth), got {self.loss.init_anchor_margin}")
         if self.loss.scale_target not in (*SCALE_TARGETS, "depth"):
             raise ValueError(f"loss.scale_target must be centre, pose or depth, got '{self.loss.scale_target}'")
         if self.loss.scale_reduce not in SCALE_REDUCES:
@@ -268,6 +279,9 @@ class TrainConfig:
             raise ValueError(f"pretrain.optimizer must be sgd or adamw, got '{self.pretrain.optimizer}'")
         if self.pretrain.ignore not in PRETRAIN_IGNORE:
             raise ValueError(f"pretrain.ignore must be one of {PRETRAIN_IGNORE}, got '{self.pretrain.ignore}'")
+        if not (self.optim.lr > 0 and self.pretrain.lr > 0):
+            raise ValueError(f"optim.lr and pretrain.lr must be > 0 (--lr sets the one of the command), got "
+                             f"{self.optim.lr:g} and {self.pretrain.lr:g}")
         if self.optim.batch_size < 1 or self.pretrain.batch_size < 1:
             raise ValueError("optim.batch_size and pretrain.batch_size must be >= 1")
         return self

@@ -32,6 +32,7 @@ always run in float32.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import replace
@@ -44,11 +45,11 @@ from torch import nn
 from torch.nn import functional
 
 from ..geometry.cuboid import object_pose
-from ..model.checkpoint import read_checkpoint
+from ..model.checkpoint import CheckpointError, read_checkpoint
 from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
-from ..selfsup.losses import photometric_loss
+from ..selfsup.losses import init_anchor_loss, photometric_loss
 from ..selfsup.motion import (
     cuboid_depth,
     cuboids_in_view,
@@ -270,6 +271,7 @@ class Trainer(TrainingLoop):
             self.warn(f"loss.object_depth_weight {config.loss.object_depth_weight:g} is off: this run starts from "
                       "scratch, where the box depth on the movers made the depth run away "
                       "(loss.object_depth_from_scratch: true applies it anyway; docs/training.md)")
+        self.anchor_depth = self._anchor_network()
         self.use_objectnet = config.uses_objects and config.objects.source == "objectnet"
         if self.use_objectnet:
             self._load_pretrained_objects()
@@ -294,6 +296,28 @@ class Trainer(TrainingLoop):
         depth range and translation scale (in the object modes 1 / objects.scale times the baseline's)."""
         load_weights(self.models, read_checkpoint(path), ("depth", "pose"))
         self.warn(f"DepthNet and PoseNet start from {path}")
+
+    def _anchor_network(self) -> nn.Module | None:
+        """The frozen DepthNet of `init` that loss.init_anchor_weight's term holds the depth near; None without
+        the weight or without `init`. Read from the checkpoint, not copied from the live network, so that a
+        resumed run anchors to the same start."""
+        weight = self.cfg.loss.init_anchor_weight
+        if not weight > 0:
+            return None
+        if not self.cfg.init:  # said in the object modes, whose box-depth term it guards; a baseline has neither
+            if self.cfg.uses_objects:
+                self.warn(f"loss.init_anchor_weight {weight:g} is off: it holds the depth near the run this one "
+                          "starts from, and there is none (give --init)")
+            return None
+        net = copy.deepcopy(self.models.depth)
+        try:
+            net.load_state_dict(read_checkpoint(self.cfg.init)["state_dict"]["depth"], strict=True)
+        except (KeyError, RuntimeError) as exc:
+            raise CheckpointError(f"checkpoint weights for 'depth' in {self.cfg.init} do not fit this model config: "
+                                  f"{exc}") from exc
+        for p in net.parameters():
+            p.requires_grad_(False)
+        return net.eval()
 
     @property
     def object_depth_on(self) -> bool:
@@ -471,12 +495,22 @@ class Trainer(TrainingLoop):
                 H, W = objs.slot_map.shape[-2:]
                 in_view = cuboids_in_view(objs.L_t.detach(), objs.size, K, H, W)
                 box_depth = torch.where(select_slots(objs.slot_map, in_view)[:, None] > 0, box_depth, torch.nan)
+        held = torch.ones_like(depths[0], dtype=torch.bool)  # the pixels without a box-depth target
         if objs is not None and movers_depth:  # the warped objects' pixels, toward their boxes
             on_movers = (select_slots(objs.slot_map, warped.any(1)) > 0)[:, None]
-            od = object_depth_loss(depths[0], torch.where(on_movers, box_depth, torch.nan),
-                                   cfg.loss.object_depth_weight)
+            movers_target = torch.where(on_movers, box_depth, torch.nan)
+            od = object_depth_loss(depths[0], movers_target, cfg.loss.object_depth_weight)
             total = total + od
             logs["loss/object_depth"] = float(od.detach())
+            held = ~torch.isfinite(movers_target)
+        if self.anchor_depth is not None:  # everything else near where the --init run put it
+            with torch.no_grad(), autocast(self.precision, color.device):
+                start_disp = self.anchor_depth(batch["color_aug"][:, 1])[0]
+            reference = self.models.depth.to_depth(start_disp.float())
+            anchor = init_anchor_loss(depths[0], reference, held, cfg.loss.init_anchor_margin,
+                                      cfg.loss.init_anchor_weight)
+            total = total + anchor
+            logs["loss/init_anchor"] = float(anchor.detach())
         logs.update(depth_spread(disps[0], depths[0]))
         logs["loss/appearance"] = float(photo.parts["appearance"].detach())
         logs["loss/smoothness"] = float(photo.parts["smoothness"].detach())
