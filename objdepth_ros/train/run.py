@@ -191,7 +191,12 @@ NETWORKS = ("depth", "pose", "objects")
 def load_weights(models: Models, payload: dict[str, Any], names: tuple[str, ...] = NETWORKS) -> None:
     """Copy the named networks' weights from a checkpoint payload (same architecture required)."""
     for name in names:
-        try:
-            getattr(models, name).load_state_dict(payload["state_dict"][name], strict=True)
-        except (KeyError, RuntimeError) as exc:
-            raise CheckpointError(f"checkpoint weights for '{name}' do not fit this model config: {exc}") from exc
+        load_network(getattr(models, name), payload, name)
+
+
+def load_network(net: torch.nn.Module, payload: dict[str, Any], name: str) -> None:
+    """Copy network `name`'s weights from a checkpoint payload into `net` (same architecture required)."""
+    try:
+        net.load_state_dict(payload["state_dict"][name], strict=True)
+    except (KeyError, RuntimeError) as exc:
+        raise CheckpointError(f"checkpoint weights for '{name}' do not fit this model config: {exc}") from exc

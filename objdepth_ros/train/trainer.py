@@ -45,7 +45,7 @@ from torch import nn
 from torch.nn import functional
 
 from ..geometry.cuboid import object_pose
-from ..model.checkpoint import CheckpointError, read_checkpoint
+from ..model.checkpoint import read_checkpoint
 from ..model.networks import Models
 from ..model.objects import ObjectOutputs
 from ..model.precision import autocast
@@ -66,7 +66,7 @@ from .config import Schedule, TrainConfig
 from .frame_cache import load_bag_store
 from .loop import TrainingLoop
 from .objects import FrameObjects, build_object_inputs
-from .run import load_weights
+from .run import load_network, load_weights
 from .visual import sample_panel
 from .windows import WindowDataset, collate_windows, object_net_inputs
 
@@ -310,11 +310,7 @@ class Trainer(TrainingLoop):
                           "starts from, and there is none (give --init)")
             return None
         net = copy.deepcopy(self.models.depth)
-        try:
-            net.load_state_dict(read_checkpoint(self.cfg.init)["state_dict"]["depth"], strict=True)
-        except (KeyError, RuntimeError) as exc:
-            raise CheckpointError(f"checkpoint weights for 'depth' in {self.cfg.init} do not fit this model config: "
-                                  f"{exc}") from exc
+        load_network(net, read_checkpoint(self.cfg.init), "depth")
         for p in net.parameters():
             p.requires_grad_(False)
         return net.eval()
