@@ -122,11 +122,13 @@ def test_player_delivers_every_message_in_order_with_recorded_stamps_and_timing(
     assert all(m.header.frame_id == "cam" and m.encoding == "rgb8" for m in got)
     assert [_ns(m) for m in infos.got] == stamps
     assert list(infos.got[0].k) == [2.0, 0, 2, 0, 2, 1.5, 0, 0, 1]
-    # recorded timing: (N - 1) periods of 50 ms between first and last message
+    # recorded timing, as the player published: (N - 1) periods of 50 ms between first and last message, never
+    # early, late by at most its measured lag. When they arrive is the middleware's: on the 2-core VM Fast DDS
+    # delivered these on-time messages up to 0.29 s late and in bursts (gaps 1 ms to 0.29 s), so the
+    # subscriber's arrival gaps are not asserted
     span = (N - 1) * PERIOD_NS / 1e9
     assert span - 1e-3 <= stats.span_s <= span + stats.max_lag_s + 1e-3
-    gaps = np.diff(images.arrival)
-    assert np.median(gaps) == pytest.approx(PERIOD_NS / 1e9, abs=0.02)
+    assert images.arrival == sorted(images.arrival)
 
 
 def test_rate_factor_speeds_up_and_topics_filter(ros, bag):
