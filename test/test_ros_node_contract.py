@@ -151,7 +151,8 @@ def test_one_scale_depth_points_markers_and_odometry_agree(system, drive, models
     ros, make, camera, out = system
     # depth and translation share the factor exactly here, so the translation fit (consistent_translation,
     # tested in test_runtime_perception) is off: the one reported scale alone must make every output metric
-    oracle = HalfScaleOracle(models, drive, PerceptionConfig(consistent_translation=False))
+    # networks one after the other: "auto" would time the oracle on a blank frame before its first image
+    oracle = HalfScaleOracle(models, drive, PerceptionConfig(consistent_translation=False, parallel_networks="off"))
     node = make(oracle, warmup=False, **{"publish.points": True, "points.stride": 1})
     _send(camera, drive, pause=0.1)
     depth, clouds, markers, odom = (out.wait(k, len(drive)) for k in ("depth/image", "points", "objects/markers",
