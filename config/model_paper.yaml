@@ -41,6 +41,7 @@ objects:                    # ObjectNet (M3D-RPN)
   prior_iou: 0.2            # a label joins its best anchor's 3D prior above this centred IoU
   fg_iou: 0.5               # foreground at IoU >= fg_iou with a label, background below
   best_iou: 0.35            # each label's best anchor is also foreground at IoU >= best_iou
+  bg_iou: null              # M3D-RPN: every other anchor is background (no ignore band below fg_iou)
   box_samples: 0.2          # share of each image's anchors sampled for classification
   fg_fraction: 0.2          # share of the samples (and loss weight) for foreground
   weight_2d: 1.0            # weight of -log(IoU) on decoded 2D boxes

@@ -135,5 +135,6 @@ pretrain:                      # objdepth train-objects (M3D-RPN: SGD, poly deca
   flip_p: 0.5
   ignore: hard
   appearance: false            # beyond M3D-RPN (sim-to-real): no colour jitter on the pretraining images
+  crop_width: 0                # M3D-RPN: whole frames (random horizontal crops are an option, docs/demo.md)
 
 init: null                     # the paper trains DepthNet and PoseNet from ImageNet, not from another run

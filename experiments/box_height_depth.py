@@ -27,7 +27,7 @@ from objdepth_ros.evaluation.detection import objects_meet_difficulty
 from objdepth_ros.geometry.cuboid import box_corners, project_points
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detector_precision import CAR_LIKE, match  # noqa: E402
+from detector_precision import CAR_LIKE, Counts  # noqa: E402
 
 
 def box_height_scale(obj, K: np.ndarray, lo: float = 0.3, hi: float = 3.0, steps: int = 30) -> float:
@@ -51,8 +51,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if len(args.pred) != len(args.gt):
         parser.error(f"{len(args.pred)} prediction bags but {len(args.gt)} ground-truth bags: give one of each a drive")
-    totals = {w: np.zeros(4, int) for w in args.weights}
-    published = moderate = 0
+    totals = {w: Counts() for w in args.weights}
     for pred_bag, gt_bag in zip(args.pred, args.gt):
         frames = {f.stamp_ns: (f.objects or [], f.image.shape[0], np.asarray(f.K))
                   for f in read_frames(gt_bag, require=("image", "camera_info", "objects"))}
@@ -60,9 +59,7 @@ def main(argv: list[str] | None = None) -> None:
             labels, height, K = frames[pred.stamp_ns]
             gt = [o for o in labels if o.class_name in CAR_LIKE]
             mod = objects_meet_difficulty(gt, "moderate", height) & np.array([o.class_name == "Car" for o in gt], bool)
-            moderate += int(mod.sum())
             cars = [o for o in pred.objects if o.class_name == "Car"]
-            published += len(cars)
             scales = [1.0 if (c.box2d[1] <= 1 or c.box2d[3] >= height - 2) else box_height_scale(c, K) for c in cars]
             for w in args.weights:
                 moved = []
@@ -70,12 +67,12 @@ def main(argv: list[str] | None = None) -> None:
                     o = copy.copy(c)
                     o.center = np.asarray(c.center) * s**w
                     moved.append(o)
-                totals[w] += np.array(match(moved, gt, mod))
+                totals[w].add(moved, gt, mod)
     for w in args.weights:
-        _, localised, _, moderate_found = totals[w]
-        found, right = 100 * moderate_found / max(moderate, 1), 100 * localised / max(published, 1)
-        print(f"w = {w:.2f}: {published} published cars, {moderate} moderate: cars found within max(1 m, 5 %) "
-              f"{found:.1f} %, cuboids right {right:.1f} %")
+        s = totals[w].summary(None, by_distance=False)
+        found, right = 100 * (s["recall_bev_moderate"] or 0), 100 * (s["precision_bev"] or 0)
+        print(f"w = {w:.2f}: {s['published_cars']} published cars, {s['moderate_cars']} moderate: cars found within "
+              f"max(1 m, 5 %) {found:.1f} %, cuboids right {right:.1f} %")
 
 
 if __name__ == "__main__":

@@ -140,6 +140,11 @@ def test_objectnet_alone_pretrains_on_the_extra_drives_and_test_seeds_stay_held_
     # ObjectNet's short pretraining at its own learning rate; the depth stages keep the config's
     assert objnet[objnet.index("--lr") + 1] == f"{QUICK.objects_lr:g}" and DemoSettings().objects_lr == 0.006
     assert all("--lr" not in argv for argv in depth)
+    # and on crops (the quick mode's 64 of 128 px: the path runs in the suite's demo)
+    assert objnet[objnet.index("--crop-width") + 1] == str(QUICK.objects_crop_width) == "64"
+    assert all("--crop-width" not in argv for argv in depth)
+    default = plan(Layout(tmp_path / "default", DemoSettings()), DemoSettings(), domain_id=0)
+    assert DemoSettings().objects_crop_width == 0 and all("--crop-width" not in st.argv for st in default)
     with pytest.raises(ValueError, match=r"test seeds \[15\] are also training seeds"):
         DemoSettings(test_seeds=(15, 101))
 

@@ -171,6 +171,27 @@ def test_assignment_foreground_best_anchor_and_ignore():
     assert cls.tolist() == [0, 0, 1, 0, 0] and match.tolist() == [-1, -1, 0, -1, -1]
 
 
+
+def test_assignment_ignore_band_and_best_anchor_floor():
+    """`objects.bg_iou`: an anchor that is not foreground but overlaps a car by IoU in [bg_iou, fg_iou) is
+    ignored rather than taught background; `best_iou` 0.2 gives a small car's best anchor (IoU 0.25) to it.
+    Without the band (M3D-RPN) both are background."""
+    f64 = torch.float64
+    anchors = torch.tensor([[0, 0, 10, 10], [0, 0, 10, 4], [0, 0, 10, 2], [30, 30, 35, 35]], dtype=f64)
+    labels = LabelTargets(torch.tensor([[0, 0, 10, 10], [30, 30, 40, 40]], dtype=f64), torch.tensor([1, 1]),
+                          torch.zeros(2, 7, dtype=f64))
+    # IoUs: anchor 0 with label 0: 1; anchor 1: 40 / 100 = 0.4; anchor 2: 0.2; anchor 3 with label 1: 25 / 100
+    banded = Anchors(ObjectsConfig(classes=("Car",), bg_iou=0.3, best_iou=0.2), (64, 64))
+    cls, match = banded.assign(anchors, labels)
+    assert cls.tolist() == [1, -1, 0, 1] and match.tolist() == [0, -1, -1, 1]
+    plain = Anchors(ObjectsConfig(classes=("Car",)), (64, 64))
+    cls, match = plain.assign(anchors, labels)
+    assert cls.tolist() == [1, 0, 0, 0] and match.tolist() == [0, -1, -1, -1]
+    with pytest.raises(ValueError, match="bg_iou <= fg_iou"):
+        tiny_config(bg_iou=0.6)
+    with pytest.raises(ValueError, match="best_iou <= fg_iou"):
+        tiny_config(best_iou=-0.1)
+
 def test_log_depth_target_by_hand_and_inverse():
     """`objects.depth_encoding: log`: dz = log(z / z_a), the other targets unchanged, and decode inverts it."""
     f64 = torch.float64

@@ -14,12 +14,14 @@ from test_train_helpers import TINY_MODEL, one_thread, tiny_config, write_drive
 from objdepth_ros.cli import main
 from objdepth_ros.evaluation.detection import Boxes
 from objdepth_ros.geometry.cuboid import object_pose
+from objdepth_ros.model.anchors import label_targets
 from objdepth_ros.model.checkpoint import load_checkpoint
 from objdepth_ros.records import Frame, ObjectBox
+from objdepth_ros.train.augment import crop_box
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.frame_cache import FrameStore
 from objdepth_ros.train.objects import FrameObjects, build_object_inputs, instance_ids_from_masks
-from objdepth_ros.train.pretrain import VAL_AP_KEY, ObjectPretrainer, ignore_rule, validation_ap
+from objdepth_ros.train.pretrain import VAL_AP_KEY, ObjectPretrainer, collate_frames, ignore_rule, validation_ap
 from objdepth_ros.train.run import RunFolder
 from objdepth_ros.train.windows import FrameDataset
 
@@ -206,3 +208,50 @@ def test_best_checkpoint_follows_the_validation_ap_else_the_loss(drive, tmp_path
         monkeypatch.setattr(fresh, "validate", lambda loss=loss: {VAL_AP_KEY: math.nan, "val/loss/total": loss})
         fresh.validate_and_keep_best()
     assert saved == [3.0, 2.0]
+
+
+def test_crop_box_cuts_the_2d_box_and_grows_the_truncation_by_the_share_cut_off():
+    car = _car(1, [100, 20, 140, 60], truncation=0.2)
+    half = crop_box(car, 120, 320)  # keeps columns 120.. of the box: 20 of its 40 px
+    np.testing.assert_array_equal(half.box2d, [0, 20, 20, 60])
+    assert half.truncation == pytest.approx(1 - 0.8 * 0.5)
+    np.testing.assert_array_equal(half.center, car.center)  # the cuboid stays where it is
+    inside = crop_box(car, 64, 320)
+    np.testing.assert_array_equal(inside.box2d, [36, 20, 76, 60])
+    assert inside.truncation == pytest.approx(0.2)
+    assert crop_box(car, 141, 64) is None and crop_box(car, 0, 100) is None  # beside the crop
+
+
+def test_pretraining_crops_are_the_frames_columns_with_k_and_labels_moved_to_match(drive, tmp_path):
+    """`pretrain.crop_width`: each item is columns [left, left + 64) of the frame, K's cx moved by -left, and
+    the labels the network learns are the frame's labels moved by -left (the projected centres too)."""
+    cfg = TrainConfig.from_dict(tiny_config(steps=2, pretrain={"crop_width": 64}))
+    trainer = ObjectPretrainer(cfg, [drive], tmp_path, show_progress=False)
+    whole = FrameDataset(trainer.dataset.stores, 0.0, cfg.run.seed)
+    lefts, checked = set(), 0
+    for v in range(8):
+        item, full = trainer.dataset[v], whole[v]
+        left = int(round(float(full["K"][0, 2] - item["K"][0, 2])))
+        lefts.add(left)
+        assert item["image"].shape == (3, 64, 64)
+        torch.testing.assert_close(item["image"], full["image"][..., left : left + 64])
+        torch.testing.assert_close(item["K"][[0, 1], [0, 1]], full["K"][[0, 1], [0, 1]])
+        expected = [c for c in (crop_box(b, left, 64) for b in full["boxes"]) if c is not None]
+        assert [b.track_id for b in item["boxes"]] == [b.track_id for b in expected]
+        batch = collate_frames([item])
+        labels = trainer._labels(batch)[0]
+        assert trainer._inputs(batch["image"]).shape[-1] == 64  # a crop is not resized to the whole width
+        uncut = [b for b in full["boxes"] if crop_box(b, left, 64) is not None]
+        assert len(uncut) == labels.values.shape[0]  # every car in the crop is a label (or an ignore region)
+        for k in torch.nonzero(labels.classes > 0).squeeze(1).tolist():
+            ref = label_targets([uncut[k]], full["K"].double().numpy(), (128, 64), (128, 64), ["Car"]).values[0]
+            # the projected centre's u moves by -left; the rest is the same (to the items' float32 K)
+            torch.testing.assert_close(labels.values[k, 0], ref[0] - left, rtol=0, atol=1e-4)
+            torch.testing.assert_close(labels.values[k, 1:], ref[1:], rtol=0, atol=1e-4)
+            checked += 1
+    assert len(lefts) > 1 and checked > 0  # random crops, with cars in them
+    assert trainer.run() == 0
+    with pytest.raises(ValueError, match="pretrain.crop_width must be 0 or a multiple of 32 below"):
+        TrainConfig.from_dict(tiny_config(pretrain={"crop_width": 48}))
+    with pytest.raises(ValueError, match="pretrain.crop_width"):
+        TrainConfig.from_dict(tiny_config(pretrain={"crop_width": 128}))

@@ -28,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--objects-steps", type=int, metavar="N", help="ObjectNet pretraining steps (default 650)")
     p.add_argument("--objects-lr", type=float, metavar="LR",
                    help="ObjectNet pretraining's learning rate (default 0.006, twice the recipe's for 5000 steps)")
+    p.add_argument("--objects-crop-width", type=int, metavar="PX",
+                   help="ObjectNet pretrains on random crops this wide (a multiple of 32 below 640; default 0: "
+                   "whole frames; docs/demo.md)")
     p.add_argument("--depth-steps", type=int, metavar="N",
                    help="training steps of the baseline (default 1300; docs/training.md measures what longer "
                    "schedules give)")
@@ -79,6 +82,12 @@ def _run(args: argparse.Namespace, subparsers: argparse._SubParsersAction) -> in
             print(f"objdepth demo: --objects-lr must be > 0, got {args.objects_lr:g}", file=sys.stderr)
             return 2
         settings = replace(settings, objects_lr=args.objects_lr)
+    if args.objects_crop_width is not None:
+        if args.objects_crop_width < 0:
+            print(f"objdepth demo: --objects-crop-width must be 0 or more, got {args.objects_crop_width}",
+                  file=sys.stderr)
+            return 2
+        settings = replace(settings, objects_crop_width=args.objects_crop_width)
     if args.object_drives is not None:
         if args.object_drives < 0:
             print(f"objdepth demo: --object-drives must be 0 or more, got {args.object_drives}", file=sys.stderr)

@@ -61,16 +61,22 @@ def register(subparsers) -> None:
         description="Pretrain ObjectNet (M3D-RPN) on /gt/objects; its last.pt feeds `objdepth train`.",
     )
     _common(q)
+    q.add_argument("--crop-width", type=int, metavar="PX", help="override pretrain.crop_width: train on random "
+                   "horizontal crops this wide (a multiple of 32; 0: whole frames), about width / input width of a "
+                   "step's time")
     q.set_defaults(func=run_train_objects)
 
 
 def _overrides(cfg: TrainConfig, args: argparse.Namespace) -> TrainConfig:
-    """Apply --lr, and --mode, --objects-checkpoint, --objects-source and --init (train only)."""
+    """Apply --lr, --crop-width (train-objects only), and --mode, --objects-checkpoint, --objects-source and
+    --init (train only)."""
     if getattr(args, "lr", None) is not None:
         if args.command == "train-objects":
             cfg = replace(cfg, pretrain=replace(cfg.pretrain, lr=args.lr))
         else:
             cfg = replace(cfg, optim=replace(cfg.optim, lr=args.lr))
+    if getattr(args, "crop_width", None) is not None:
+        cfg = replace(cfg, pretrain=replace(cfg.pretrain, crop_width=args.crop_width))
     if getattr(args, "mode", None):
         cfg = replace(cfg, mode=args.mode)
     if getattr(args, "objects_checkpoint", None):
@@ -105,6 +111,10 @@ def _config(args: argparse.Namespace) -> TrainConfig:
             if args.lr != saved_lr:
                 raise ValueError(f"{args.out} was trained at lr {saved_lr:g}; it cannot resume at --lr {args.lr:g} "
                                  "(resume without --lr, or start a new run folder)")
+        if getattr(args, "crop_width", None) is not None and args.crop_width != cfg.pretrain.crop_width:
+            raise ValueError(f"{args.out} was trained on crops {cfg.pretrain.crop_width} px wide (0: whole frames); "
+                             f"it cannot resume at --crop-width {args.crop_width} (resume without it, or start a "
+                             "new run folder)")
     elif args.config:
         cfg = _overrides(TrainConfig.from_yaml(args.config), args)
     else:

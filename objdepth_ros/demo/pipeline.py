@@ -65,6 +65,10 @@ class DemoSettings:
     object_seeds: tuple[int, ...] = (15, 16, 17, 18, 19, 20, 21, 22)
     test_frames: int = 50
     objects_steps: int = 650  # ObjectNet pretraining at 640x192, one thread beside the baseline (docs/demo.md)
+    # > 0: on random crops this wide (`train-objects --crop-width`). 1200 steps on 320-px crops take the lane's
+    # time of 650 on whole frames; they placed 1-2 points more cuboids right on the validation drives, and the
+    # demo with them found fewer test cars (docs/demo.md "Small far cars and half-width crops"), so 0
+    objects_crop_width: int = 0
     # its learning rate at that short schedule: twice the recipe's pretrain.lr (0.003, set for 5000 steps) found
     # more cars on 8 validation drives, 51.6 % / 43.4 % against 47.6 % / 41.0 % (two seeds each; docs/demo.md)
     objects_lr: float = 0.006
@@ -90,7 +94,8 @@ class DemoSettings:
 
 
 QUICK = DemoSettings(size=(128, 64), train_seeds=(1,), object_seeds=(4,), test_seeds=(2, 3), train_frames=6,
-                     test_frames=5, objects_steps=2, depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0,
+                     test_frames=5, objects_steps=2, objects_crop_width=64,
+                     depth_steps=2, finetune_steps=2, viz_every=2, replay_rate=4.0,
                      train_config="", threads=2)  # two lanes on any machine, so that the suite runs them
 
 # quick mode: a model small enough for a training step in a fraction of a second at 128x64
@@ -232,7 +237,8 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     beside = ", beside the baseline" if lanes else ""
     steps.append(Step(f"ObjectNet pretraining (supervised, ground-truth boxes){beside}",
                       ["train-objects", *common(object_bags), "--out", str(lay.objnet),
-                       "--steps", str(s.objects_steps), "--lr", f"{s.objects_lr:g}", *threads(0)],
+                       "--steps", str(s.objects_steps), "--lr", f"{s.objects_lr:g}",
+                       *(["--crop-width", str(s.objects_crop_width)] if s.objects_crop_width else []), *threads(0)],
                       [lay.checkpoint(lay.objnet)], object_bags, background=lanes is not None))
     steps += drives("test", lay.test, s.test_seeds, s.test_frames)
     objnet = lay.checkpoint(lay.objnet)

@@ -250,7 +250,9 @@ def write_report(lay, settings, steps, summary: dict[str, Any]) -> Path:
              f"{_seeds(settings.object_seeds)})" if settings.object_seeds else "") + ", "
           f"{len(settings.test_seeds)} held out for testing (seeds {_seeds(settings.test_seeds)}, "
           f"{settings.test_frames} frames each). ObjectNet pretrained {settings.objects_steps} steps at lr "
-          f"{settings.objects_lr:g}; the baseline "
+          f"{settings.objects_lr:g}"
+          + (f" on random crops {settings.objects_crop_width} px wide" if settings.objects_crop_width else "")
+          + "; the baseline "
           f"trained {settings.depth_steps} steps, then fine-tuned with objects for {settings.finetune_steps} steps "
           f"into the full model, both with {Path(settings.train_config).name}. Short schedules: "
           "these numbers show the system working end to end, not the paper's converged results.")

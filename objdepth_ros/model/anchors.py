@@ -222,7 +222,8 @@ class Anchors(nn.Module):
 
         Foreground: IoU >= fg_iou with a labelled box of a known class, or the best anchor of such a box
         if its IoU >= best_iou. Ignored: not foreground, and IoU >= fg_iou with an ignore region (class 0:
-        unknown class, centre beside the camera, or flagged by the ignore rule). Else background.
+        unknown class, centre beside the camera, or flagged by the ignore rule), or IoU >= bg_iou with a
+        known-class box (`bg_iou`; None: fg_iou, no such band). Else background.
         """
         n = anchors.shape[0]
         cls = torch.zeros(n, dtype=torch.long, device=anchors.device)
@@ -238,6 +239,8 @@ class Anchors(nn.Module):
             idx_k = torch.nonzero(known).squeeze(1)
             best_iou, best = iou_k.max(1)
             fg = best_iou >= self.config.fg_iou
+            if self.config.bg_iou is not None:
+                cls[best_iou >= self.config.bg_iou] = -1  # the band; foreground is set below, over it
             per_label_iou, per_label_best = iou_k.max(0)
             ok = per_label_iou >= self.config.best_iou
             fg[per_label_best[ok]] = True

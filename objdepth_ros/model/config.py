@@ -66,6 +66,9 @@ class ObjectsConfig:
     prior_iou: float = 0.2  # a label joins its best anchor's 3D prior pool above this (centred) IoU
     fg_iou: float = 0.5  # anchors with IoU >= this to a label are foreground, below are background
     best_iou: float = 0.35  # each label's best anchor is also foreground when its IoU >= this
+    bg_iou: float | None = None  # not foreground, IoU with a label in [bg_iou, fg_iou): ignored, neither
+    # foreground nor background (Faster R-CNN's RPN: 0.3). None = fg_iou, M3D-RPN's: every other anchor is
+    # background, which at stride 16 teaches a 640x192 ObjectNet that a car 15 px tall is road (docs/models.md)
     box_samples: float = 0.2  # share of a picture's anchors drawn for the classification loss
     fg_fraction: float = 0.2  # share of those samples (and of the loss weight) given to foreground
     weight_2d: float = 1.0  # weight of the -log(IoU) 2D box loss
@@ -130,6 +133,10 @@ class ModelConfig:
         if not 0 <= self.pose.forward_init < 1:
             raise ValueError(f"pose.forward_init must be in [0, 1) (a fraction of the initial depth), got "
                              f"{self.pose.forward_init}")
+        bg_iou = o.fg_iou if o.bg_iou is None else o.bg_iou
+        if not 0 <= o.best_iou <= o.fg_iou <= 1 or not 0 <= bg_iou <= o.fg_iou:
+            raise ValueError(f"need 0 <= objects.best_iou <= fg_iou <= 1 and 0 <= bg_iou <= fg_iou, got best_iou "
+                             f"{o.best_iou}, fg_iou {o.fg_iou}, bg_iou {o.bg_iou}")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
         if o.depth_encoding not in DEPTH_ENCODINGS:

@@ -94,6 +94,19 @@ def flip_box(box: ObjectBox, width: int) -> ObjectBox:
     )
 
 
+def crop_box(box: ObjectBox, left: int, width: int) -> ObjectBox | None:
+    """ObjectBox in the crop of columns [left, left + width) of its image, or None when its 2D box is not in
+    the crop. The 3D box stays (the camera is the same; K's principal point moves). The 2D box is cut to the
+    crop, and the truncation grows by the share of the box the crop cuts off: 1 - (1 - t) * kept / whole."""
+    b = np.asarray(box.box2d, dtype=np.float64)
+    x1, x2 = max(b[0] - left, 0.0), min(b[2] - left, width - 1.0)
+    if x2 <= x1:
+        return None
+    kept = (x2 - x1) / (b[2] - b[0])  # > 0: the box is wider than what the crop keeps of it
+    truncation = 1.0 - (1.0 - box.truncation) * kept
+    return replace(box, box2d=np.array([x1, b[1], x2, b[3]]), truncation=float(truncation))
+
+
 # Colour jitter (torchvision's definitions, applied in the fixed order brightness, contrast, saturation, hue).
 
 

@@ -143,6 +143,10 @@ class PretrainConfig:
     # beyond M3D-RPN: the `augment` section's colour jitter and camera appearance on the pretraining images
     # too (sim-to-real: a detector trained on rendered drives that must also work on a real camera)
     appearance: bool = False
+    # beyond M3D-RPN: each training image is a random horizontal crop this many pixels wide (of the frames
+    # decoded at ObjectNet's input size; a multiple of 32), K and boxes cut to match; 0 = whole frames. The
+    # rows, which the depth-aware head bins, are all kept. Half the width is about half a step's time
+    crop_width: int = 0
     ignore: str = "hard"  # labels failing this KITTI difficulty are ignore regions: hard | moderate | easy | none
 
 
@@ -275,6 +279,11 @@ class TrainConfig:
             _check_baseline_overrides(self.model_overrides)
         if self.objects.source not in OBJECT_SOURCES:
             raise ValueError(f"objects.source must be one of {OBJECT_SOURCES}, got '{self.objects.source}'")
+        if crop := self.pretrain.crop_width:  # the model config is read only where a crop asks for it
+            obj_w = self.model_config().objects_input_size[0]
+            if not (crop > 0 and crop % 32 == 0 and crop < obj_w):
+                raise ValueError(f"pretrain.crop_width must be 0 or a multiple of 32 below ObjectNet's input width "
+                                 f"{obj_w}, got {crop}")
         if self.pretrain.optimizer not in ("sgd", "adamw"):
             raise ValueError(f"pretrain.optimizer must be sgd or adamw, got '{self.pretrain.optimizer}'")
         if self.pretrain.ignore not in PRETRAIN_IGNORE:

@@ -117,7 +117,7 @@ class ObjectPretrainer(TrainingLoop):
             return [load_bag_store(b, size, config.data.cache_dir, config.data.max_memory_mb) for b in paths]
 
         self.dataset = FrameDataset(stores(bags), p.flip_p, config.run.seed,
-                                    config.augment if p.appearance else None)
+                                    config.augment if p.appearance else None, p.crop_width)
         if val_bags:
             self.val = FrameDataset(stores(val_bags), 0.0, config.run.seed)
         self.collate = collate_frames
@@ -152,15 +152,19 @@ class ObjectPretrainer(TrainingLoop):
         return self.cfg.pretrain.lr * (1 - step / self.total_steps) ** 0.9
 
     def _inputs(self, images: torch.Tensor) -> torch.Tensor:
+        """Images at ObjectNet's input size; crops (`pretrain.crop_width`) are at its pixel scale already."""
         w, h = self.net.input_size
+        if images.shape[-1] == self.cfg.pretrain.crop_width:
+            return images
         if tuple(images.shape[-2:]) != (h, w):
             images = functional.interpolate(images, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
         return images
 
     def _labels(self, batch: dict):
         W, H = batch["image"].shape[-1], batch["image"].shape[-2]
+        size = (W, H) if self.cfg.pretrain.crop_width == W else self.net.input_size  # the pixels the net sees
         return [
-            label_targets(boxes, K.double().cpu().numpy(), (W, H), self.net.input_size, self.net.classes, self.ignore)
+            label_targets(boxes, K.double().cpu().numpy(), (W, H), size, self.net.classes, self.ignore)
             for boxes, K in zip(batch["boxes"], batch["K"])
         ]
 

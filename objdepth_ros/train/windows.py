@@ -30,7 +30,7 @@ from torch.utils.data import Dataset, Sampler
 
 from ..config_io import dataclass_from_dict
 from ..records import ObjectBox
-from .augment import GREY, AugmentConfig, JitterParams, color_jitter, flip_box, flip_intrinsics
+from .augment import GREY, AugmentConfig, JitterParams, color_jitter, crop_box, flip_box, flip_intrinsics
 from .frame_cache import FrameStore, load_bag_store
 
 
@@ -195,13 +195,16 @@ class FrameDataset(Dataset):
     Mirrored with probability `flip_p` (M3D-RPN's augmentation), boxes and K mirrored to match; drawn from
     `default_rng([seed, v])` like the windows. With `appearance` (an `AugmentConfig`; the pretraining key
     `pretrain.appearance`) the image also gets its colour jitter and camera appearance (sim-to-real), with
-    probability `color_p`. Frames without an object list are left out.
+    probability `color_p`. With `crop_width` (`pretrain.crop_width`) each item is a random horizontal crop that
+    wide, K's principal point and the boxes cut to match (`augment.crop_box`); boxes outside it are dropped.
+    Frames without an object list are left out.
     """
 
     stores: list[FrameStore]
     flip_p: float = 0.5
     seed: int = 0
     appearance: AugmentConfig | None = None
+    crop_width: int = 0
 
     def __post_init__(self) -> None:
         self.index = [(si, i) for si, s in enumerate(self.stores) if s.objects is not None for i in range(len(s))]
@@ -234,6 +237,11 @@ class FrameDataset(Dataset):
         W = image.shape[1]
         if flip:
             image, K, boxes = image[:, ::-1], flip_intrinsics(K, W), [flip_box(b, W) for b in boxes]
+        if self.crop_width:
+            left = int(rng.integers(0, W - self.crop_width + 1))
+            image = image[:, left : left + self.crop_width]
+            K[0, 2] -= left
+            boxes = [c for c in (crop_box(b, left, self.crop_width) for b in boxes) if c is not None]
         return {
             "index": int(v),
             "flipped": flip,
