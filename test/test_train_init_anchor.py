@@ -15,6 +15,7 @@ from test_train_helpers import one_thread, tiny_config, tiny_drive, tiny_objnet
 
 import objdepth_ros.train.trainer as trainer_module
 from objdepth_ros.model.checkpoint import save_checkpoint
+from objdepth_ros.model.precision import autocast
 from objdepth_ros.selfsup.losses import init_anchor_loss
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.trainer import Trainer
@@ -95,10 +96,12 @@ def test_the_anchor_holds_the_pixels_without_a_box_target_near_the_init_run(driv
         for p in trainer.models.depth.parameters():
             p.mul_(1.05)
     batch, total, logs = _compute(trainer)
-    # the reference is the init run's DepthNet on the same (augmented) input, not the live network
+    # the reference is the init run's DepthNet on the same (augmented) input, not the live network, in the
+    # run's arithmetic (bf16 autocast where the CPU has native bf16)
     start.models.eval()
-    with torch.no_grad():
-        expected = start.models.depth.to_depth(start.models.depth(batch["color_aug"][:, 1])[0])
+    with torch.no_grad(), autocast(trainer.precision, "cpu"):
+        start_disp = start.models.depth(batch["color_aug"][:, 1])[0]
+    expected = start.models.depth.to_depth(start_disp.float())
     torch.testing.assert_close(seen["reference"], expected)
     assert not torch.allclose(seen["depth"], seen["reference"])
     # held: exactly the pixels without a box-depth target

@@ -12,6 +12,7 @@ from test_train_helpers import one_thread, tiny_config, tiny_drive, tiny_objnet
 
 from objdepth_ros.cli import main
 from objdepth_ros.model.checkpoint import CheckpointError, load_checkpoint
+from objdepth_ros.model.precision import autocast
 from objdepth_ros.train.config import TrainConfig
 from objdepth_ros.train.loop import INTERRUPTED
 from objdepth_ros.train.pretrain import train_objects
@@ -217,8 +218,10 @@ def test_a_frozen_heads_detections_are_decoded_once_per_frame_and_equal_the_fres
             batch["color"][i] = batch["color"][i].flip(-1)
             batch["flipped"][i] = flip
     trainer.models.objects.eval()  # as in every training step
+    with torch.no_grad(), autocast(trainer.precision, "cpu"):  # the run's arithmetic, as its cache computes
+        out = trainer.models.objects(trainer._object_images(batch))
     with torch.no_grad():
-        fresh = trainer._detections(trainer.models.objects(trainer._object_images(batch)), batch, True)
+        fresh = trainer._detections(out, batch, True)
     decoded = []
     original = trainer._decode
     trainer._decode = lambda out, Ks, size: decoded.append(len(Ks)) or original(out, Ks, size)
