@@ -38,6 +38,8 @@ objects:                    # ObjectNet (M3D-RPN)
   anchor_max_height: 0.75   # largest anchor height / input height (384 px of 512)
   anchor_count: 12          # anchor heights, geometric between min and max
   anchor_ratios: [0.5, 1.0, 1.5]   # anchor width / height -> 36 anchors
+  anchor_subgrid: 1         # M3D-RPN: one place per stride-16 cell (2: the small shapes at 2 x 2 places)
+  anchor_subgrid_below: 0.125   # shapes shorter than this x the input height go on that sub-grid
   prior_iou: 0.2            # a label joins its best anchor's 3D prior above this centred IoU
   fg_iou: 0.5               # foreground at IoU >= fg_iou with a label, background below
   best_iou: 0.35            # each label's best anchor is also foreground at IoU >= best_iou

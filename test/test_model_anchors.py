@@ -89,6 +89,45 @@ def test_anchor_grid_order_is_row_column_shape():
     torch.testing.assert_close(g[0], torch.tensor([3.0, -2.0, 13.0, 18.0], dtype=torch.float64))
 
 
+def test_anchor_subgrid_places_small_shapes_at_offsets_and_shares_their_priors():
+    """`objects.anchor_subgrid` 2: the shapes under 24 px (of a 192-px input) sit at the four quarter-cell
+    centres, (+-4, +-4) px. A 12-px car centred there overlaps no cell-centred anchor by IoU 0.5 (the 12-px
+    one 8 x 8 / (2 x 144 - 64) = 0.29; the best, 18.9 px, 0.354) and one sub-grid anchor exactly. The copies
+    of a shape share its prior and its count."""
+    f64 = torch.float64
+    cfg = ObjectsConfig(classes=("Car",), anchor_subgrid=2, anchor_subgrid_below=0.125)
+    fine = Anchors(cfg, (64, 192))
+    heights = anchor_shapes(192, cfg)[:, 1]  # 12 ... 144 px, ratio 1.253: four heights under 24 px
+    assert int((heights < 24).sum()) == 12
+    assert fine.num_anchors == 12 * 4 + 24
+    torch.testing.assert_close(fine.offsets[:4], torch.tensor([[-4.0, -4], [4, -4], [-4, 4], [4, 4]], dtype=f64))
+    assert fine.shape_index[:9].tolist() == [0, 0, 0, 0, 1, 1, 1, 1, 2] and fine.shape_index[-1] == 35
+    assert (fine.offsets[48:] == 0).all()
+    car = torch.tensor([[6.0, 6.0, 18.0, 18.0]], dtype=f64)  # 12 x 12 px, centre (12, 12)
+    labels = LabelTargets(car, torch.tensor([1]), torch.zeros(1, 7, dtype=f64))
+    plain = Anchors(ObjectsConfig(classes=("Car",)), (64, 192))
+    iou_plain = iou_2d(plain.grid(12, 4)[0], car)[:, 0]
+    torch.testing.assert_close(iou_plain[1], torch.tensor(64 / 224, dtype=f64))  # cell (0, 0), 12 px, ratio 1
+    assert 0.35 < float(iou_plain.max()) < 0.36
+    boxes, _ = fine.grid(12, 4)
+    iou_fine = iou_2d(boxes, car)[:, 0]
+    # cell (0, 0), shape 1 (height 12, ratio 1), its fourth place (+4, +4): anchor index 1 * 4 + 3
+    assert int(iou_fine.argmax()) == 7
+    torch.testing.assert_close(boxes[7], car[0])
+    cls, match = fine.assign(boxes, labels)
+    assert cls[7] == 1 and match[7] == 0
+    # priors: a car of the 12 x 12 shape pools into shape 1, and all four of its places carry it
+    k = np.array([[100.0, 0, 32], [0, 100, 96], [0, 0, 1]])
+    ob = ObjectBox("Car", 0, np.array([0.0, 0.0, 20.0]), np.array([4.0, 1.5, 1.8]), 0.0,
+                   np.array([10.0, 10.0, 22.0, 22.0]))
+    priors, counts = fine.compute_priors([([ob], k, (64, 192))])
+    assert counts.tolist()[4:8] == [1, 1, 1, 1] and counts.sum() == 4
+    for i in range(4, 8):
+        torch.testing.assert_close(priors[i], torch.tensor([20.0, 1.8, 1.5, 4.0, 0.0], dtype=f64))
+    with pytest.raises(ValueError, match="anchor_subgrid must be >= 1"):
+        tiny_config(anchor_subgrid=0)
+
+
 def test_encode_decode_functions_are_inverse():
     g = torch.Generator().manual_seed(0)
     n = 50
@@ -208,12 +247,13 @@ def test_log_depth_target_by_hand_and_inverse():
         tiny_config(depth_encoding="log", depth_uncertainty=True)
 
 
-@pytest.mark.parametrize("encoding", ["linear", "log"])
-def test_encode_standardise_decode_gives_back_the_labelled_cuboids(encoding):
+@pytest.mark.parametrize("encoding, subgrid", [("linear", 1), ("log", 1), ("linear", 2)])
+def test_encode_standardise_decode_gives_back_the_labelled_cuboids(encoding, subgrid):
     """Outputs built from the encoded, standardised labels decode to exactly the labelled ObjectBoxes, with
-    either depth target."""
+    either depth target, and with the small anchors on a sub-grid (every shape of the tiny config is small)."""
     rng = np.random.default_rng(3)
-    net = ObjectNet(tiny_config(depth_encoding=encoding)).eval()
+    net = ObjectNet(tiny_config(depth_encoding=encoding, anchor_subgrid=subgrid, anchor_subgrid_below=1.0)).eval()
+    assert net.anchors.num_anchors == 12 * subgrid**2
     train = [(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)]
     info = net.anchors.fit_anchors(train)
     assert info["foreground_anchors"] > 0 and bool(net.anchors.fitted)

@@ -3,7 +3,8 @@
 Anchors live in the pixel coordinates of ObjectNet's input (width, height = `objects_input_size`); a
 label given for another image size is mapped there by scaling its 2D box and its K (`label_targets`).
 Each of the A anchor shapes (heights geometric between two fractions of the input height, times the
-width/height ratios) is placed at every stride-16 cell, centre ((x + 0.5) * 16, (y + 0.5) * 16); anchors
+width/height ratios) is placed at every stride-16 cell, centre ((x + 0.5) * 16, (y + 0.5) * 16); with
+`anchor_subgrid` the small shapes are placed at several offsets in each cell (`anchor_layout`). Anchors
 are ordered (row, column, shape), matching the head's output order.
 
 Per anchor the network regresses 11 targets, standardised by mean and std over all foreground anchors of
@@ -56,12 +57,38 @@ def anchor_shapes(input_height: int, config: ObjectsConfig) -> torch.Tensor:
     return torch.tensor([[h * r, h] for h in heights for r in config.anchor_ratios], dtype=torch.float64)
 
 
-def anchor_grid(shapes: torch.Tensor, feat_h: int, feat_w: int, stride: int = STRIDE) -> torch.Tensor:
-    """(feat_h * feat_w * A, 4) anchor boxes (x1, y1, x2, y2), ordered (row, column, shape)."""
+def anchor_layout(input_height: int, config: ObjectsConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The A anchors of a cell: (width, height) (A, 2), centre offset from the cell centre (A, 2) in pixels,
+    and the index of each anchor's shape in `anchor_shapes` (A,).
+
+    With `anchor_subgrid` k > 1, each shape shorter than `anchor_subgrid_below` x the input height is placed
+    k x k times, at offsets ((i + 0.5) / k - 0.5) x STRIDE in x and y (i = 0..k-1; row-major, y outer), one
+    after the other; the taller shapes keep one place at the cell centre. k = 1 is M3D-RPN's layout.
+    """
+    base = anchor_shapes(input_height, config)
+    k = config.anchor_subgrid
+    steps = [((i + 0.5) / k - 0.5) * STRIDE for i in range(k)]
+    fine = [(dx, dy) for dy in steps for dx in steps]
+    shapes, offsets, index = [], [], []
+    for i, (w, h) in enumerate(base.tolist()):
+        for o in (fine if h < config.anchor_subgrid_below * input_height else [(0.0, 0.0)]):
+            shapes.append((w, h))
+            offsets.append(o)
+            index.append(i)
+    as64 = dict(dtype=torch.float64)
+    return torch.tensor(shapes, **as64), torch.tensor(offsets, **as64), torch.tensor(index, dtype=torch.long)
+
+
+def anchor_grid(shapes: torch.Tensor, feat_h: int, feat_w: int, stride: int = STRIDE,
+                offsets: torch.Tensor | None = None) -> torch.Tensor:
+    """(feat_h * feat_w * A, 4) anchor boxes (x1, y1, x2, y2), ordered (row, column, shape): centred at
+    ((x + 0.5) * stride, (y + 0.5) * stride), moved by `offsets` (A, 2) where given (`anchor_layout`)."""
     ys = (torch.arange(feat_h, dtype=shapes.dtype, device=shapes.device) + 0.5) * stride
     xs = (torch.arange(feat_w, dtype=shapes.dtype, device=shapes.device) + 0.5) * stride
     cy, cx = torch.meshgrid(ys, xs, indexing="ij")
     c = torch.stack([cx, cy], -1)[:, :, None, :]  # (H, W, 1, 2)
+    if offsets is not None:
+        c = c + offsets.to(c)[None, None]
     half = shapes[None, None] / 2
     return torch.cat([c - half, c + half], -1).reshape(-1, 4)
 
@@ -183,7 +210,11 @@ class Anchors(nn.Module):
         super().__init__()
         self.config = config
         self.input_size = tuple(input_size)
-        self.register_buffer("shapes", anchor_shapes(self.input_size[1], config))
+        shapes, offsets, shape_index = anchor_layout(self.input_size[1], config)
+        self.register_buffer("shapes", shapes)
+        # the config makes these again on loading: not in the state dict, so M3D-RPN-layout checkpoints load as before
+        self.register_buffer("offsets", offsets, persistent=False)
+        self.register_buffer("shape_index", shape_index, persistent=False)
         a = self.shapes.shape[0]
         self.register_buffer("priors", torch.zeros(a, 5, dtype=torch.float64))
         self.register_buffer("target_mean", torch.zeros(NUM_TARGETS, dtype=torch.float64))
@@ -208,7 +239,7 @@ class Anchors(nn.Module):
 
     def grid(self, feat_h: int, feat_w: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Anchor boxes (L, 4) and their priors (L, 5) for a feature map, float64."""
-        boxes = anchor_grid(self.shapes, feat_h, feat_w)
+        boxes = anchor_grid(self.shapes, feat_h, feat_w, offsets=self.offsets)
         return boxes, self.priors.repeat(feat_h * feat_w, 1)
 
     def standardise(self, targets: torch.Tensor) -> torch.Tensor:
@@ -263,7 +294,8 @@ class Anchors(nn.Module):
     def compute_priors(
         self, samples: Iterable[Sample], ignore: IgnoreRule | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-anchor mean [z, w, h, l, alpha] (A, 5) of the labels matched to it, and the counts (A,).
+        """Per-anchor mean [z, w, h, l, alpha] (A, 5) of the labels matched to its shape, and their counts (A,)
+        (the sub-grid copies of a shape, `anchor_subgrid`, share both).
 
         Each label's 2D box is centred and matched to the most similar anchor shape (IoU > prior_iou);
         ignore regions (`label_targets`) take no part. alpha is the circular mean atan2(mean sin, mean cos):
@@ -271,9 +303,9 @@ class Anchors(nn.Module):
         matched takes the prior of the used anchor most similar in shape (it never becomes foreground on
         data like the training set, so its prior matters little).
         """
-        shapes = self.shapes
-        sums = torch.zeros(self.num_anchors, 6, dtype=torch.float64)  # z, w, h, l, sin alpha, cos alpha
-        counts = torch.zeros(self.num_anchors, dtype=torch.float64)
+        shapes = anchor_shapes(self.input_size[1], self.config)  # one per shape: sub-grid copies share it
+        sums = torch.zeros(shapes.shape[0], 6, dtype=torch.float64)  # z, w, h, l, sin alpha, cos alpha
+        counts = torch.zeros(shapes.shape[0], dtype=torch.float64)
         for objects, K, image_size in samples:
             lab = label_targets(objects, K, image_size, self.input_size, self.config.classes, ignore)
             keep = lab.classes > 0
@@ -299,7 +331,7 @@ class Anchors(nn.Module):
         if unused.numel():
             nearest = _centred_iou(shapes[unused], shapes[used]).argmax(1)
             priors[unused] = priors[used][nearest]
-        return priors, counts
+        return priors[self.shape_index], counts[self.shape_index]
 
     def compute_target_stats(
         self, samples: Iterable[Sample], ignore: IgnoreRule | None = None

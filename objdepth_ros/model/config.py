@@ -63,6 +63,10 @@ class ObjectsConfig:
     anchor_max_height: float = 0.75  # largest anchor height, as a fraction of the input height
     anchor_count: int = 12  # anchor heights, spaced geometrically between min and max
     anchor_ratios: tuple[float, ...] = (0.5, 1.0, 1.5)  # anchor width / height
+    anchor_subgrid: int = 1  # anchors shorter than anchor_subgrid_below sit at k x k places in each stride-16
+    # cell (offsets of stride / k), each with its own outputs; 1 = M3D-RPN, one place per cell. A car 14 px
+    # tall between two cell centres overlaps no stride-16 anchor by IoU 0.5 (docs/models.md)
+    anchor_subgrid_below: float = 0.125  # a fraction of the input height (0.125 x 192 = 24 px, 1.5 strides)
     prior_iou: float = 0.2  # a label joins its best anchor's 3D prior pool above this (centred) IoU
     fg_iou: float = 0.5  # anchors with IoU >= this to a label are foreground, below are background
     best_iou: float = 0.35  # each label's best anchor is also foreground when its IoU >= this
@@ -137,6 +141,9 @@ class ModelConfig:
         if not 0 <= o.best_iou <= o.fg_iou <= 1 or not 0 <= bg_iou <= o.fg_iou:
             raise ValueError(f"need 0 <= objects.best_iou <= fg_iou <= 1 and 0 <= bg_iou <= fg_iou, got best_iou "
                              f"{o.best_iou}, fg_iou {o.fg_iou}, bg_iou {o.bg_iou}")
+        if o.anchor_subgrid < 1 or not 0 <= o.anchor_subgrid_below <= 1:
+            raise ValueError(f"objects.anchor_subgrid must be >= 1 and anchor_subgrid_below in [0, 1], got "
+                             f"{o.anchor_subgrid} and {o.anchor_subgrid_below}")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
         if o.depth_encoding not in DEPTH_ENCODINGS:
