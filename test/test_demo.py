@@ -70,7 +70,8 @@ def test_quick_demo_writes_the_report_with_the_evaluation_numbers(demo):
     assert html.count("<table>") == separators >= 6 and "scale_curve.png" in html
     for command in ("objdepth synth", "objdepth train-objects", "objdepth train --config", "--mode full", "--init",
                     "--mode baseline", "objdepth infer", "objdepth eval depth", "objdepth eval odom",
-                    "objdepth eval objects", "objdepth viz", "objdepth_node --ros-args", "objdepth play"):
+                    "objdepth eval objects", "objdepth viz", "objdepth_node --ros-args", "objdepth play",
+                    "-p input_reliability:=reliable"):
         assert command in report, command
     _assert_no_machine_path(report_dir, [demo, share_dir()])
     video = cv2.VideoCapture(str(report_dir / "viz" / "full" / "video.mp4"))

@@ -275,7 +275,8 @@ def plan(lay: Layout, s: DemoSettings, domain_id: int) -> list[Step]:
     ckpt = lay.checkpoint(lay.run("full"))
     shown = [f"ROS_DOMAIN_ID={domain_id} objdepth_node --ros-args --params-file {node_params} "
              f"-p checkpoint:={ckpt} -p record.path:={lay.replay} -p queue_size:={s.test_frames + 10} "
-             f"-p device:={s.device} -r image:=/camera/image_raw -r camera_info:=/camera/camera_info &",
+             f"-p input_reliability:=reliable -p device:={s.device} "
+             "-r image:=/camera/image_raw -r camera_info:=/camera/camera_info &",
              f"ROS_DOMAIN_ID={domain_id} objdepth play {lay.test[0]} --rate {s.replay_rate:g} "
              "--topics /camera/image_raw /camera/camera_info --wait-for /camera/image_raw /camera/camera_info",
              "kill -INT %1  # the node finalises its recording on shutdown"]

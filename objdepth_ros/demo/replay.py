@@ -15,7 +15,10 @@ def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: floa
     """Play `bag`'s camera topics live into the objdepth node (recording to `record`); returns counters.
 
     Everything runs in this process on ROS domain `domain_id`: the node as `objdepth_node` runs it, the
-    player as `objdepth play` does. Waits until the node has handled every played image.
+    player as `objdepth play` does. Waits until the node has handled every played image. The node's input is
+    reliable (`input_reliability`): with the camera's best-effort default, Fast DDS lost 3 and 11 of 50 frames
+    on a 2-core VM, and since the node's scale estimate carries over frames, the recording then differed from
+    offline inference (0.11 m) on frames that did arrive.
     """
     from rclpy.parameter import Parameter
 
@@ -27,7 +30,7 @@ def replay_through_node(checkpoint: Path, bag: Path, record: Path, *, rate: floa
         shutil.rmtree(record) if record.is_dir() else record.unlink()
     topics = ["/camera/image_raw", "/camera/camera_info"]
     params = {"checkpoint": str(checkpoint), "record.path": str(record), "queue_size": queue, "status_period_s": 0.0,
-              "device": device}
+              "device": device, "input_reliability": "reliable"}
     with RosSession(domain_id=domain_id, threads=3) as ros:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         node = PerceptionNode(context=ros.context, parameter_overrides=overrides, cli_args=[
