@@ -48,6 +48,7 @@ objects:                    # ObjectNet (M3D-RPN)
   fg_fraction: 0.2          # share of the samples (and loss weight) for foreground
   weight_2d: 1.0            # weight of -log(IoU) on decoded 2D boxes
   weight_3d: 1.0            # weight of smooth L1 on the standardised 3D targets
+  box_loss_mean: anchor     # M3D-RPN: the box losses averaged over foreground anchors ("object": over objects)
   depth_encoding: linear  # M3D-RPN: dz = z - z_a in metres (log: log(z / z_a); docs/models.md)
   depth_uncertainty: false  # M3D-RPN has none (true: a Laplace depth scale per anchor, score x exp(-b); docs/models.md)
   score_thresh: 0.75        # decoding: minimum score

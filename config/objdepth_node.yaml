@@ -4,8 +4,8 @@
 # Every parameter, its default and its meaning is defined in objdepth_ros/ros/params.py; this file lists
 # them all with their defaults (a test keeps the two equal). The node name is objdepth, so ~/depth/image is
 # /objdepth/depth/image; rename it with --ros-args -r __node:=NAME (then use NAME: below or /**:).
-# Live parameters (ros2 param set /objdepth NAME VALUE): perception.score_threshold, perception.scale_correction,
-# publish.*, points.stride, log_throttle_s; every other one is read-only once the node runs.
+# Live parameters (ros2 param set /objdepth NAME VALUE): perception.score_threshold, perception.nms_iou,
+# perception.scale_correction, publish.*, points.stride, log_throttle_s; every other one is read-only once the node runs.
 objdepth:
   ros__parameters:
     checkpoint: ""                          # model checkpoint file (objdepth train output); required
@@ -55,6 +55,7 @@ objdepth:
     perception:
       objects: true                         # run ObjectNet (false: depth and ego-motion only)
       score_threshold: -1.0                 # ObjectNet score threshold in [0, 1]; -1 = the checkpoint's (live)
+      nms_iou: -1.0                         # ObjectNet's 2D NMS IoU in (0, 1]; -1 = the checkpoint's (live)
       input_size: [0, 0]                    # DepthNet/PoseNet input (w, h), multiples of 32; [0, 0] = checkpoint's
       window: 3                             # frames in the sliding window
       max_gap_s: 1.0                        # a longer gap between frames resets the window and tracks (s)

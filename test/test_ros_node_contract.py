@@ -198,8 +198,8 @@ def test_live_parameters_change_through_the_parameter_service_and_read_only_ones
     node = make(**{"perception.score_threshold": 0.0})
     decode, used = node.perception.models.objects.decode, []
 
-    def spy(*args, **kwargs):  # which threshold ObjectNet's decoding gets, frame by frame
-        used.append(kwargs.get("score_thresh"))
+    def spy(*args, **kwargs):  # which threshold and NMS IoU ObjectNet's decoding gets, frame by frame
+        used.append((kwargs.get("score_thresh"), kwargs.get("nms_iou")))
         return decode(*args, **kwargs)
 
     node.perception.models.objects.decode = spy
@@ -213,14 +213,16 @@ def test_live_parameters_change_through_the_parameter_service_and_read_only_ones
     assert not ro.successful and "read-only" in ro.reason and node.get_parameter("queue_size").value == 20
     (bad,) = _set(client, **{"perception.score_threshold": 2.0})
     assert not bad.successful and "[0, 1]" in bad.reason
-    results = _set(client, **{"perception.score_threshold": 1.0, "publish.colormap": False,
+    (bad,) = _set(client, **{"perception.nms_iou": 0.0})
+    assert not bad.successful and "(0, 1]" in bad.reason
+    results = _set(client, **{"perception.score_threshold": 1.0, "perception.nms_iou": 0.3, "publish.colormap": False,
                               "perception.scale_correction": False, "publish.points": True})
     assert all(r.successful for r in results)
     n_cmap = len(out.got["depth_colormap"])
     _send(camera, drive[2:4])
     out.wait("points", 2)  # switched on live
     _wait(lambda: node.counters["processed"] == 4, node.status())
-    assert used == [0.0, 0.0, 1.0, 1.0]  # applied between two frames
+    assert used == [(0.0, None), (0.0, None), (1.0, 0.3), (1.0, 0.3)]  # applied between two frames
     time.sleep(0.3)
     assert len(out.got["depth_colormap"]) == n_cmap  # switched off live
     assert node.perception.config.scale_correction is False and node.status()["scale"] == 1.0

@@ -11,6 +11,7 @@ from rclpy.node import Node
 from objdepth_ros.ros.params import (
     PARAMS,
     adapter_config,
+    check_live_value,
     declare_parameters,
     defaults,
     perception_config,
@@ -27,7 +28,12 @@ def test_the_yaml_template_lists_every_parameter_with_its_default():
 
 def test_sentinels_mean_the_checkpoints_values_and_settings_map_through():
     cfg = perception_config({})
-    assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.input_size) == ("auto", None, None, None)
+    assert (cfg.precision, cfg.channels_last, cfg.score_threshold, cfg.nms_iou, cfg.input_size) == (
+        "auto", None, None, None, None)
+    assert perception_config({"perception.nms_iou": 0.3}).nms_iou == 0.3
+    assert check_live_value("perception.nms_iou", 0.3) is None and check_live_value("perception.nms_iou", -1.0) is None
+    for bad in (0.0, 1.5, -0.5):
+        assert "perception.nms_iou must be -1" in check_live_value("perception.nms_iou", bad)
     assert perception_config({"precision": ""}).precision is None  # empty: the checkpoint's
     cfg = perception_config({"precision": "bf16", "memory_format": "channels_last", "perception.score_threshold": 0.3,
                              "perception.input_size": [320, 96], "perception.window": 4, "device": "auto"})

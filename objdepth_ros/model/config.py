@@ -23,6 +23,7 @@ INFERENCE_PRECISIONS = (*PRECISIONS, "fp16")
 INFERENCE_PRECISION_CHOICES = ("auto", *INFERENCE_PRECISIONS)
 ENCODERS = ("resnet18", "resnet34")
 DEPTH_ENCODINGS = ("linear", "log")  # ObjectNet's depth target: z - z_a (M3D-RPN) or log(z / z_a)
+BOX_LOSS_MEANS = ("anchor", "object")  # objects.box_loss_mean: over foreground anchors (M3D-RPN) or objects
 
 
 @dataclass
@@ -77,6 +78,9 @@ class ObjectsConfig:
     fg_fraction: float = 0.2  # share of those samples (and of the loss weight) given to foreground
     weight_2d: float = 1.0  # weight of the -log(IoU) 2D box loss
     weight_3d: float = 1.0  # weight of the smooth-L1 loss on the standardised 3D targets
+    box_loss_mean: str = "anchor"  # the 2D and 3D box losses' mean: over foreground anchors (M3D-RPN), or
+    # "object": each labelled object weighs alike, its anchors share its weight (a near car overlaps 10-20
+    # anchors at IoU 0.5, a far one 1-2, so the anchor mean is mostly the near cars)
     depth_uncertainty: bool = False  # M3D-RPN: False. True: each anchor also predicts how far off its depth
     # is (a Laplace scale b, as GUPNet / MonoFlex); dz is learnt by the Laplace likelihood, and a detection's
     # score is p(class) * exp(-b in metres), so a box whose place is unsure ranks and publishes lower
@@ -144,6 +148,8 @@ class ModelConfig:
         if o.anchor_subgrid < 1 or not 0 <= o.anchor_subgrid_below <= 1:
             raise ValueError(f"objects.anchor_subgrid must be >= 1 and anchor_subgrid_below in [0, 1], got "
                              f"{o.anchor_subgrid} and {o.anchor_subgrid_below}")
+        if o.box_loss_mean not in BOX_LOSS_MEANS:
+            raise ValueError(f"objects.box_loss_mean must be one of {BOX_LOSS_MEANS}, got '{o.box_loss_mean}'")
         if o.bins < 1:
             raise ValueError(f"objects.bins must be >= 1, got {o.bins}")
         if o.depth_encoding not in DEPTH_ENCODINGS:

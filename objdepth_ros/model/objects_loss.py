@@ -4,7 +4,10 @@ Classification is softmax cross-entropy over a sample of `box_samples` x L ancho
 anchors (at most a `fg_fraction` share, drawn at random) and the hardest background anchors (highest
 foreground probability) for the rest; foreground and background means are weighted fg_fraction and
 1 - fg_fraction. The box losses use every foreground anchor: -log IoU of the decoded 2D box with its
-label, and the sum over the 7 standardised 3D targets of smooth L1 (beta 1). With `depth_uncertainty`
+label, and the sum over the 7 standardised 3D targets of smooth L1 (beta 1), both averaged over the
+foreground anchors, or with `box_loss_mean: object` over the labelled objects (each anchor weighs 1 / the
+number of foreground anchors of its object, the sum divided by the number of objects), so that a far car
+with one anchor counts as much as a near one with twenty. With `depth_uncertainty`
 the depth target dz instead takes the Laplace negative log-likelihood |dz - dz*| / b + log b, b = exp of the
 eighth 3D output (standardised units): the network learns how far off each depth is, and confident anchors
 are pulled harder towards the exact depth (GUPNet, MonoFlex).
@@ -39,7 +42,7 @@ def objects_loss(
     logits = outputs.cls_logits.float()
     n_samples = max(1, round(cfg.box_samples * L))
     max_fg = max(1, round(cfg.fg_fraction * n_samples))
-    ce_fg, ce_bg, l2d, l3d = [], [], [], []
+    ce_fg, ce_bg, l2d, l3d, box_weights = [], [], [], [], []
     n_fg = 0
     for b in range(n):
         cls, match = anchors_mod.assign(anchors, labels[b])
@@ -70,13 +73,22 @@ def objects_loss(
                 nll = (pred3d[:, DZ] - target[:, 4 + DZ].float()).abs() * torch.exp(-log_b) + log_b
                 per_target = torch.cat([per_target[:, :DZ], nll[:, None], per_target[:, DZ + 1 :]], 1)
             l3d.append(per_target.sum(-1))
+            if cfg.box_loss_mean == "object":
+                per_object = torch.bincount(match[fg], minlength=labels[b].boxes.shape[0])
+                box_weights.append(1.0 / per_object[match[fg]].double())
     ce_fg_all, ce_bg_all = torch.cat(ce_fg), torch.cat(ce_bg)
     zero = logits.sum() * 0
     loss_bg = ce_bg_all.mean() if ce_bg_all.numel() else zero
     if ce_fg_all.numel():
         loss_cls = cfg.fg_fraction * ce_fg_all.mean() + (1 - cfg.fg_fraction) * loss_bg
-        loss_2d = torch.cat(l2d).mean().float()
-        loss_3d = torch.cat(l3d).mean()
+        if cfg.box_loss_mean == "object":
+            w = torch.cat(box_weights)
+            w = w / w.sum()  # the sum of the weights is the number of objects with a foreground anchor
+            loss_2d = (torch.cat(l2d) * w).sum().float()
+            loss_3d = (torch.cat(l3d) * w.float()).sum()
+        else:
+            loss_2d = torch.cat(l2d).mean().float()
+            loss_3d = torch.cat(l3d).mean()
     else:
         loss_cls, loss_2d, loss_3d = loss_bg, zero, zero
     total = loss_cls + cfg.weight_2d * loss_2d + cfg.weight_3d * loss_3d

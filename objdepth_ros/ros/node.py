@@ -477,6 +477,9 @@ class PerceptionCore:
         if "perception.score_threshold" in pending:
             value = float(pending["perception.score_threshold"])
             cfg.score_threshold = None if value < 0 else value
+        if "perception.nms_iou" in pending:
+            value = float(pending["perception.nms_iou"])
+            cfg.nms_iou = None if value < 0 else value
         if "perception.scale_correction" in pending:
             cfg.scale_correction = bool(pending["perception.scale_correction"])
         if "log_throttle_s" in pending:

@@ -113,6 +113,8 @@ PARAMS: tuple[Param, ...] = (
     Param("status_period_s", 5.0, "period of the counters on ~/status (JSON) and in the log (s); 0 = off"),
     Param("perception.objects", _P.objects, "run ObjectNet (false: depth and ego-motion only)"),
     Param("perception.score_threshold", -1.0, "ObjectNet score threshold in [0, 1]; -1 = the checkpoint's", live=True),
+    Param("perception.nms_iou", -1.0, "ObjectNet's 2D non-maximum suppression IoU in (0, 1]: of two overlapping "
+          "boxes the lower-scoring one is dropped from this IoU; -1 = the checkpoint's", live=True),
     Param("perception.input_size", [0, 0], "DepthNet/PoseNet input (w, h), multiples of 32; [0, 0] = checkpoint's"),
     Param("perception.window", _P.window, "frames in the sliding window"),
     Param("perception.max_gap_s", _P.max_gap_s, "a longer gap between frames resets the window and tracks (s)"),
@@ -201,6 +203,8 @@ def check_live_value(name: str, value: Any) -> str | None:
     """Why `value` is not acceptable for the live parameter `name`, or None when it is."""
     if name == "perception.score_threshold" and not (value == -1.0 or 0.0 <= value <= 1.0):
         return f"perception.score_threshold must be -1 (the checkpoint's) or in [0, 1], got {value}"
+    if name == "perception.nms_iou" and not (value == -1.0 or 0.0 < value <= 1.0):
+        return f"perception.nms_iou must be -1 (the checkpoint's) or in (0, 1], got {value}"
     if name == "points.stride" and value < 1:
         return f"points.stride must be >= 1, got {value}"
     if name == "log_throttle_s" and not (value >= 0 and math.isfinite(value)):
@@ -223,6 +227,7 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
     v = {**defaults(), **values}
     sub = {k.split(".", 1)[1]: val for k, val in v.items() if k.startswith("perception.")}
     score = float(sub.pop("score_threshold"))
+    nms_iou = float(sub.pop("nms_iou"))
     size = [int(x) for x in sub.pop("input_size")]
     if len(size) != 2:
         raise ValueError(f"perception.input_size must be [width, height], got {size}")
@@ -239,6 +244,7 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
         "precision": str(v["precision"]) or None,
         "channels_last": None if not memory else memory == "channels_last",
         "score_threshold": None if score < 0 else score,
+        "nms_iou": None if nms_iou < 0 else nms_iou,
         "input_size": None if size == [0, 0] else tuple(size),
     })
 

@@ -98,6 +98,7 @@ class PerceptionConfig:
     channels_last: bool | None = None  # None = the checkpoint's
     objects: bool = True  # run ObjectNet (False: depth and ego-motion only)
     score_threshold: float | None = None  # ObjectNet score threshold; None = the checkpoint's
+    nms_iou: float | None = None  # ObjectNet's 2D non-maximum suppression IoU; None = the checkpoint's
     window: int = 3  # frames kept (the newest two give the ego-motion; the adapter trains on the window)
     max_gap_s: float = 1.0  # a longer gap between frames resets the window and tracks
     min_association_score: float = MIN_SCORE  # paper score below which an object starts a new track
@@ -539,7 +540,8 @@ class Perception:
         else:
             with inference(self.precision, self.device):
                 out = self.models.objects(prepare_input(x, self.channels_last))
-        objects = self.models.objects.decode(out, K, image_size, score_thresh=self.config.score_threshold)[0].objects
+        objects = self.models.objects.decode(out, K, image_size, score_thresh=self.config.score_threshold,
+                                             nms_iou=self.config.nms_iou)[0].objects
         return self._valid_objects(objects)
 
     def objects_image(self, image: np.ndarray) -> np.ndarray:
