@@ -12,6 +12,10 @@ model_overrides:
   input_size: [192, 64]        # DepthNet and PoseNet input
   objects:
     input_size: [640, 192]     # ObjectNet's own input (frames are decoded at this size for it)
+    nms_iou: 0.25              # not M3D-RPN's 0.4: on the synthetic rows of parked cars 0.4 left a second box
+                               # across two neighbours (22 % of the published cuboids); validation drives s23-30,
+                               # the demo's ObjectNet: cuboids right 42.1 -> 50.6 %, cars found 50.2 -> 48.8 %
+                               # (docs/demo.md "Second boxes across neighbouring cars")
 mode: full
 
 data:
