@@ -69,6 +69,14 @@ def tiny_config(**objects) -> ModelConfig:
     )
 
 
+def fitted_objectnet(**objects) -> ObjectNet:
+    """A tiny ObjectNet (`tiny_config(**objects)`) in eval mode, its anchors fitted on 30 frames of random cars."""
+    net = ObjectNet(tiny_config(**objects)).eval()
+    rng = np.random.default_rng(3)
+    net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
+    return net
+
+
 def test_anchor_shapes_are_geometric_heights_times_ratios():
     cfg = ObjectsConfig()  # M3D-RPN: 12 heights 32..384 px at height 512, ratios 0.5, 1, 1.5
     s = anchor_shapes(512, cfg)

@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_model_anchors import K_IMAGE, make_car, random_cars, tiny_config
+from test_model_anchors import K_IMAGE, fitted_objectnet, make_car
 
 from objdepth_ros.model.anchors import label_targets
-from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.objects import ObjectNet, ObjectOutputs
 from objdepth_ros.model.objects_loss import DZ, objects_loss
 
@@ -21,12 +20,7 @@ CARS = [
 
 
 def net_with(mean: str) -> ObjectNet:
-    data = tiny_config().to_dict()
-    data["objects"]["box_loss_mean"] = mean
-    net = ObjectNet(ModelConfig.from_dict(data)).eval()
-    rng = np.random.default_rng(3)
-    net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
-    return net
+    return fitted_objectnet(box_loss_mean=mean)
 
 
 def test_the_object_mean_weighs_each_car_alike_and_the_anchor_mean_each_anchor():

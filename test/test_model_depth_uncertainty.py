@@ -8,21 +8,15 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_model_anchors import K_IMAGE, label_outputs, make_car, random_cars, tiny_config
+from test_model_anchors import K_IMAGE, fitted_objectnet, label_outputs, make_car
 
 from objdepth_ros.model.anchors import label_targets
-from objdepth_ros.model.config import ModelConfig
 from objdepth_ros.model.objects import ObjectNet, ObjectOutputs
 from objdepth_ros.model.objects_loss import DZ, objects_loss
 
 
 def uncertain_net(on: bool = True) -> ObjectNet:
-    data = tiny_config().to_dict()
-    data["objects"]["depth_uncertainty"] = on
-    net = ObjectNet(ModelConfig.from_dict(data)).eval()
-    rng = np.random.default_rng(3)
-    net.anchors.fit_anchors([(random_cars(rng, 4), K_IMAGE, (256, 128)) for _ in range(30)])
-    return net
+    return fitted_objectnet(depth_uncertainty=on)
 
 
 CARS = [
