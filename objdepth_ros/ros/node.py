@@ -59,6 +59,7 @@ from .frame_cpu import CpuSample
 from .mount import TF_MESSAGE, TF_QOS, TF_STATIC_QOS, MountTracker
 from .params import (
     CAMERA_INFO_INPUT,
+    CHECKPOINT_SENTINELS,
     DEPRECATED,
     IMAGE_INPUT,
     IMAGE_TRANSPORTS,
@@ -66,6 +67,7 @@ from .params import (
     NODE_NAME,
     adapter_config,
     check_live_value,
+    checkpoint_or,
     declare_parameters,
     perception_config,
     read_parameters,
@@ -474,12 +476,9 @@ class PerceptionCore:
             return
         self.params.update(pending)
         cfg = self.perception.config
-        if "perception.score_threshold" in pending:
-            value = float(pending["perception.score_threshold"])
-            cfg.score_threshold = None if value < 0 else value
-        if "perception.nms_iou" in pending:
-            value = float(pending["perception.nms_iou"])
-            cfg.nms_iou = None if value < 0 else value
+        for key in CHECKPOINT_SENTINELS:
+            if f"perception.{key}" in pending:
+                setattr(cfg, key, checkpoint_or(pending[f"perception.{key}"]))
         if "perception.scale_correction" in pending:
             cfg.scale_correction = bool(pending["perception.scale_correction"])
         if "log_throttle_s" in pending:

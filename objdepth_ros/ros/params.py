@@ -222,12 +222,20 @@ def defaults() -> dict[str, Any]:
     return {p.name: p.default for p in PARAMS}
 
 
+CHECKPOINT_SENTINELS = ("score_threshold", "nms_iou")  # perception.* floats where -1 means the checkpoint's value
+
+
+def checkpoint_or(value: float) -> float | None:
+    """A `CHECKPOINT_SENTINELS` parameter's value as PerceptionConfig takes it: -1 (the checkpoint's) is None."""
+    value = float(value)
+    return None if value < 0 else value
+
+
 def perception_config(values: dict[str, Any]) -> PerceptionConfig:
     """The runtime settings from parameter values (missing names take their defaults)."""
     v = {**defaults(), **values}
     sub = {k.split(".", 1)[1]: val for k, val in v.items() if k.startswith("perception.")}
-    score = float(sub.pop("score_threshold"))
-    nms_iou = float(sub.pop("nms_iou"))
+    sentinels = {k: checkpoint_or(sub.pop(k)) for k in CHECKPOINT_SENTINELS}
     size = [int(x) for x in sub.pop("input_size")]
     if len(size) != 2:
         raise ValueError(f"perception.input_size must be [width, height], got {size}")
@@ -243,8 +251,7 @@ def perception_config(values: dict[str, Any]) -> PerceptionConfig:
         "parallel_networks": str(v["parallel_networks"]),
         "precision": str(v["precision"]) or None,
         "channels_last": None if not memory else memory == "channels_last",
-        "score_threshold": None if score < 0 else score,
-        "nms_iou": None if nms_iou < 0 else nms_iou,
+        **sentinels,
         "input_size": None if size == [0, 0] else tuple(size),
     })
 
