@@ -36,7 +36,10 @@ def _call(node, srv_type, name, request):
 def test_lifecycle_transitions_load_subscribe_stop_and_drop(checkpoint, drive, tmp_path):  # noqa: F811
     with RosSession(domain_id=DOMAIN, threads=4) as ros:
         node = LifecyclePerceptionNode(context=ros.context, cli_args=REMAPS,
-                                       parameter_overrides=_overrides(checkpoint))
+                                       # reliable input: each step sends one frame just after the node subscribes,
+                                       # and best effort may lose a sample sent before the reader has matched
+                                       # (a clean-clone CI run on the 2-core VM lost the frame after re-activation)
+                                       parameter_overrides=_overrides(checkpoint, input_reliability="reliable"))
         ros.add(node)
         camera, out = Camera(ros.node("camera")), Listener(ros.node("listener"))
         try:
